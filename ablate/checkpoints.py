@@ -75,33 +75,55 @@ class CheckpointRule:
         return self.kind != "epoch"
 
 
-# The tidy columns, reduced to one row per run and task, plus how many evaluations it had.
-SELECTED_COLUMNS = [*R.TIDY_COLUMNS, "n_evals"]
+# The tidy columns, reduced to one row per run and task, plus how many evaluations it had and
+# whether the run behind it is still unfinished (its latest evaluations, labelled interim).
+SELECTED_COLUMNS = [*R.TIDY_COLUMNS, "n_evals", "interim"]
+
+
+def candidate_evaluations(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.DataFrame:
+    """The evaluations the rule chooses among, per run and task (tidy rows plus ``interim``).
+
+    'last' and 'best_k_mean' need a run's whole history, so they use finished runs; a run that
+    has not finished (still training, or interrupted) stands in with the evaluations it has so
+    far, flagged ``interim`` so that no table mixes it silently with final results. (One
+    attempt per run identity is kept upstream, a finished one when there is one.) 'epoch:N'
+    is final once evaluated, so it never needs the flag. Imported runs carry a single
+    evaluation selected by their authors' rule, taken as is.
+    """
+    rule = CheckpointRule.parse(rule)
+    if tidy.empty:
+        return pd.DataFrame(columns=[*R.TIDY_COLUMNS, "interim"])
+    keys = ["run_id", "task"]
+    frame = tidy.sort_values([*keys, "epoch"], kind="stable").copy()
+    imported = frame["imported"].astype(bool)
+    frame["interim"] = (
+        rule.needs_finished_run & ~imported & (frame["status"] != "FINISHED")
+    ).astype(bool)
+    published = frame[imported].groupby(keys).tail(1)
+    measured = frame[~imported]
+    if rule.kind == "last":
+        measured = measured.groupby(keys).tail(1)
+    elif rule.kind == "epoch":
+        measured = measured[measured["epoch"] == rule.value].groupby(keys).tail(1)
+    return pd.concat([measured, published]) if len(published) else measured
 
 
 def select_checkpoints(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.DataFrame:
     """Reduce the tidy eval table (one row per run, task, epoch) to one row per run and task.
 
     ``epoch`` is the chosen epoch (NaN for best_k_mean, which averages several); ``n_evals`` is
-    how many evaluations the run had on that task. Imported (published) runs carry a single
-    evaluation that was selected by their authors' rule, so it is taken as is.
+    how many evaluations the run had on that task; ``interim`` marks unfinished runs (see
+    candidate_evaluations).
     """
     rule = CheckpointRule.parse(rule)
-    if tidy.empty:
+    frame = candidate_evaluations(tidy, rule)
+    if frame.empty:
         return pd.DataFrame(columns=SELECTED_COLUMNS)
     keys = ["run_id", "task"]
-    imported = tidy["imported"].astype(bool)
     n_evals = tidy.groupby(keys).size().rename("n_evals")
-    frame = tidy.sort_values([*keys, "epoch"], kind="stable")
-    if rule.needs_finished_run:
-        frame = frame[imported.loc[frame.index] | (frame["status"] == "FINISHED")]
-    published = frame[imported.loc[frame.index]].groupby(keys).tail(1)
-    measured = frame[~imported.loc[frame.index]]
-    if rule.kind == "last":
-        picked = measured.groupby(keys).tail(1)
-    elif rule.kind == "epoch":
-        picked = measured[measured["epoch"] == rule.value].groupby(keys).tail(1)
-    else:
+    imported = frame["imported"].astype(bool)
+    if rule.kind == "best_k_mean":
+        measured = frame[~imported]
         best = (
             measured.sort_values(
                 [*keys, "success", "epoch"], ascending=[True, True, False, True], kind="stable"
@@ -113,11 +135,12 @@ def select_checkpoints(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.Dat
         picked = best.groupby(keys).head(1).drop(columns=["success", "episodes"])
         picked = picked.merge(agg, left_on=keys, right_index=True)
         picked["epoch"] = float("nan")
-    out = pd.concat([picked, published]) if len(published) else picked
-    if out.empty:
+        frame = pd.concat([picked, frame[imported]]) if imported.any() else picked
+    if frame.empty:
         return pd.DataFrame(columns=SELECTED_COLUMNS)
-    out = out.merge(n_evals, left_on=keys, right_index=True)
+    out = frame.merge(n_evals, left_on=keys, right_index=True)
     out["epoch"] = out["epoch"].astype(float)
     out["episodes"] = out["episodes"].astype(int)
     out["success"] = out["success"].astype(float)
+    out["interim"] = out["interim"].astype(bool)
     return out[SELECTED_COLUMNS].reset_index(drop=True)

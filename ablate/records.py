@@ -53,6 +53,10 @@ METRIC_TASK_SUCCESS = "eval/success/{task}"
 METRIC_TASK_EPISODES = "eval/episodes/{task}"
 TRAIN_METRICS = ("loss", "loss_diff", "loss_future", "lr")
 
+# Detail columns `ablate report` writes after the value columns of per_task.csv, named
+# "<column> <detail>"; the reference importer skips them, so that CSV imports again.
+PER_TASK_DETAILS = ("std", "ci_low", "ci_high", "interim")
+
 KIND_STUDY, KIND_RUN, KIND_REFERENCE = "study", "run", "reference"
 
 # Columns of the tidy results table (one row per run x task x evaluated epoch).

@@ -12,7 +12,8 @@ CSV format (wide, one header row, UTF-8)::
   cell means the source did not report that task.
 - rows whose task is ``Category Avg.`` or whose category is ``Overall`` are skipped, so a
   ``per_task.csv`` written by ``ablate report`` can be imported again (a " (published)"
-  suffix on a column name is dropped for the same reason).
+  suffix on a column name is dropped, and its "<column> std|ci_low|ci_high|interim" detail
+  columns are skipped, for the same reason).
 
 Each system becomes one MLflow run of the study with kind ``reference`` and
 ``ablate.imported = true``: task ``mixed``, seed 0, one evaluation at epoch 0. Re-importing a
@@ -82,7 +83,8 @@ def read_reference_csv(path: str | Path) -> ReferenceTable:
             raise ReferenceImportError(f"{path}: header needs a 'task' column, got {header}")
         ti = lower.index("task")
         ci = lower.index("category") if "category" in lower else None
-        sys_cols = [i for i in range(len(header)) if i not in (ti, ci)]
+        details = {f"{h} {d}" for h in header for d in R.PER_TASK_DETAILS}
+        sys_cols = [i for i in range(len(header)) if i not in (ti, ci) and header[i] not in details]
         if not sys_cols:
             raise ReferenceImportError(f"{path}: no system columns after category/task")
         names = [header[i].removesuffix(PUBLISHED_SUFFIX).strip() for i in sys_cols]

@@ -26,7 +26,8 @@ from mlflow.tracking import MlflowClient
 
 from ablate import records as R
 from ablate.categories import resolve_categories
-from ablate.checkpoints import CheckpointRule, select_checkpoints
+from ablate.checkpoints import CheckpointRule, candidate_evaluations, select_checkpoints
+from ablate.report_evidence import best_k, build_evidence
 from ablate.report_figures import ablation_figure, checkpoint_figure, save
 from ablate.report_summary import (
     ColumnInfo,
@@ -49,10 +50,18 @@ from ablate.results import (
     UnknownStudyError,
     label_of,
     list_studies,
+    load_episode_outcomes,
     load_study_info,
     load_study_runs,
     study_tasks,
     tidy_table,
+)
+from ablate.uncertainty import (
+    DEFAULT_SEED_SD,
+    Posterior,
+    RunEvidence,
+    estimate_seed_variance,
+    single_run_interval,
 )
 
 FORMATS = ("md", "csv", "tex")
@@ -72,6 +81,8 @@ class ReportOptions:
     baseline: str | None = None  # overrides the parent run's tag
     method: str | None = None
     reps: int = 2000
+    seed_sd: float = DEFAULT_SEED_SD  # prior seed-to-seed SD (fraction) when one seed per cell
+    resample_tasks: bool = False  # also resample tasks within categories (claims about tasks)
     optuna_storage: str | None = None  # with figure: add the tuning figures of a tuned study
 
 
@@ -86,6 +97,7 @@ class StudyReport:
     categories: dict[str, str]
     per_task: PerTaskTable
     summary: Summary
+    posterior: Posterior
     missing: list[str] = field(default_factory=list)
 
 
@@ -240,19 +252,55 @@ def build_report(
         raise ReportError(f"study {study!r} has no runs yet (only its parent run)")
     base_label = _resolve_label(baseline, columns) or next(iter(columns))
     method_label = _resolve_label(method, columns)
-    table = build_per_task_table(selected, list(columns), categories, options.digits)
+    candidates = candidate_evaluations(tidy, rule)
+    evidence = build_evidence(candidates, load_episode_outcomes(tracking_uri, records))
+    seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd)
+    posterior = Posterior(
+        evidence, list(categories), best_k(rule), seed_variance, categories,
+        resample_tasks=options.resample_tasks, reps=options.reps,
+    )  # fmt: skip
+    intervals = _single_run_intervals(evidence, best_k(rule), options.reps)
+    table = build_per_task_table(selected, list(columns), categories, options.digits, intervals)
     summary = build_summary(
-        selected, columns, categories, base_label, method_label, options.digits, options.reps
+        selected, columns, categories, base_label, method_label, posterior, options.digits
     )
     summary.checkpoint = str(rule)
     missing = _missing(records, selected, columns, list(categories), rule)
-    _captions(study, rule, selected, columns, table, summary, missing, base_label, options.reps)
-    return StudyReport(
-        study, info, rule, tidy, selected, columns, categories, table, summary, missing
+    report = StudyReport(
+        study, info, rule, tidy, selected, columns, categories, table, summary, posterior, missing
     )
+    _captions(report, base_label, _interim_notes(candidates), options.reps)
+    return report
 
 
-def _captions(study, rule, selected, columns, table, summary, missing, base_label, reps):
+def _single_run_intervals(
+    evidence: dict[str, dict[str, list[RunEvidence]]], k: int | None, reps: int
+) -> dict[tuple[str, str], tuple[float, float]]:
+    """(label, task) -> the run's interval in percent, for measured cells of exactly one run."""
+    out = {}
+    for label, by_task in evidence.items():
+        for task, runs in by_task.items():
+            if len(runs) == 1 and runs[0].fixed is None:
+                ci = single_run_interval(runs[0], k, reps)
+                out[(label, task)] = (100 * ci.low, 100 * ci.high)
+    return out
+
+
+def _interim_notes(candidates: pd.DataFrame) -> list[str]:
+    """One line per unfinished run standing in for a result: its status and latest epoch."""
+    if candidates.empty or not candidates["interim"].any():
+        return []
+    rows = candidates[candidates["interim"]]
+    latest = rows.groupby(["label", "seed", "status", "run_id"], sort=False)["epoch"].max()
+    return [
+        f"{label} seed {seed}: {status} run, latest evaluation at epoch {int(epoch)}"
+        for (label, seed, status, _), epoch in latest.items()
+    ]
+
+
+def _captions(report: StudyReport, base_label: str, interim: list[str], reps: int) -> None:
+    study, rule, selected = report.study, report.rule, report.selected
+    table, summary, columns = report.per_task, report.summary, report.columns
     measured = selected[~selected["imported"].astype(bool)] if len(selected) else selected
     seeds = measured.groupby("label")["seed"].nunique().tolist() if len(measured) else []
     episodes = measured["episodes"].astype(int).tolist() if len(measured) else []
@@ -263,6 +311,8 @@ def _captions(study, rule, selected, columns, table, summary, missing, base_labe
         if len(measured)
         else "published numbers only: checkpoint rule, seeds and episodes as in their source"
     )
+    if interim:
+        protocol += f"; includes interim results of {len(interim)} unfinished run(s), marked ‡"
     pub = (
         " Columns marked (published) are imported numbers, taken as their source reports them."
         if published
@@ -270,17 +320,23 @@ def _captions(study, rule, selected, columns, table, summary, missing, base_labe
     )
     table.caption = (
         f"Per-task success rate (%) of study {study} ({protocol}). Mean ± sample std across "
-        f"seeds where a cell has several. Category and overall averages are unweighted over "
-        f"tasks. Best value per row in bold.{pub}"
+        f"seeds where a cell has several; where one run stands behind a cell, [low, high] is "
+        f"that run's 95% interval over its evaluation episodes (Jeffreys"
+        f"{'; the best-of-K selection re-applied' if rule.kind == 'best_k_mean' else ''}). "
+        f"Category and overall averages are unweighted over tasks. Best value per row in "
+        f"bold.{pub}"
     )
-    ci = "; ".join(dict.fromkeys(r.mean_ci.method for r in summary.rows))
     summary.caption = (
         f"Overall success (%) per variant of study {study} by ablation axis ({protocol}). "
-        f"95% CIs: {ci} (percentile, {reps} resamples); IQM = interquartile mean over runs × "
-        f"tasks; Δ, tasks improved and P(improve) are against {base_label} on the tasks both "
-        f"have.{pub}"
+        f"95% intervals: {report.posterior.method}; {reps} replicates, percentile. "
+        f"IQM = interquartile mean over runs × tasks. Δ (pp) and P(improve) are against "
+        f"{base_label} on the tasks both have, paired on the same evaluation episodes; the "
+        f"verdict is better/worse when Δ's interval excludes 0, else not resolved. Per-task "
+        f"verdicts (better / worse / not resolved) are Holm-adjusted over the tasks "
+        f"compared.{pub}"
     )
-    notes = [f"Incomplete — {m}" for m in missing]
+    notes = [f"Incomplete — {m}" for m in report.missing]
+    notes += [f"‡ Interim — {line}" for line in interim]
     if any(c.partial for r in table.rows for c in r.cells.values()):
         notes.append("† rests on fewer seeds or tasks than the rest of its column.")
     table.notes = notes

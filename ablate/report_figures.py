@@ -34,49 +34,68 @@ def _style(ax) -> None:
 
 
 def ablation_figure(summary: Summary) -> Figure:
-    """One panel per axis: a point per variant with its 95% interval (stratified bootstrap),
-    horizontal lines at the baseline's and the full method's overall success."""
+    """Top row, one panel per axis: a point per variant with its 95% interval, horizontal
+    lines at the baseline's and the full method's overall success. Bottom row (when there is
+    a baseline to compare with): each variant's paired Δ vs the baseline with its interval,
+    filled where the verdict is resolved, hollow where the interval includes 0."""
     sections = summary.sections()
     panels = []
     for axis, rows in sections:
         points = [r for r in rows if r.role == "variant"] or rows
         panels.append((axis, points))
-    fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN), layout="constrained")
+    with_delta = any(r.delta is not None for _, rows in panels for r in rows)
+    fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN * (1.8 if with_delta else 1)), layout="constrained")
     ratios = [max(len(p), 2) for _, p in panels]
-    axes = fig.subplots(1, len(panels), sharey=True, gridspec_kw={"width_ratios": ratios})
-    axes = np.atleast_1d(axes)
+    grid = fig.subplots(
+        2 if with_delta else 1, len(panels), sharey="row", sharex="col", squeeze=False,
+        gridspec_kw={"width_ratios": ratios},
+    )  # fmt: skip
     refs = {r.role: r for _, rows in sections for r in rows if r.role in ("baseline", "method")}
-    for ax, (axis, points) in zip(axes, panels, strict=True):
+    for ax, (axis, points) in zip(grid[0], panels, strict=True):
         for role, style in (("baseline", BASELINE_STYLE), ("method", METHOD_STYLE)):
             ref = refs.get(role)
             if ref is not None and ref.success.mean is not None:
                 ax.axhline(ref.success.mean, label=ref.info.label, zorder=1, **style)
         for i, row in enumerate(points):
-            ci = row.mean_ci
-            if not np.isfinite(ci.point):
-                ax.annotate("missing", (i, 0), ha="center", fontsize=6, color="0.5")
-                continue
-            y = 100 * ci.point
-            err = [[y - 100 * ci.low], [100 * ci.high - y]]
-            ax.errorbar(
-                i, y, yerr=err, fmt="D" if row.info.imported else "o", markersize=4,
-                capsize=2, color="tab:red" if row.role == "method" else "black",
-                markerfacecolor="white" if row.info.imported else None, zorder=3,
-            )  # fmt: skip
+            _point(ax, i, row.mean_ci, row, filled=not row.info.imported)
+        ax.set_title(axis)
+    grid[0][0].set_ylabel("Success rate (%)")
+    if with_delta:
+        base = summary.baseline or "baseline"
+        for ax, (_, points) in zip(grid[1], panels, strict=True):
+            ax.axhline(0.0, zorder=1, **BASELINE_STYLE)
+            for i, row in enumerate(points):
+                if row.delta is not None:
+                    resolved = row.delta.verdict != "not resolved"
+                    _point(ax, i, row.delta.interval, row, filled=resolved)
+        grid[1][0].set_ylabel(f"Δ vs {base} (pp)")
+    for ax, (_, points) in zip(grid[-1], panels, strict=True):
         ax.set_xticks(range(len(points)))
         ax.set_xticklabels([r.info.label for r in points], rotation=30, ha="right")
         ax.set_xlim(-0.6, len(points) - 0.4)
-        ax.set_title(axis)
-    axes[0].set_ylabel("Success rate (%)")
-    for ax in axes:
+    for ax in grid.flat:
         _style(ax)
-    handles, labels = axes[0].get_legend_handles_labels()
+    handles, labels = grid[0][0].get_legend_handles_labels()
     if handles:  # above the panels, so it never hides a point or an interval
         fig.legend(
             handles, labels, loc="outside upper center", ncols=len(handles), frameon=False,
             fontsize=SMALL,
         )  # fmt: skip
     return fig
+
+
+def _point(ax, x: int, ci, row, filled: bool) -> None:
+    """A point with its 95% interval (percent); 'missing' where there is no estimate."""
+    if not np.isfinite(ci.point):
+        ax.annotate("missing", (x, 0), ha="center", fontsize=6, color="0.5")
+        return
+    y = 100 * ci.point
+    err = [[y - 100 * ci.low], [100 * ci.high - y]] if np.isfinite(ci.low) else None
+    color = "tab:red" if row.role == "method" else "black"
+    ax.errorbar(
+        x, y, yerr=err, fmt="D" if row.info.imported else "o", markersize=4, capsize=2,
+        color=color, markerfacecolor=None if filled else "white", zorder=3,
+    )  # fmt: skip
 
 
 def checkpoint_figure(

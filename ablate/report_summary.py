@@ -25,9 +25,9 @@ from ablate.formatting import (
     md_escape,
     tex_escape,
     tex_table_end,
-    to_decimal,
 )
 from ablate.report_tables import TEX_PREAMBLE, Cell, group_cell, mark_best, per_seed_values
+from ablate.uncertainty import DeltaResult, Posterior
 
 
 @dataclass(frozen=True)
@@ -51,14 +51,17 @@ class SummaryRow:
     total_tasks: int
     mean_ci: stats.Interval
     iqm_ci: stats.Interval
-    delta: float | None = None
-    improved: int | None = None
-    compared: int | None = None
+    delta: DeltaResult | None = None  # paired difference vs the baseline (fractions)
     poi: stats.Interval | None = None
     overhead: int | None = None
     overhead_pct: float | None = None
     seeds: int = 0  # distinct seeds among the label's selected results
     episodes: str = ""  # episodes per task and evaluation ('20', or '10-20' if mixed)
+    interim: bool = False  # some of its results come from unfinished runs
+
+    @property
+    def compared(self) -> int:
+        return len(self.delta.tasks) if self.delta else 0
 
 
 @dataclass
@@ -106,15 +109,14 @@ def build_summary(
     categories: Mapping[str, str],
     baseline: str | None,
     method: str | None,
+    posterior: Posterior,
     digits: int = 1,
-    reps: int = 2000,
 ) -> Summary:
+    """Rows per axis; every interval, Δ and verdict is read off the one ``posterior``."""
     tasks = list(categories)
-    cats = [categories[t] for t in tasks]
     scores = {c: task_scores(selected, c, tasks) for c in columns}
     per_seed = per_seed_values(selected)
     success = {c: group_cell([per_seed.get((c, t)) for t in tasks]) for c in columns}
-    base = scores.get(baseline) if baseline else None
     base_info = columns.get(baseline) if baseline else None
     rows: list[SummaryRow] = []
     axes = {c: i.axis for c, i in columns.items()}
@@ -126,22 +128,25 @@ def build_summary(
             if label in computed:
                 rows.append(replace(computed[label], axis=axis))
                 continue
-            info, sc = columns[label], scores[label]
+            info, frame = columns[label], by_label.get(label)
             role = "baseline" if label == baseline else "method" if label == method else "variant"
             row = SummaryRow(
                 axis=axis,
                 info=info,
                 role=role,
                 success=success[label],
-                tasks=sum(1 for s in sc if s.size),
+                tasks=sum(1 for s in scores[label] if s.size),
                 seeds=int(n_seeds.get(label, 0)),
-                episodes=_episodes(by_label.get(label)),
+                episodes=_episodes(frame),
                 total_tasks=len(tasks),
-                mean_ci=stats.bootstrap_ci(sc, "mean", cats, reps=reps),
-                iqm_ci=stats.bootstrap_ci(sc, "iqm", cats, reps=reps),
+                mean_ci=posterior.mean(label),
+                iqm_ci=posterior.iqm(label),
+                interim=frame is not None and bool(frame["interim"].any()),
             )
-            if base is not None and role != "baseline":
-                _compare(row, sc, base, cats, reps)
+            if baseline in scores and role != "baseline":
+                row.delta = posterior.delta(label, baseline)
+                point = _poi_point(scores[label], scores[baseline])
+                row.poi = posterior.probability_of_improvement(label, baseline, point)
             if base_info and base_info.params and info.params and role != "baseline":
                 row.overhead = info.params - base_info.params
                 row.overhead_pct = 100.0 * row.overhead / base_info.params
@@ -157,17 +162,10 @@ def _episodes(frame: pd.DataFrame | None) -> str:
     return str(values[0]) if len(values) == 1 else f"{values[0]}-{values[-1]}"
 
 
-def _compare(row: SummaryRow, x: list[np.ndarray], y: list[np.ndarray], cats, reps: int) -> None:
-    shared = [i for i, (a, b) in enumerate(zip(x, y, strict=True)) if a.size and b.size]
-    if not shared:
-        return
-    xs, ys = [x[i] for i in shared], [y[i] for i in shared]
-    row.delta = 100.0 * (stats.mean_score(xs) - stats.mean_score(ys))
-    row.improved = sum(
-        to_decimal(a.mean()) > to_decimal(b.mean()) for a, b in zip(xs, ys, strict=True)
-    )
-    row.compared = len(shared)
-    row.poi = stats.probability_of_improvement_ci(xs, ys, [cats[i] for i in shared], reps=reps)
+def _poi_point(x: list[np.ndarray], y: list[np.ndarray]) -> float:
+    """rliable's P(X > Y) on the tasks both have (the interval's point estimate)."""
+    shared = [(a, b) for a, b in zip(x, y, strict=True) if a.size and b.size]
+    return stats.probability_of_improvement(*zip(*shared, strict=True)) if shared else np.nan
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -188,17 +186,25 @@ def _success_text(cell: Cell, digits: int) -> str:
 
 def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
     d = s.digits
-    poi = row.poi
+    poi, delta = row.poi, row.delta
+    published = row.info.imported  # a published number has no episodes to be uncertain about
+    mark = ("†" if row.success.partial else "") + ("‡" if row.interim else "")
     return {
-        "success": _success_text(row.success, d) + ("†" if row.success.partial else ""),
-        "ci": _pct_ci(row.mean_ci, d),
+        "success": _success_text(row.success, d) + mark,
+        "ci": "published" if published else _pct_ci(row.mean_ci, d),
         "iqm": ""
         if not np.isfinite(row.iqm_ci.point)
-        else (f"{fmt_number(100 * row.iqm_ci.point, d)} {_pct_ci(row.iqm_ci, d)}"),
-        "delta": "" if row.delta is None else fmt_signed(row.delta, d),
-        "improves": "" if row.improved is None else f"{row.improved} of {row.compared}",
+        else fmt_number(100 * row.iqm_ci.point, d)
+        + ("" if published else " " + _pct_ci(row.iqm_ci, d)),
+        "delta": ""
+        if delta is None
+        else f"{fmt_signed(100 * delta.interval.point, d)} {_pct_ci(delta.interval, d)}",
+        "verdict": "" if delta is None else delta.verdict,
+        "tasks": ""
+        if delta is None
+        else f"{delta.count('better')} / {delta.count('worse')} / {delta.count('not resolved')}",
         "poi": ""
-        if poi is None
+        if poi is None or not np.isfinite(poi.point)
         else (f"{fmt_number(poi.point, 2)} [{fmt_number(poi.low, 2)}, {fmt_number(poi.high, 2)}]"),
         "params": fmt_params(row.info.params),
         "overhead": ""
@@ -214,8 +220,9 @@ HEADERS = {
     "success": "Success (%)",
     "ci": "95% CI",
     "iqm": "IQM (%) [95% CI]",
-    "delta": "Δ vs {b} (pp)",
-    "improves": "Improves on",
+    "delta": "Δ vs {b} (pp) [95% CI]",
+    "verdict": "Verdict",
+    "tasks": "Tasks better / worse / n.r.",
     "poi": "P(improve) [95% CI]",
     "params": "Params",
     "overhead": "Overhead",
@@ -251,10 +258,11 @@ def summary_markdown(s: Summary) -> str:
 
 CSV_COLUMNS = [
     "axis", "variant", "label", "role", "published", "checkpoint", "episodes", "seeds",
-    "success_mean", "success_std",
-    "tasks", "total_tasks", "mean_ci_low", "mean_ci_high", "iqm", "iqm_ci_low", "iqm_ci_high",
-    "delta_vs_baseline", "improved_tasks", "compared_tasks", "prob_improvement", "poi_ci_low",
-    "poi_ci_high", "params", "param_overhead", "param_overhead_pct", "ci_method",
+    "interim", "success_mean", "success_std", "tasks", "total_tasks", "mean_ci_low",
+    "mean_ci_high", "iqm", "iqm_ci_low", "iqm_ci_high", "delta_vs_baseline", "delta_ci_low",
+    "delta_ci_high", "verdict", "tasks_better", "tasks_worse", "tasks_not_resolved",
+    "compared_tasks", "prob_improvement", "poi_ci_low", "poi_ci_high", "params",
+    "param_overhead", "param_overhead_pct", "ci_method",
 ]  # fmt: skip
 
 
@@ -265,18 +273,24 @@ def summary_csv(s: Summary) -> str:
     w.writerow(CSV_COLUMNS)
     pct = lambda v: machine_number(None if v is None else 100 * v)  # noqa: E731
     for r in s.rows:
-        poi = r.poi
+        poi, delta = r.poi, r.delta
+        dci = delta.interval if delta else None
+        pub = r.info.imported
         w.writerow([
-            r.axis, r.info.variant, r.info.label, r.role, str(r.info.imported).lower(),
-            "as published" if r.info.imported else s.checkpoint, r.episodes, r.seeds,
+            r.axis, r.info.variant, r.info.label, r.role, str(pub).lower(),
+            "as published" if pub else s.checkpoint, r.episodes, r.seeds, str(r.interim).lower(),
             machine_number(r.success.mean), machine_number(r.success.std),
-            r.tasks, r.total_tasks, pct(r.mean_ci.low), pct(r.mean_ci.high), pct(r.iqm_ci.point),
-            pct(r.iqm_ci.low), pct(r.iqm_ci.high), machine_number(r.delta),
-            "" if r.improved is None else r.improved, "" if r.compared is None else r.compared,
+            r.tasks, r.total_tasks, pct(None if pub else r.mean_ci.low),
+            pct(None if pub else r.mean_ci.high), pct(r.iqm_ci.point),
+            pct(None if pub else r.iqm_ci.low), pct(None if pub else r.iqm_ci.high),
+            pct(dci.point if dci else None), pct(dci.low if dci else None),
+            pct(dci.high if dci else None), delta.verdict if delta else "",
+            *((delta.count(v) for v in ("better", "worse", "not resolved")) if delta else ("",) * 3),
+            r.compared if delta else "",
             machine_number(poi.point if poi else None), machine_number(poi.low if poi else None),
             machine_number(poi.high if poi else None), r.info.params or "",
             "" if r.overhead is None else r.overhead, machine_number(r.overhead_pct),
-            r.mean_ci.method,
+            "" if pub else r.mean_ci.method,
         ])  # fmt: skip
     return buf.getvalue()
 

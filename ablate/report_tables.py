@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from ablate import records as R
 from ablate.formatting import (
     fmt_number,
     machine_number,
@@ -44,6 +45,9 @@ class Cell:
     partial: bool = False  # fewer seeds (or, for averages, tasks) than the rest of its column
     missing_tasks: int = 0  # averages only: tasks of the group this column has no value for
     best: bool = False
+    low: float | None = None  # single-run cells: the run's 95% interval over its episodes
+    high: float | None = None
+    interim: bool = False  # rests on an unfinished run's latest evaluations
 
 
 @dataclass
@@ -119,15 +123,32 @@ def mark_best(cells: Mapping[str, Cell], digits: int) -> None:
         cells[k].best = v == top
 
 
+def _mark_interim(cells: dict[str, Cell], tasks: Sequence[str], interim: set) -> dict[str, Cell]:
+    """An average that includes an interim cell is interim too."""
+    for c, cell in cells.items():
+        cell.interim = any((c, t) in interim for t in tasks)
+    return cells
+
+
 def build_per_task_table(
     selected: pd.DataFrame,
     columns: Sequence[str],
     categories: Mapping[str, str],
     digits: int = 1,
+    intervals: Mapping[tuple[str, str], tuple[float, float]] | None = None,
 ) -> PerTaskTable:
     """Rows in ``categories`` order (task -> category); one category avg row per category when
-    there is more than one category (with a single one it would repeat the overall row)."""
+    there is more than one category (with a single one it would repeat the overall row).
+
+    ``intervals``: (label, task) -> (low, high) in percent, for cells one run stands behind.
+    """
     values = per_seed_values(selected)
+    intervals = intervals or {}
+    interim = (
+        set(selected.loc[selected["interim"].astype(bool), ["label", "task"]].itertuples(None))
+        if len(selected) and "interim" in selected
+        else set()
+    )
     max_seeds = {
         c: max((len(v) for (lab, _), v in values.items() if lab == c), default=0) for c in columns
     }
@@ -138,13 +159,18 @@ def build_per_task_table(
     for category, tasks in groups.items():
         for task in tasks:
             cells = {c: _task_cell(values.get((c, task)), max_seeds[c]) for c in columns}
+            for c, cell in cells.items():
+                cell.low, cell.high = intervals.get((c, task), (None, None))
+                cell.interim = (c, task) in interim
             rows.append(Row("task", category, task, cells))
         if len(groups) > 1:
             cells = {c: group_cell([values.get((c, t)) for t in tasks]) for c in columns}
-            rows.append(Row("category", category, CATEGORY_AVG, cells))
+            rows.append(
+                Row("category", category, CATEGORY_AVG, _mark_interim(cells, tasks, interim))
+            )
     all_tasks = list(categories)
     cells = {c: group_cell([values.get((c, t)) for t in all_tasks]) for c in columns}
-    rows.append(Row("overall", OVERALL, OVERALL_AVG, cells))
+    rows.append(Row("overall", OVERALL, OVERALL_AVG, _mark_interim(cells, all_tasks, interim)))
     for row in rows:
         mark_best(row.cells, digits)
     return PerTaskTable(list(columns), rows, digits=digits)
@@ -157,13 +183,19 @@ def _cell_text(cell: Cell, digits: int, tex: bool) -> str:
     if cell.mean is None:
         return MISSING_TEX if tex else MISSING_MD
     mean = fmt_number(cell.mean, digits)
+    ci = (
+        ""
+        if cell.low is None or cell.high is None
+        else f" [{fmt_number(cell.low, digits)}, {fmt_number(cell.high, digits)}]"
+    )
     if tex:
         text = mean if cell.std is None else f"${mean}\\pm{fmt_number(cell.std, digits)}$"
         text = f"\\bestcell{{{text}}}" if cell.best else text
-        return text + ("\\textsuperscript{\\dag}" if cell.partial else "")
+        marks = ("\\dag" if cell.partial else "") + ("\\ddag" if cell.interim else "")
+        return text + ci + (f"\\textsuperscript{{{marks}}}" if marks else "")
     text = mean if cell.std is None else f"{mean} ± {fmt_number(cell.std, digits)}"
     text = f"**{text}**" if cell.best else text
-    return text + ("†" if cell.partial else "")
+    return text + ci + ("†" if cell.partial else "") + ("‡" if cell.interim else "")
 
 
 def _tasks(n: int) -> str:
@@ -196,13 +228,25 @@ def per_task_markdown(table: PerTaskTable) -> str:
 
 
 def per_task_csv(table: PerTaskTable) -> str:
-    """category, task, one column per variant; values = mean success in percent, '' = missing."""
+    """category, task, one column per variant (mean success in percent, '' = missing), then
+    per variant its sample std over seeds, the single-run interval and the interim flag."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["category", "task", *table.columns])
+    cols = table.columns
+    extra = [f"{c} {detail}" for c in cols for detail in R.PER_TASK_DETAILS]
+    writer.writerow(["category", "task", *cols, *extra])
     for row in table.rows:
+        cells = [row.cells[c] for c in cols]
+        details = [
+            v
+            for cell in cells
+            for v in (
+                machine_number(cell.std), machine_number(cell.low), machine_number(cell.high),
+                str(cell.interim).lower() if cell.mean is not None else "",
+            )
+        ]  # fmt: skip
         writer.writerow(
-            [row.category, row.task, *(machine_number(row.cells[c].mean) for c in table.columns)]
+            [row.category, row.task, *(machine_number(c.mean) for c in cells), *details]
         )
     return buf.getvalue()
 

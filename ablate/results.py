@@ -9,8 +9,10 @@ metrics ``eval/success/{task}`` (step = epoch) with their episode counts; a mixe
 from __future__ import annotations
 
 import json
+import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pandas as pd
 from mlflow.entities import Run
@@ -221,3 +223,32 @@ def study_tasks(records: Iterable[R.RunRecord]) -> list[str]:
             tasks.append(rec.task)
         tasks += [ev.task for ev in rec.evals]
     return list(dict.fromkeys(tasks))
+
+
+# (run id, task, epoch) -> {(eval seed, env seed): success}
+EpisodeOutcomes = dict[tuple[str, str, int], dict[tuple[int, int], bool]]
+
+
+def load_episode_outcomes(tracking_uri: str, records: Iterable[R.RunRecord]) -> EpisodeOutcomes:
+    """Per-episode successes from each run's ``episodes.json``, the evidence that pairs two
+    variants episode by episode. A run without the artifact (imported, or not evaluated yet)
+    is skipped; an artifact that exists but cannot be read is an error, never silently lost.
+    """
+    client = MlflowClient(tracking_uri)
+    out: EpisodeOutcomes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for rec in records:
+            if rec.imported or not rec.evals or rec.mlflow_run_id is None:
+                continue
+            run_id = rec.mlflow_run_id
+            if R.ARTIFACT_EPISODES not in {a.path for a in client.list_artifacts(run_id)}:
+                continue
+            local = client.download_artifacts(run_id, R.ARTIFACT_EPISODES, f"{tmp}/{run_id}")
+            table = json.loads(Path(local).read_text())
+            cols = table["columns"]
+            for values in table["data"]:
+                row = dict(zip(cols, values, strict=True))
+                key = (run_id, str(row["task"]), int(row["epoch"]))
+                episode = (int(row["eval_seed"]), int(row["seed"]))
+                out.setdefault(key, {})[episode] = bool(row["success"])
+    return out

@@ -146,6 +146,7 @@ def objective_value(spec: StudySpec, workdir: Workdir, variant: str) -> float | 
         vals = [v for v in vals if v is not None]
         return sum(vals) / len(vals) if vals else None
     picked = select_checkpoints(tidy_table(records), spec.eval.checkpoint)
+    picked = picked[~picked["interim"]]  # an unfinished (pruned, killed) trial has no value
     return None if picked.empty else float(picked["success"].mean())
 
 

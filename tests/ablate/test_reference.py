@@ -72,14 +72,14 @@ def test_import_round_trips_into_the_same_per_task_table(store, tmp_path):
     out = tmp_path / "out"
     make_report("pub", uri, out, ReportOptions(formats=("csv", "md"), reps=100))
     got = list(csv.reader(io.StringIO((out / "per_task.csv").read_text())))
-    assert got[0] == [
+    assert got[0][:5] == [
         "category",
         "task",
         "DP3* (published)",
         "Ours* (published)",
         "RDT (published)",
     ]
-    assert got[1:] == [
+    assert [r[:5] for r in got[1:]] == [
         ["Grasp", "reach", "95", "100", "81"],
         ["Grasp", "push", "82", "100", ""],
         ["Grasp", "Category Avg.", "88.5", "100", "81"],

@@ -90,7 +90,11 @@ def test_per_task_golden():
     table = build_per_task_table(hand_made(), COLUMNS, CATS, digits=1)
     table.caption = "CAP"
     assert per_task_markdown(table) == GOLDEN_MD
-    assert per_task_csv(table) == GOLDEN_CSV
+    rows = list(csv.reader(io.StringIO(per_task_csv(table))))
+    width = len(COLUMNS) + 2  # category, task, the means; then std/interval/interim per column
+    assert "\n".join(",".join(r[:width]) for r in rows) + "\n" == GOLDEN_CSV
+    assert rows[0][width : width + 4] == ["dp3 std", "dp3 ci_low", "dp3 ci_high", "dp3 interim"]
+    assert rows[1][width : width + 4] == ["5", "", "", "false"]  # t1: 3 seeds, no interval
 
 
 def test_single_category_has_no_category_rows_and_other_precision():
@@ -146,16 +150,20 @@ def test_report_end_to_end(study, tmp_path):
     assert "checkpoint: mean of best 2 evaluations" in md
     assert "seeds: 2;" in md and "episodes per task and evaluation: 20" in md
     assert "short: missing 1 of 3 (pick); runs: no runs" in md
-    assert "no_gate × push: 1 of 2 seeds; runs: 1 FINISHED, 1 RUNNING" in md
-    assert "**" in md and "†" in md
+    # The RUNNING seed stands in with its latest evaluations, labelled interim, never missing.
+    assert "no_gate × push" not in md
+    assert "‡ Interim — no_gate seed 1: RUNNING run, latest evaluation at epoch 3" in md
+    assert "includes interim results of 1 unfinished run(s)" in md
+    assert "**" in md and "†" in md and "‡" in md
     rows = list(csv.reader(io.StringIO((tmp_path / "out" / "per_task.csv").read_text())))
-    assert rows[0] == ["category", "task", "dp3", "ours", "no_gate", "short"]
+    assert rows[0][:6] == ["category", "task", "dp3", "ours", "no_gate", "short"]
     assert rows[-1][:2] == ["Overall", "Overall Average"]
     assert rows[-1][5] == "66"  # short: partial average over reach and push
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "### guidance" in summary and "### offsets" in summary
     assert "+3.52%" in summary and "1.04M" in summary  # parameter overhead vs dp3
-    assert "3 of 3" in summary  # ours improves on every task
+    assert "| better | 3 / 0 / 0 |" in summary  # ours: paired Δ resolved on every task
+    assert "Holm-adjusted" in summary and "hierarchical posterior" in summary
     logged = {a.path for a in MlflowClient(uri).list_artifacts(parent, "report")}
     assert {f"report/{n}" for n in names} == logged
 
@@ -164,7 +172,8 @@ def test_figures_have_one_panel_per_axis(study, tmp_path):
     uri, _, _ = study
     rep = build_report(uri, "abl", ReportOptions(reps=100))
     fig = ablation_figure(rep.summary)
-    assert [ax.get_title() for ax in fig.axes] == ["guidance", "offsets"]
+    assert [ax.get_title() for ax in fig.axes] == ["guidance", "offsets", "", ""]
+    assert fig.axes[2].get_ylabel() == "Δ vs dp3 (pp)"
     assert all(p.stat().st_size > 1000 for p in save(fig, tmp_path / "abl"))
     sections = [(a, [r.info.label for r in rows]) for a, rows in rep.summary.sections()]
     curves = checkpoint_figure(rep.tidy, sections)
@@ -215,10 +224,12 @@ def test_study_with_only_unfinished_runs_still_renders(study, tmp_path):
     w.run("ours", "main", "reach", 0, {}, status="FAILED")
     result = make_report("early", uri, tmp_path, ReportOptions(figure=True, reps=50))
     md = (tmp_path / "per_task.md").read_text()
-    assert "| reach | – | – |" in md
-    assert "dp3: missing 1 of 1 (all tasks); runs: 1 RUNNING" in md
+    # The running dp3 run's evaluation is reported, as interim, with its episode interval.
+    assert "| reach | **50.0** [22.4, 77.6]‡ | – |" in md  # Jeffreys for 5 of 10
+    assert "| **Overall Average** | **50.0**‡ | – |" in md
+    assert "‡ Interim — dp3 seed 0: RUNNING run, latest evaluation at epoch 1" in md
     assert "ours: missing 1 of 1 (all tasks); runs: 1 FAILED" in md
-    assert len(result.missing) == 2 and (tmp_path / "ablation.pdf").exists()
+    assert len(result.missing) == 1 and (tmp_path / "ablation.pdf").exists()
     w2 = StudyWriter(uri, root, "empty")
     w2.parent()
     with pytest.raises(ReportError, match="no runs yet"):

@@ -93,13 +93,16 @@ def test_checkpoint_rules_on_tracked_runs(store):
     row = best2[(best2.variant == "ours") & (best2.task == "push") & (best2.seed == 1)].iloc[0]
     assert row.success == pytest.approx((0.7 + 0.6) / 2)  # top 2 of 0.4, 0.7, 0.6
     assert row.n_evals == 3
-    # 'last' needs finished runs: the running 'ours' pick run is not a result yet ...
+    # 'last' needs finished runs: the running 'ours' pick run stands in, labelled interim ...
     last = select_checkpoints(tidy, "last")
-    assert not ((last.variant == "ours") & (last.task == "pick")).any()
+    running = last[(last.variant == "ours") & (last.task == "pick")]
+    assert running.interim.tolist() == [True]
+    assert not last[last.status == "FINISHED"].interim.any()
     assert last[(last.variant == "dp3") & (last.task == "pick")].success.item() == 0.2
     # ... but its epoch-10 evaluation is final once made.
     e10 = select_checkpoints(tidy, "epoch:10")
     assert e10[(e10.variant == "ours") & (e10.task == "pick")].success.item() == 0.5
+    assert not e10.interim.any()
     assert select_checkpoints(tidy, "epoch:25").empty
 
 
