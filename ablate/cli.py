@@ -72,7 +72,25 @@ def _load(spec: Path, overrides: list[str] | None) -> StudySpec:
 
 @app.command()
 def plan(
-    spec: SpecArg, workdir: WorkdirOpt = None, set_: SetOpt = None, json_: JsonOpt = False
+    spec: SpecArg,
+    workdir: WorkdirOpt = None,
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+    design: Annotated[
+        bool,
+        typer.Option(
+            "--design", help="the design's power: Δ half-width, minimum detectable effect"
+        ),
+    ] = False,
+    effect: Annotated[
+        float | None,
+        typer.Option(
+            "--effect",
+            min=0,
+            max=100,
+            help="with --design: warn unless Δ of this many pp is resolvable",
+        ),
+    ] = None,
 ) -> None:
     """List the runs a spec expands to (before anything trains), with their status."""
     from ablate.plan import plan as make_plan
@@ -81,11 +99,31 @@ def plan(
 
     with _user_errors():
         study = _load(spec, set_)
+        if design:
+            _print_design(study, Workdir.resolve(workdir), effect, json_)
+            return
         rows = plan_rows(study, make_plan(study), Workdir.resolve(workdir))
     if json_:
         typer.echo(json.dumps(rows, indent=2))
     else:
         print_rows(rows, PLAN_COLUMNS, title=f"study {study.name}: {len(rows)} runs")
+
+
+def _print_design(study: StudySpec, wd: Workdir, effect: float | None, json_: bool) -> None:
+    from ablate.power import design_report, measured_assumptions
+    from ablate.tracking import Tracker
+
+    measured = (
+        measured_assumptions(wd.tracking_uri, list(study.tasks))
+        if Tracker.store_exists(wd)
+        else None
+    )
+    report = design_report(study, measured, effect)
+    if json_:
+        typer.echo(json.dumps(report.to_json(), indent=2))
+    else:
+        for line in report.lines():
+            (err.print if line.startswith("warning") else typer.echo)(line)
 
 
 @app.command()

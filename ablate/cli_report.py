@@ -15,6 +15,7 @@ from ablate.checkpoints import CheckpointRuleError
 from ablate.reference import DEFAULT_AXIS, ReferenceImportError, import_reference
 from ablate.report import ReportError, ReportOptions, make_report, parse_formats
 from ablate.results import UnknownStudyError
+from ablate.uncertainty import DEFAULT_SEED_SD
 from ablate.workdir import Workdir
 
 WorkdirOption = Annotated[
@@ -50,6 +51,22 @@ def report(
     digits: Annotated[int, typer.Option("--digits", min=0, max=4, help="decimals shown")] = 1,
     baseline: Annotated[str | None, typer.Option("--baseline", help="baseline variant")] = None,
     method: Annotated[str | None, typer.Option("--method", help="full-method variant")] = None,
+    seed_sd: Annotated[
+        float,
+        typer.Option(
+            "--seed-sd",
+            min=0,
+            max=50,
+            help="seed-to-seed SD (pp) assumed where a design has one seed per cell",
+        ),
+    ] = 100 * DEFAULT_SEED_SD,
+    resample_tasks: Annotated[
+        bool,
+        typer.Option(
+            "--resample-tasks",
+            help="also resample tasks within categories (claims about the task distribution)",
+        ),
+    ] = False,
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
     wd = Workdir.resolve(workdir)
@@ -61,6 +78,8 @@ def report(
             checkpoint=checkpoint,
             baseline=baseline,
             method=method,
+            seed_sd=seed_sd / 100,
+            resample_tasks=resample_tasks,
             optuna_storage=wd.existing_optuna_storage,
         )
         result = make_report(study_or_spec, wd.tracking_uri, out, options)
