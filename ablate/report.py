@@ -27,6 +27,7 @@ from mlflow.tracking import MlflowClient
 from ablate import records as R
 from ablate.categories import resolve_categories
 from ablate.checkpoints import CheckpointRule, candidate_evaluations, select_checkpoints
+from ablate.report_captions import interim_notes, missing_lines, write_captions
 from ablate.report_evidence import best_k, build_evidence
 from ablate.report_figures import ablation_figure, checkpoint_figure, save
 from ablate.report_summary import (
@@ -192,44 +193,6 @@ def _resolve_label(name: str | None, columns: dict[str, ColumnInfo]) -> str | No
     return published if published in columns else None
 
 
-def _span(values: Sequence[int]) -> str:
-    values = sorted(set(values))
-    if not values:
-        return "n/a"
-    return str(values[0]) if len(values) == 1 else f"{values[0]}–{values[-1]}"
-
-
-def _statuses(records, label: str, tasks) -> str:
-    counts = Counter(
-        r.status for r in records if label_of(r.variant, r.imported) == label
-        and (r.task == R.MIXED or r.task in tasks)
-    )  # fmt: skip
-    return ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "no runs"
-
-
-def _missing(records, selected, columns, tasks, rule: CheckpointRule) -> list[str]:
-    """One line per column with missing cells or seeds, with the statuses of the runs behind."""
-    seeds = selected.groupby(["label", "task"])["seed"].nunique().to_dict() if len(selected) else {}
-    extra = "" if rule.needs_finished_run else f"; a cell needs an evaluation at epoch {rule.value}"
-    lines = []
-    for lab, col in columns.items():
-        absent = [t for t in tasks if (lab, t) not in seeds]
-        if absent and col.imported:
-            lines.append(f"{lab}: not reported for {len(absent)} task(s): {', '.join(absent)}")
-        elif absent:
-            which = "all tasks" if len(absent) == len(tasks) else ", ".join(absent)
-            why = _statuses(records, lab, absent)
-            lines.append(
-                f"{lab}: missing {len(absent)} of {len(tasks)} ({which}); runs: {why}{extra}"
-            )
-        most = max((n for (c, _), n in seeds.items() if c == lab), default=0)
-        short = [t for t in tasks if 0 < seeds.get((lab, t), most) < most]
-        for t in short:
-            why = _statuses(records, lab, [t])
-            lines.append(f"{lab} × {t}: {seeds[(lab, t)]} of {most} seeds; runs: {why}{extra}")
-    return lines
-
-
 def build_report(
     tracking_uri: str, study: str, options: ReportOptions, hints: SpecHints | None = None
 ) -> StudyReport:
@@ -265,11 +228,11 @@ def build_report(
         selected, columns, categories, base_label, method_label, posterior, options.digits
     )
     summary.checkpoint = str(rule)
-    missing = _missing(records, selected, columns, list(categories), rule)
+    missing = missing_lines(records, selected, columns, list(categories), rule)
     report = StudyReport(
         study, info, rule, tidy, selected, columns, categories, table, summary, posterior, missing
     )
-    _captions(report, base_label, _interim_notes(candidates), options.reps)
+    write_captions(report, base_label, interim_notes(candidates), options.reps)
     return report
 
 
@@ -284,65 +247,6 @@ def _single_run_intervals(
                 ci = single_run_interval(runs[0], k, reps)
                 out[(label, task)] = (100 * ci.low, 100 * ci.high)
     return out
-
-
-def _interim_notes(candidates: pd.DataFrame) -> list[str]:
-    """One line per unfinished run standing in for a result: its status and latest epoch."""
-    if candidates.empty or not candidates["interim"].any():
-        return []
-    rows = candidates[candidates["interim"]]
-    latest = rows.groupby(["label", "seed", "status", "run_id"], sort=False)["epoch"].max()
-    return [
-        f"{label} seed {seed}: {status} run, latest evaluation at epoch {int(epoch)}"
-        for (label, seed, status, _), epoch in latest.items()
-    ]
-
-
-def _captions(report: StudyReport, base_label: str, interim: list[str], reps: int) -> None:
-    study, rule, selected = report.study, report.rule, report.selected
-    table, summary, columns = report.per_task, report.summary, report.columns
-    measured = selected[~selected["imported"].astype(bool)] if len(selected) else selected
-    seeds = measured.groupby("label")["seed"].nunique().tolist() if len(measured) else []
-    episodes = measured["episodes"].astype(int).tolist() if len(measured) else []
-    published = [c for c, i in columns.items() if i.imported]
-    protocol = (
-        f"{rule.describe()}; seeds: {_span(seeds)}; "
-        f"episodes per task and evaluation: {_span(episodes)}"
-        if len(measured)
-        else "published numbers only: checkpoint rule, seeds and episodes as in their source"
-    )
-    if interim:
-        protocol += f"; includes interim results of {len(interim)} unfinished run(s), marked ‡"
-    pub = (
-        " Columns marked (published) are imported numbers, taken as their source reports them."
-        if published
-        else ""
-    )
-    table.caption = (
-        f"Per-task success rate (%) of study {study} ({protocol}). Mean ± sample std across "
-        f"seeds where a cell has several; where one run stands behind a cell, [low, high] is "
-        f"that run's 95% interval over its evaluation episodes (Jeffreys"
-        f"{'; the best-of-K selection re-applied' if rule.kind == 'best_k_mean' else ''}). "
-        f"Category and overall averages are unweighted over tasks. Best value per row in "
-        f"bold.{pub}"
-    )
-    summary.caption = (
-        f"Overall success (%) per variant of study {study} by ablation axis ({protocol}). "
-        f"95% intervals: {report.posterior.method}; {reps} replicates, percentile. "
-        f"IQM = interquartile mean over runs × tasks. Δ (pp) and P(improve) are against "
-        f"{base_label} on the tasks both have, paired on the same evaluation episodes; the "
-        f"verdict is better/worse when Δ's interval excludes 0, else not resolved. Per-task "
-        f"verdicts (better / worse / not resolved) are Holm-adjusted over the tasks "
-        f"compared.{pub}"
-    )
-    notes = [f"Incomplete — {m}" for m in report.missing]
-    notes += [f"‡ Interim — {line}" for line in interim]
-    if any(c.partial for r in table.rows for c in r.cells.values()):
-        notes.append("† rests on fewer seeds or tasks than the rest of its column.")
-    table.notes = notes
-    summary.notes = tuple(notes)
-    slug = re.sub(r"[^A-Za-z0-9]+", "_", study)
-    table.label, summary.label = f"tab:{slug}_per_task", f"tab:{slug}_summary"
 
 
 def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> list[Path]:

@@ -40,56 +40,19 @@ from functools import cached_property
 import numpy as np
 from scipy.stats import trim_mean
 
-from ablate.stats import Interval, iqm, jeffreys_interval, mean_score, poi_per_task
+from ablate.run_draws import (
+    Evaluation,
+    Evidence,
+    RunEvidence,
+    run_draws,
+    single_run_interval,
+)
+from ablate.stats import Interval, iqm, mean_score, poi_per_task
+
+__all__ = ["Evaluation", "Evidence", "RunEvidence", "single_run_interval"]
 
 DEFAULT_SEED_SD = 0.10  # seed-to-seed SD of a run's success when a design cannot measure it
-JEFFREYS = 0.5  # Beta(1/2, 1/2): the Jeffreys prior of a binomial rate
-CELL_PRIOR = 0.25  # Dirichlet(1/4 x 4) on a paired 2x2 table: Jeffreys on each margin
 METHOD = "hierarchical posterior simulation (Jeffreys episodes, seed variance, rule re-applied)"
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """One evaluation of one run on one task: k successes in n episodes.
-
-    ``outcomes`` maps an episode's identity (eval seed, env seed) to its success when the
-    per-episode records are available; it is what pairs two variants episode by episode.
-    """
-
-    epoch: int
-    successes: int
-    episodes: int
-    outcomes: Mapping[tuple, bool] | None = None
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.episodes
-
-
-@dataclass(frozen=True)
-class RunEvidence:
-    """The candidate evaluations of one run on one task under the checkpoint rule.
-
-    ``fixed`` is a published number (no episodes known): it enters every replicate unchanged.
-    """
-
-    seed: int
-    evaluations: tuple[Evaluation, ...] = ()
-    fixed: float | None = None
-
-    def point(self, best_k: int | None) -> float:
-        if self.fixed is not None:
-            return self.fixed
-        rates = np.array([e.rate for e in self.evaluations])
-        return float(_apply_rule(rates[None, :], best_k)[0])
-
-    @property
-    def episodes(self) -> int:
-        return max((e.episodes for e in self.evaluations), default=0)
-
-
-# label -> task -> runs (one per seed)
-Evidence = Mapping[str, Mapping[str, Sequence[RunEvidence]]]
 
 
 @dataclass(frozen=True)
@@ -152,58 +115,6 @@ def estimate_seed_variance(
 def _effective_episodes(run: RunEvidence, best_k: int | None) -> int:
     used = len(run.evaluations) if best_k is None else min(best_k, len(run.evaluations))
     return max(run.episodes * (1 if best_k is None else used), 1)
-
-
-def _apply_rule(rates: np.ndarray, best_k: int | None) -> np.ndarray:
-    """(reps, E) drawn rates of a run's candidate evaluations -> (reps,) its score.
-
-    ``best_k`` None: the single candidate (last or epoch:N); else the mean of the K best.
-    """
-    if best_k is None or rates.shape[1] <= 1:
-        return rates[:, -1]
-    k = min(best_k, rates.shape[1])
-    return np.sort(rates, axis=1)[:, -k:].mean(axis=1)
-
-
-def _beta(ev: Evaluation, reps: int, rng: np.random.Generator) -> np.ndarray:
-    k, n = ev.successes, ev.episodes
-    return rng.beta(k + JEFFREYS, n - k + JEFFREYS, size=reps)
-
-
-def _paired(a: Evaluation, b: Evaluation, reps: int, rng: np.random.Generator):
-    """Joint draws of two evaluations on the same episodes, else independent ones."""
-    if a.outcomes is None or b.outcomes is None or set(a.outcomes) != set(b.outcomes):
-        return _beta(a, reps, rng), _beta(b, reps, rng)
-    pairs = [(a.outcomes[key], b.outcomes[key]) for key in a.outcomes]
-    counts = np.array(
-        [sum(x and y for x, y in pairs), sum(x and not y for x, y in pairs),
-         sum(y and not x for x, y in pairs), sum(not x and not y for x, y in pairs)],
-        dtype=float,
-    )  # fmt: skip
-    g = rng.gamma(counts + CELL_PRIOR, size=(reps, 4))
-    g /= g.sum(axis=1, keepdims=True)
-    return g[:, 0] + g[:, 1], g[:, 0] + g[:, 2]
-
-
-def _run_draws(run: RunEvidence, best_k, reps, rng, partner: RunEvidence | None = None):
-    """(reps,) scores of ``run`` (and of ``partner``, paired epoch by epoch, if given)."""
-    if partner is None:
-        if run.fixed is not None:
-            return np.full(reps, run.fixed), None
-        draws = np.stack([_beta(e, reps, rng) for e in run.evaluations], axis=1)
-        return _apply_rule(draws, best_k), None
-    mine, theirs = {e.epoch: e for e in run.evaluations}, {e.epoch: e for e in partner.evaluations}
-    a_cols, b_cols = {}, {}
-    for epoch, ev in mine.items():
-        if epoch in theirs:
-            a_cols[epoch], b_cols[epoch] = _paired(ev, theirs[epoch], reps, rng)
-        else:
-            a_cols[epoch] = _beta(ev, reps, rng)
-    for epoch, ev in theirs.items():
-        b_cols.setdefault(epoch, _beta(ev, reps, rng))
-    a = _apply_rule(np.stack([a_cols[e] for e in sorted(a_cols)], axis=1), best_k)
-    b = _apply_rule(np.stack([b_cols[e] for e in sorted(b_cols)], axis=1), best_k)
-    return a, b
 
 
 @dataclass
@@ -319,7 +230,7 @@ class Posterior:
                 if not runs:
                     cells.append(None)
                     continue
-                draws = [_run_draws(r, self.best_k, self.reps, rng)[0] for r in runs]
+                draws = [run_draws(r, self.best_k, self.reps, rng)[0] for r in runs]
                 cells.append(self._cell(draws, rng, self._is_fixed(runs)))
             out[label] = cells
         return out
@@ -398,13 +309,13 @@ class Posterior:
                 partner = partners.get(run.seed)
                 fixed = run.fixed is not None or (partner is not None and partner.fixed is not None)
                 if partner is None or fixed:
-                    xd.append(_run_draws(run, self.best_k, self.reps, rng)[0])
+                    xd.append(run_draws(run, self.best_k, self.reps, rng)[0])
                     continue
-                a, b = _run_draws(run, self.best_k, self.reps, rng, partner)
+                a, b = run_draws(run, self.best_k, self.reps, rng, partner)
                 xd.append(a)
                 yd.append(b)
                 used.add(run.seed)
-            yd += [_run_draws(r, self.best_k, self.reps, rng)[0] for r in ys if r.seed not in used]
+            yd += [run_draws(r, self.best_k, self.reps, rng)[0] for r in ys if r.seed not in used]
             out[i] = (
                 self._cell(xd, rng, self._is_fixed(xs)),
                 self._cell(yd, rng, self._is_fixed(ys)),
@@ -459,23 +370,3 @@ def _mean_of_cells(cells: list[np.ndarray]) -> np.ndarray:
 
 def _iqm_of_cells(cells: list[np.ndarray]) -> np.ndarray:
     return trim_mean(np.concatenate(cells, axis=1), 0.25, axis=1)
-
-
-def single_run_interval(
-    run: RunEvidence, best_k: int | None, reps: int = 2000, seed: int = 0
-) -> Interval:
-    """A cell one run stands behind: its success over its episodes (no seed level, one seed).
-
-    A single candidate evaluation has the closed-form Jeffreys interval; a selecting rule
-    (best of K) is simulated with the selection re-applied, like every other interval.
-    """
-    if run.fixed is not None:
-        return Interval(run.fixed, float("nan"), float("nan"), "published")
-    if len(run.evaluations) == 1 or best_k is None:
-        last = run.evaluations[-1]
-        return jeffreys_interval(last.successes, last.episodes)
-    draws, _ = _run_draws(run, best_k, reps, np.random.default_rng(seed))
-    low, high = np.percentile(draws, [2.5, 97.5])
-    return Interval(
-        run.point(best_k), float(low), float(high), "Jeffreys episodes, rule re-applied"
-    )
