@@ -249,16 +249,34 @@ def tune(
 
 @app.command()
 def ui(
+    study: Annotated[
+        str | None, typer.Argument(help="study name or spec: print its run-comparison page")
+    ] = None,
     workdir: WorkdirOpt = None,
     port: Annotated[int, typer.Option(help="port to serve on")] = 5000,
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1."""
     wd = Workdir.resolve(workdir)
+    base = f"http://127.0.0.1:{port}"
+    page = base
+    if study is not None:
+        from ablate.report import ReportError
+        from ablate.results import UnknownStudyError
+        from ablate.ui import study_page
+
+        try:
+            page = study_page(wd, study, base)
+        except (ReportError, UnknownStudyError) as e:
+            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+            raise typer.Exit(2) from None
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", wd.tracking_uri]
     cmd += ["--host", "127.0.0.1", "--port", str(port)]
     if wd.tracking_uri_override is None:
         cmd += ["--default-artifact-root", wd.artifact_root.as_uri()]
-    typer.echo(f"MLflow UI on http://127.0.0.1:{port} (store {wd.tracking_uri})")
+    typer.echo(f"MLflow UI on {base} (store {wd.tracking_uri})")
+    if study is not None:
+        typer.echo(f"compare the runs of {study}: {page}")
+    sys.stdout.flush()
     _exec(cmd)
 
 

@@ -8,10 +8,14 @@ actually starts (a run queued behind busy CPUs is not shown as RUNNING).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
+import sys
+import tempfile
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -83,10 +87,35 @@ def init_ray(address: str | None) -> bool:
         # Their third-party dependencies (torch, metaworld, ...) must be installed on the nodes.
         kwargs["runtime_env"] = {"py_modules": [str(root / "ablate"), str(root / "core_policy")]}
     try:
-        ray.init(address=address, **kwargs)
+        with _native_stderr_filtered(NATIVE_NOISE):
+            ray.init(address=address, **kwargs)
     except ConnectionError as e:
         raise RayUnavailableError(f"cannot connect to the Ray cluster at {address}: {e}") from None
     return True
+
+
+# Informational lines Ray's C++ core writes to fd 2 during ray.init, before any log level
+# applies (the first start on a machine generates ~/.ray/auth_token and says so).
+NATIVE_NOISE = ("Generated new authentication token",)
+
+
+@contextlib.contextmanager
+def _native_stderr_filtered(noise: tuple[str, ...]) -> Iterator[None]:
+    """Capture what native code writes to fd 2 meanwhile; pass on every line but ``noise``."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            for line in captured.read().decode(errors="replace").splitlines(keepends=True):
+                if not any(n in line for n in noise):
+                    sys.stderr.write(line)
+            sys.stderr.flush()
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:

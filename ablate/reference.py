@@ -34,6 +34,7 @@ from pathlib import Path
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 
+from ablate import mlflow_store as store
 from ablate import records as R
 from ablate.report_tables import CATEGORY_AVG, OVERALL
 from ablate.results import PUBLISHED_SUFFIX, quote, search_runs
@@ -117,12 +118,9 @@ def _experiment_id(client: MlflowClient, study: str, artifact_location: str | No
     runs = search_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
     if runs:
         return runs[0].info.experiment_id
-    exp = client.get_experiment_by_name(study)
-    if exp is not None:
-        if exp.lifecycle_stage == "deleted":
-            client.restore_experiment(exp.experiment_id)
-        return exp.experiment_id
-    return client.create_experiment(study, artifact_location=artifact_location)
+    exp_id = store.get_or_create_experiment(client, study, artifact_location)
+    assert exp_id is not None
+    return exp_id
 
 
 def import_reference(

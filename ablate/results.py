@@ -18,6 +18,7 @@ import pandas as pd
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
+from ablate import mlflow_store as store
 from ablate import records as R
 
 TASK_PREFIX = R.METRIC_TASK_SUCCESS.format(task="")
@@ -61,17 +62,7 @@ def quote(value: str) -> str:
 
 def search_runs(client: MlflowClient, filter_string: str) -> list[Run]:
     """All active runs of every experiment matching the filter, oldest first (all pages)."""
-    experiment_ids = [e.experiment_id for e in client.search_experiments()]
-    if not experiment_ids:
-        return []
-    runs: list[Run] = []
-    token = None
-    while True:
-        page = client.search_runs(experiment_ids, filter_string, max_results=1000, page_token=token)
-        runs.extend(page)
-        token = page.token
-        if not token:
-            return sorted(runs, key=lambda r: (r.info.start_time or 0, r.info.run_id))
+    return store.search_runs(client, store.all_experiment_ids(client), filter_string)
 
 
 def list_studies(tracking_uri: str) -> list[str]:

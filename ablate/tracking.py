@@ -23,6 +23,7 @@ import yaml
 from mlflow.entities import Metric, Param, Run, RunTag
 from mlflow.tracking import MlflowClient
 
+from ablate import mlflow_store as store
 from ablate import records as R
 from ablate.plan import RunSpec
 from ablate.spec import StudySpec, dump_spec
@@ -79,17 +80,10 @@ class Tracker:
 
     # ---------------------------------------------------------------- study level
     def experiment_id(self, study: str, create: bool = False) -> str | None:
-        exp = self.client.get_experiment_by_name(study)
-        if exp is not None:
-            if exp.lifecycle_stage == "deleted":
-                self.client.restore_experiment(exp.experiment_id)
-            return exp.experiment_id
-        if not create:
-            return None
         location = None
         if self.workdir.tracking_uri_override is None:
             location = (self.workdir.artifact_root / study).as_uri()
-        return self.client.create_experiment(study, artifact_location=location)
+        return store.get_or_create_experiment(self.client, study, location, create=create)
 
     def begin_study(self, spec: StudySpec) -> tuple[str, str]:
         """(experiment id, parent run id); the parent is reused across invocations."""
@@ -140,7 +134,7 @@ class Tracker:
 
     def finished_by_key(self) -> dict[str, Run]:
         """run_key -> a FINISHED trained run anywhere in the store (originals preferred)."""
-        exp_ids = [e.experiment_id for e in self.client.search_experiments()]
+        exp_ids = store.all_experiment_ids(self.client)
         flt = f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}' and attributes.status = 'FINISHED'"
         out: dict[str, Run] = {}
         for run in self._search(exp_ids, flt) if exp_ids else []:
@@ -314,14 +308,7 @@ class Tracker:
         self._episodes[run_id] = table
 
     def _search(self, exp_ids: list[str], flt: str) -> list[Run]:
-        runs: list[Run] = []
-        token = None
-        while True:
-            page = self.client.search_runs(exp_ids, flt, max_results=1000, page_token=token)
-            runs.extend(page)
-            token = page.token
-            if not token:
-                return sorted(runs, key=lambda r: (r.info.start_time or 0, r.info.run_id))
+        return store.search_runs(self.client, exp_ids, flt)
 
 
 def _order(values: list[Any]) -> tuple:
