@@ -1,42 +1,50 @@
-"""Populate a real MLflow sqlite store the way ablate's tracker does (records.py conventions).
+"""Populate a real MLflow sqlite store with ablate's own Tracker (the writer the report reads).
 
-Shared by the results/report/reference tests; no mocks, only mlflow's own client.
+Shared by the results/report/reference/power tests: the studies are made up (any task names,
+no training), but every run, metric, tag and episode record is written by ``Tracker`` exactly
+as a trained study writes it, so the readers are tested against the real writer.
 """
 
 from __future__ import annotations
 
-import json
-import time
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from mlflow.entities import Metric
-from mlflow.tracking import MlflowClient
-
 from ablate import records as R
+from ablate.plan import RunSpec
+from ablate.spec import BenchmarkSpec, DataSpec, EvalProtocol, Resources, StudySpec, VariantSpec
+from ablate.tracking import Tracker
+from ablate.workdir import Workdir
+from core_policy.config import PolicyConfig, TrainConfig
+
+EVAL_SEED = 100_000
 
 
 def store_uri(root: Path) -> str:
-    return f"sqlite:///{root / 'mlflow.db'}"
+    return Workdir.resolve(root).tracking_uri
+
+
+def episode_rows(epoch: int, task: str, success: float, episodes: int) -> list[dict]:
+    """``episodes`` episode records with round(success x episodes) successes, the first ones."""
+    wins = round(success * episodes)
+    return [
+        {"epoch": epoch, "task": task, "eval_seed": EVAL_SEED, "seed": EVAL_SEED + i,
+         "success": i < wins, "steps": 10, "first_success_step": 5 if i < wins else None}
+        for i in range(episodes)
+    ]  # fmt: skip
 
 
 class StudyWriter:
-    """Writes one study: a parent run and child runs with per-task eval metrics."""
+    """Writes one study through the Tracker: a parent run and child runs with evaluations."""
 
     def __init__(self, uri: str, root: Path, study: str):
-        self.client = MlflowClient(uri)
+        self.tracker = Tracker(Workdir.resolve(root))
+        assert self.tracker.workdir.tracking_uri == uri
         self.study = study
-        exp = self.client.get_experiment_by_name(study)
-        self.exp_id = (
-            exp.experiment_id
-            if exp
-            else self.client.create_experiment(study, artifact_location=(root / "art").as_uri())
-        )
-        self._clock = int(time.time() * 1000)
-
-    def _tick(self) -> int:
-        self._clock += 1
-        return self._clock
+        self.parent_id: str | None = None
+        self.exp_id = self.tracker.experiment_id(study, create=True)
+        self._count = 0
 
     def parent(
         self,
@@ -46,21 +54,17 @@ class StudyWriter:
         rule: str | None = None,
         variants: Sequence[str] | None = None,
     ) -> str:
-        tags = {
-            R.TAG_KIND: R.KIND_STUDY,
-            R.TAG_STUDY: self.study,
-            R.TAG_BASELINE: baseline,
-            R.TAG_METHOD: method,
-        }
-        if benchmark:
-            tags[R.TAG_BENCHMARK] = benchmark
-        if rule:
-            tags[R.TAG_CHECKPOINT_RULE] = rule
-        if variants:
-            tags[R.TAG_VARIANTS] = json.dumps(list(variants))
-        run = self.client.create_run(self.exp_id, start_time=self._tick(), tags=tags)
-        self.client.set_terminated(run.info.run_id, "FINISHED")
-        return run.info.run_id
+        # A published baseline ("DP3*") is no variant of the spec: declare only measured names.
+        declared = variants or dict.fromkeys([baseline, method])
+        names = [n for n in declared if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.\-]*", n)]
+        spec = StudySpec(
+            name=self.study, benchmark=BenchmarkSpec(name=benchmark or "metaworld"),
+            tasks=("any",), seeds=(0,), variants=tuple(VariantSpec(name=n) for n in names),
+            baseline=baseline, method=method, eval=EvalProtocol(checkpoint=rule or "last"),
+        )  # fmt: skip
+        _, self.parent_id = self.tracker.begin_study(spec)
+        self.tracker.end_study(self.parent_id, "FINISHED")
+        return self.parent_id
 
     def run(
         self,
@@ -74,27 +78,27 @@ class StudyWriter:
         params: int | None = None,
     ) -> str:
         """evals: task -> {epoch: success fraction}; task is a task name or R.MIXED."""
-        tags = {
-            R.TAG_KIND: R.KIND_RUN,
-            R.TAG_STUDY: self.study,
-            R.TAG_VARIANT: variant,
-            R.TAG_AXIS: axis,
-            R.TAG_TASK: task,
-            R.TAG_SEED: str(seed),
-            R.TAG_RUN_KEY: f"{variant}-{task}-{seed}-{self._clock}",
-        }
-        if params is not None:
-            tags[R.TAG_PARAMS] = str(params)
-        start = self._tick()
-        run = self.client.create_run(self.exp_id, start_time=start, tags=tags)
-        metrics = []
-        for t, curve in evals.items():
-            for epoch, value in curve.items():
-                ts = start + epoch
-                metrics.append(Metric(R.METRIC_TASK_SUCCESS.format(task=t), value, ts, epoch))
-                metrics.append(Metric(R.METRIC_TASK_EPISODES.format(task=t), episodes, ts, epoch))
-        if metrics:
-            self.client.log_batch(run.info.run_id, metrics=metrics)
-        if status != "RUNNING":
-            self.client.set_terminated(run.info.run_id, status)
-        return run.info.run_id
+        if self.parent_id is None:
+            self.parent()
+        self._count += 1
+        tasks = tuple(evals) if task == R.MIXED else (task,)
+        run = RunSpec(
+            study=self.study, variant=variant, axis=axis, task=task, tasks=tasks, seed=seed,
+            benchmark=BenchmarkSpec(), data=DataSpec(), policy=PolicyConfig(),
+            train=TrainConfig(), eval=EvalProtocol(), resources=Resources(),
+            dataset_digest="made-up", run_key=f"{variant}-{task}-{seed}-{self._count}",
+            params=params or 0,
+        )  # fmt: skip
+        run_id = self.tracker.start_run(self.exp_id, self.parent_id, run, None, attempt=1)
+        if params is None:  # a run whose parameter count was never recorded
+            self.tracker.client.delete_tag(run_id, R.TAG_PARAMS)
+        epochs = sorted({e for curve in evals.values() for e in curve})
+        for epoch in epochs:
+            success = {t: curve[epoch] for t, curve in evals.items() if epoch in curve}
+            rows = [r for t, v in success.items() for r in episode_rows(epoch, t, v, episodes)]
+            self.tracker.log_eval(run_id, epoch, success, dict.fromkeys(success, episodes), rows)
+        if status == "FINISHED":
+            self.tracker.finish_run(run_id, None, 0)
+        elif status != "RUNNING":
+            self.tracker.fail_run(run_id, "made-up failure", status)
+        return run_id
