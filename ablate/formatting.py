@@ -69,6 +69,7 @@ _TEX = {
     "×": r"$\times$",
     "Δ": r"$\Delta$",
     "†": r"\textsuperscript{\dag}",
+    "‡": r"\textsuperscript{\ddag}",
     "—": "---",
     "–": "--",
 }

@@ -100,7 +100,7 @@ def run_draws(run: RunEvidence, best_k, reps, rng, partner: RunEvidence | None =
         if run.fixed is not None:
             return np.full(reps, run.fixed), None
         draws = np.stack([_beta(e, reps, rng) for e in run.evaluations], axis=1)
-        return apply_rule(draws, best_k), None
+        return _score(run, draws, best_k), None
     mine, theirs = {e.epoch: e for e in run.evaluations}, {e.epoch: e for e in partner.evaluations}
     a_cols, b_cols = {}, {}
     for epoch, ev in mine.items():
@@ -110,9 +110,24 @@ def run_draws(run: RunEvidence, best_k, reps, rng, partner: RunEvidence | None =
             a_cols[epoch] = _beta(ev, reps, rng)
     for epoch, ev in theirs.items():
         b_cols.setdefault(epoch, _beta(ev, reps, rng))
-    a = apply_rule(np.stack([a_cols[e] for e in sorted(a_cols)], axis=1), best_k)
-    b = apply_rule(np.stack([b_cols[e] for e in sorted(b_cols)], axis=1), best_k)
+    a = _score(run, np.stack([a_cols[e] for e in sorted(a_cols)], axis=1), best_k)
+    b = _score(partner, np.stack([b_cols[e] for e in sorted(b_cols)], axis=1), best_k)
     return a, b
+
+
+def _score(run: RunEvidence, draws: np.ndarray, best_k: int | None) -> np.ndarray:
+    """(reps, E) drawn rates -> (reps,) the run's score under the rule.
+
+    A selecting rule (best K of more than K evaluations) is re-applied to every replicate, so
+    the spread of the selected mean is the spread of the selection. Selecting among drawn
+    rates also adds optimism of its own on top of the observed statistic's (the draws are
+    noisier than the truth), so the replicates are recentred on the observed, reported value
+    rather than drifting above it.
+    """
+    scores = apply_rule(draws, best_k)
+    if best_k is None or draws.shape[1] <= best_k:
+        return scores
+    return np.clip(scores - (np.median(scores) - run.point(best_k)), 0.0, 1.0)
 
 
 def single_run_interval(

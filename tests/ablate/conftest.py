@@ -97,6 +97,7 @@ def write_yaml(tmp_path: Path):
         path.write_text(text)
         return path
 
+    write.path = lambda name: tmp_path / name  # type: ignore[attr-defined]
     return write
 
 

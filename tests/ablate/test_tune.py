@@ -11,8 +11,10 @@ from mlflow import MlflowClient
 from optuna.distributions import CategoricalDistribution
 from optuna.trial import TrialState, create_trial
 from pydantic import ValidationError
+from typer.testing import CliRunner
 
 from ablate import records as R
+from ablate.cli import app
 from ablate.search import SearchSpec, decode_params, point_to_diff
 from ablate.spec import load_spec
 from ablate.tune import best_variant_yaml, open_study, tune
@@ -98,6 +100,11 @@ def test_search_resume_and_duplicate_configs(write_yaml, workdir: Workdir) -> No
 
     best = yaml.safe_load(best_variant_yaml(spec, workdir))
     assert best[0]["diff"]["policy"]["trend"]["lambda_future"] in (0.0, 1.0)
+    # The same answer through the command line, paste-ready.
+    args = ["tune", str(write_yaml.path("tune.yaml")), "--best", "--workdir", str(workdir.root)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert yaml.safe_load(result.stdout) == best
 
 
 def test_pruning_stops_a_trial_with_bad_intermediate_results(write_yaml, workdir: Workdir) -> None:

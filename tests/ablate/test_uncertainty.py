@@ -114,17 +114,21 @@ def test_paired_difference_is_narrower_than_unpaired_on_correlated_pairs():
     assert a.high - a.low < 0.9 * (b.high - b.low)
 
 
-def test_best_k_selection_optimism_is_in_the_interval():
-    """A flat run evaluated 6 times: mean of the best 5 sits above the truth on average, and
-    the replicates re-select, so the interval is centred on the optimistic value too."""
-    run = RunEvidence(
-        0, tuple(Evaluation(e, 10, 20) for e in (10, 20, 30, 40, 50, 60))
-    )  # six evaluations of 10/20
+def test_best_k_rule_is_reapplied_in_every_replicate():
+    """Six evaluations of about 10/20 on a flat training curve: the replicates re-select the
+    best 5 of 6 drawn rates and stay centred on the reported value instead of adding the
+    draws' own selection optimism on top of the reported statistic's."""
+    run = RunEvidence(0, tuple(Evaluation(e, 10 + (e == 60), 20) for e in range(10, 70, 10)))
     ev = {"x": {"t": [run]}}
     sv = estimate_seed_variance(ev, 5, prior_sd=0.0)
-    draws = Posterior(ev, ["t"], 5, sv, reps=4000)._single["x"][0][:, 0]
-    single = Posterior(ev, ["t"], None, sv, reps=4000)._single["x"][0][:, 0]
-    assert draws.mean() > single.mean() + 0.02  # the selection's optimism
+    best5 = Posterior(ev, ["t"], 5, sv, reps=4000)._single["x"][0][:, 0]
+    assert np.median(best5) == pytest.approx(run.point(5))
+    assert run.point(5) == pytest.approx((10 * 4 + 11) / 5 / 20)
+    # A run evaluated only K times selects nothing: no recentring, the plain posterior mean.
+    plain = Posterior(ev, ["t"], 6, sv, reps=4000)._single["x"][0][:, 0]
+    assert plain.mean() == pytest.approx((5 * 10.5 + 11.5) / 6 / 21, abs=0.005)  # Jeffreys
+    ci = single_run_interval(run, 5)
+    assert ci.low < run.point(5) < ci.high
 
 
 def test_holm_adjustment():
