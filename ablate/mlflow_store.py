@@ -9,12 +9,16 @@
 from __future__ import annotations
 
 import json
+import os
 from urllib.parse import quote as url_quote
 
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
 from ablate import records as R
+
+# Artifact downloads (episode records, resume) would otherwise draw tqdm bars on the terminal.
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 # MLflow 3's UI picks an experiment's landing page from this tag.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"

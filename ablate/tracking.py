@@ -11,7 +11,6 @@ epochs that were logged before the interruption; the first value logged for a st
 from __future__ import annotations
 
 import json
-import os
 import socket
 import tempfile
 import time
@@ -28,9 +27,6 @@ from ablate import records as R
 from ablate.plan import RunSpec
 from ablate.spec import StudySpec, dump_spec
 from ablate.workdir import Workdir
-
-# Artifact downloads (resume, copies) would otherwise draw tqdm bars through the live display.
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 _BATCH = 900  # MLflow accepts at most 1000 entities per log_batch
 _STATUS = {"FINISHED": "finished", "RUNNING": "running", "FAILED": "failed", "KILLED": "killed"}

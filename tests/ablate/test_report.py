@@ -267,6 +267,7 @@ def test_cli_report_from_spec_name(study, tmp_path):
     res = CliRunner().invoke(cli_app(), args)
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in out.iterdir()) == ["per_task.csv", "summary.csv"]
+    assert "Downloading artifacts" not in res.output  # no progress bars of MLflow's own
     bad = CliRunner().invoke(cli_app(), [*args[:-1], "docx"])
     assert bad.exit_code == 2 and "unknown format" in bad.output
 
