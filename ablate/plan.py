@@ -80,20 +80,9 @@ def sha256(obj: Any) -> str:
 
 def dataset_digest(bench: BenchmarkSpec, tasks: tuple[str, ...], data: DataSpec) -> str:
     """Digest of the demo request; uses the adapter's own digest function when it has one."""
-    try:
-        from core_policy.envs import dataset_digest as adapter_digest  # type: ignore[attr-defined]
-    except ImportError:
-        adapter_digest = None
-    if adapter_digest is not None:
-        return str(adapter_digest(bench.name, list(tasks), data.demos, data.seed, **bench.options))
-    request = {
-        "benchmark": bench.name,
-        "options": bench.options,
-        "tasks": list(tasks),
-        "n_demos": data.demos,
-        "seed": data.seed,
-    }
-    return sha256(request)
+    from core_policy.envs import dataset_digest as adapter_digest
+
+    return str(adapter_digest(bench.name, list(tasks), data.demos, data.seed, **bench.options))
 
 
 def identity(

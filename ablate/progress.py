@@ -84,8 +84,8 @@ class StudyProgress:
             if task is not None:
                 self._progress.remove_task(task)
 
-    def started(self, run: RunSpec, attempt: int) -> None:
-        """A worker began ``run`` (attempt > 1 after a retry): give it a live line."""
+    def started(self, run: RunSpec) -> None:
+        """A worker began ``run`` (again, after a retry): give it a live line."""
         if run.run_key not in self._runs:
             self._runs[run.run_key] = self._progress.add_task(
                 f"  {run.name}", total=run.train.epochs, info="starting"

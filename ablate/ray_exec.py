@@ -313,7 +313,7 @@ class RayExecutor:
         kind = event.get("type")
         if kind == "started":
             self._ensure_run(item)
-            self.progress.started(item.run, item.attempt)
+            self.progress.started(item.run)
             return
         run_id = item.mlflow_run_id
         if run_id is None:

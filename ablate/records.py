@@ -51,7 +51,6 @@ MIXED = "mixed"
 METRIC_SUCCESS = "eval/success"  # mean over the evaluated tasks
 METRIC_TASK_SUCCESS = "eval/success/{task}"
 METRIC_TASK_EPISODES = "eval/episodes/{task}"
-TRAIN_METRICS = ("loss", "loss_diff", "loss_future", "lr")
 
 # Detail columns `ablate report` writes after the value columns of per_task.csv, named
 # "<column> <detail>"; the reference importer skips them, so that CSV imports again.

@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import optuna
@@ -49,7 +49,6 @@ class TrialSummary:
     state: str
     value: float | None
     params: dict[str, Any]
-    runs: dict[str, str] = field(default_factory=dict)  # run name -> outcome status
 
 
 @dataclass
