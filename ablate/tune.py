@@ -24,14 +24,14 @@ import yaml
 from mlflow import MlflowClient
 from optuna.trial import TrialState
 
-from ablate import records as R
-from ablate.checkpoints import select_checkpoints
-from ablate.plan import RunSpec, plan
-from ablate.progress import StudyProgress
-from ablate.results import load_study_runs, tidy_table
-from ablate.scheduler import run_study, study_lock
-from ablate.search import SearchSpec, decode_params, point_to_diff, suggest
-from ablate.spec import StudySpec, VariantSpec, deep_merge
+from ablate.execution.progress import StudyProgress
+from ablate.execution.scheduler import run_study, study_lock
+from ablate.plan.runs import RunSpec, plan
+from ablate.report.checkpoints import select_checkpoints
+from ablate.spec.models import StudySpec, VariantSpec, deep_merge
+from ablate.spec.search import SearchSpec, decode_params, point_to_diff, suggest
+from ablate.tracking import records as R
+from ablate.tracking.results import load_study_runs, tidy_table
 from ablate.workdir import Workdir
 
 TRIAL_ATTR_VARIANT = "ablate_variant"

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.ablate.test_uncertainty import posterior, synthetic_study  # noqa: E402
+from tests.ablate.report.test_uncertainty import posterior, synthetic_study
 
 LAYOUTS = [(6, 1, 20), (6, 3, 10), (6, 1, 5), (4, 3, 20)]
 

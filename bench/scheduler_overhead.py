@@ -48,7 +48,7 @@ STUDY: dict[str, Any] = {
 
 
 def _spec(tmp: Path, name: str, epochs: int, seeds: list[int]):
-    from ablate.spec import load_spec
+    from ablate.spec.models import load_spec
 
     raw = {**STUDY, "name": name, "seeds": seeds}
     raw["train"] = {**raw["train"], "epochs": epochs}
@@ -68,8 +68,8 @@ def _workdir(tmp: Path, name: str, cache: Path):
 
 
 def _timed_study(spec, workdir, max_parallel: int) -> dict[str, float]:
-    from ablate.plan import plan
-    from ablate.scheduler import run_study
+    from ablate.execution.scheduler import run_study
+    from ablate.plan.runs import plan
 
     runs = plan(spec)
     t0 = time.perf_counter()
@@ -88,7 +88,7 @@ def main() -> None:
 
     import ray
 
-    from ablate.ray_exec import init_ray
+    from ablate.execution.ray_exec import init_ray
     from ablate.workdir import Workdir
 
     tmp = Path(tempfile.mkdtemp(prefix="ablate-bench-"))

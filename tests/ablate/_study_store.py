@@ -11,10 +11,17 @@ import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from ablate import records as R
-from ablate.plan import RunSpec
-from ablate.spec import BenchmarkSpec, DataSpec, EvalProtocol, Resources, StudySpec, VariantSpec
-from ablate.tracking import Tracker
+from ablate.plan.runs import RunSpec
+from ablate.spec.models import (
+    BenchmarkSpec,
+    DataSpec,
+    EvalProtocol,
+    Resources,
+    StudySpec,
+    VariantSpec,
+)
+from ablate.tracking import records as R
+from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
 from core_policy.config import PolicyConfig, TrainConfig
 

@@ -13,10 +13,10 @@ from optuna.trial import TrialState, create_trial
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
-from ablate import records as R
 from ablate.cli import app
-from ablate.search import SearchSpec, decode_params, point_to_diff
-from ablate.spec import load_spec
+from ablate.spec.models import load_spec
+from ablate.spec.search import SearchSpec, decode_params, point_to_diff
+from ablate.tracking import records as R
 from ablate.tune import best_variant_yaml, open_study, tune
 from ablate.workdir import Workdir
 
@@ -141,7 +141,7 @@ def test_pruning_stops_a_trial_with_bad_intermediate_results(write_yaml, workdir
 def test_report_of_a_tuning_study_adds_tuning_figures(
     write_yaml, workdir: Workdir, tmp_path
 ) -> None:
-    from ablate.report import ReportOptions, make_report
+    from ablate.report.build import ReportOptions, make_report
 
     spec = _spec(write_yaml, trials=2)
     tune(spec, workdir, max_parallel=2)

@@ -1,0 +1,288 @@
+"""The ``ablate`` command line. Thin wrappers only: parse arguments, call, map errors to exits.
+
+Exit codes: 0 success, 1 some run failed, 2 a user mistake (bad spec, busy study), 130 Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from ablate.cli.report import import_results, report
+from ablate.spec.models import SpecError, StudySpec, load_spec
+from ablate.workdir import Workdir
+
+# MLflow announces schema migrations at INFO on first use of a store; keep the output ours.
+logging.getLogger("mlflow").setLevel(logging.WARNING)
+
+app = typer.Typer(
+    no_args_is_help=True,
+    add_completion=False,
+    help="Declarative, resumable ablation studies for point-cloud diffusion policies.",
+)
+app.command("report")(report)
+app.command("import-results")(import_results)
+
+err = Console(stderr=True, soft_wrap=True)  # one greppable line per problem
+
+SpecArg = Annotated[Path, typer.Argument(help="study spec (YAML)", show_default=False)]
+WorkdirOpt = Annotated[
+    Path | None, typer.Option("--workdir", help="work directory (default ./.ablate)")
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="override a spec key after merging: key.path=value (repeatable)"),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON instead of a table")]
+AddressOpt = Annotated[
+    str | None, typer.Option("--address", help="Ray cluster address (default: $RAY_ADDRESS)")
+]
+MaxParallelOpt = Annotated[
+    int | None, typer.Option("--max-parallel", min=1, help="at most N runs at once")
+]
+ProgressOpt = Annotated[bool, typer.Option(help="live progress lines")]
+
+
+@contextmanager
+def _user_errors() -> Iterator[None]:
+    """User mistakes become a message and exit code 2, never a traceback."""
+    from ablate.execution.ray_exec import RayUnavailableError
+    from ablate.execution.scheduler import StudyBusyError
+
+    try:
+        yield
+    except (SpecError, StudyBusyError, RayUnavailableError) as e:
+        err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+        raise typer.Exit(2) from None
+
+
+def _load(spec: Path, overrides: list[str] | None) -> StudySpec:
+    return load_spec(spec, overrides or [])
+
+
+@app.command()
+def plan(
+    spec: SpecArg,
+    workdir: WorkdirOpt = None,
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+    design: Annotated[
+        bool,
+        typer.Option(
+            "--design", help="the design's power: Δ half-width, minimum detectable effect"
+        ),
+    ] = False,
+    effect: Annotated[
+        float | None,
+        typer.Option(
+            "--effect",
+            min=0,
+            max=100,
+            help="with --design: warn unless Δ of this many pp is resolvable",
+        ),
+    ] = None,
+) -> None:
+    """List the runs a spec expands to (before anything trains), with their status."""
+    from ablate.execution.progress import print_rows
+    from ablate.execution.scheduler import PLAN_COLUMNS, plan_rows
+    from ablate.plan.runs import plan as make_plan
+
+    with _user_errors():
+        study = _load(spec, set_)
+        if design:
+            _print_design(study, Workdir.resolve(workdir), effect, json_)
+            return
+        rows = plan_rows(study, make_plan(study), Workdir.resolve(workdir))
+    if json_:
+        typer.echo(json.dumps(rows, indent=2))
+    else:
+        print_rows(rows, PLAN_COLUMNS, title=f"study {study.name}: {len(rows)} runs")
+
+
+def _print_design(study: StudySpec, wd: Workdir, effect: float | None, json_: bool) -> None:
+    from ablate.plan.power import design_report, measured_assumptions
+    from ablate.tracking.tracker import Tracker
+
+    measured = (
+        measured_assumptions(wd.tracking_uri, list(study.tasks))
+        if Tracker.store_exists(wd)
+        else None
+    )
+    report = design_report(study, measured, effect)
+    if json_:
+        typer.echo(json.dumps(report.to_json(), indent=2))
+    else:
+        for line in report.lines():
+            (err.print if line.startswith("warning") else typer.echo)(line)
+
+
+@app.command()
+def run(
+    spec: SpecArg,
+    workdir: WorkdirOpt = None,
+    set_: SetOpt = None,
+    address: AddressOpt = None,
+    max_parallel: MaxParallelOpt = None,
+    retries: Annotated[
+        int, typer.Option("--retries", min=0, help="relaunches of a failed run (each resumes)")
+    ] = 0,
+    progress: ProgressOpt = True,
+) -> None:
+    """Train and evaluate every pending run; finished run keys are skipped (cached)."""
+    from ablate.execution.progress import StudyProgress
+    from ablate.execution.scheduler import run_study
+    from ablate.plan.runs import plan as make_plan
+
+    with _user_errors():
+        study = _load(spec, set_)
+        runs = make_plan(study)
+        wd = Workdir.resolve(workdir)
+        display = StudyProgress(len(runs), enabled=progress and sys.stdout.isatty())
+        display.line(f"study [bold]{study.name}[/bold]: {len(runs)} runs, workdir {wd.root}")
+        try:
+            with display:
+                outcome = run_study(
+                    study, runs, wd, address=address, max_parallel=max_parallel,
+                    retries=retries, progress=display,
+                )  # fmt: skip
+        except KeyboardInterrupt:
+            err.print("interrupted; run `ablate run` again to resume")
+            raise typer.Exit(130) from None
+    display.line(
+        f"done in {outcome.seconds:.1f}s: {outcome.count('finished')} trained, "
+        f"{outcome.count('cached')} cached, {outcome.count('failed')} failed"
+    )
+    if not outcome.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+def status(
+    spec: Annotated[Path | None, typer.Argument(help="study spec; omit for all studies")] = None,
+    workdir: WorkdirOpt = None,
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Status of a study's runs (with SPEC) or a summary of every study in the work directory."""
+    from ablate.execution.progress import print_rows
+    from ablate.execution.scheduler import PLAN_COLUMNS, plan_rows
+    from ablate.plan.runs import plan as make_plan
+    from ablate.tracking.tracker import Tracker
+
+    wd = Workdir.resolve(workdir)
+    with _user_errors():
+        if spec is not None:
+            study = _load(spec, set_)
+            rows = plan_rows(study, make_plan(study), wd)
+            columns, title = PLAN_COLUMNS, f"study {study.name}"
+        else:
+            rows = Tracker(wd).study_summaries() if Tracker.store_exists(wd) else []
+            columns = ("study", "runs", "finished", "running", "failed", "killed")
+            title = f"studies in {wd.root}"
+    if json_:
+        typer.echo(json.dumps(rows, indent=2))
+    else:
+        print_rows(rows, columns, title=title)
+
+
+@app.command()
+def tune(
+    spec: SpecArg,
+    workdir: WorkdirOpt = None,
+    set_: SetOpt = None,
+    trials: Annotated[
+        int | None, typer.Option("--trials", min=1, help="total trials (default: search.trials)")
+    ] = None,
+    best: Annotated[
+        bool, typer.Option("--best", help="print the best trial as a variant diff and exit")
+    ] = False,
+    address: AddressOpt = None,
+    max_parallel: MaxParallelOpt = None,
+    progress: ProgressOpt = True,
+) -> None:
+    """Optuna search over the spec's `search:` space; resumable with the same command."""
+    from ablate.execution.progress import StudyProgress, print_rows
+    from ablate.tune import TuneError, best_variant_yaml
+    from ablate.tune import tune as run_tune
+
+    wd = Workdir.resolve(workdir)
+    with _user_errors():
+        study = _load(spec, set_)
+        try:
+            if best:
+                typer.echo(best_variant_yaml(study, wd), nl=False)
+                return
+            display = StudyProgress(0, enabled=progress and sys.stdout.isatty())
+            with display:
+                outcome = run_tune(
+                    study, wd, trials=trials, address=address, max_parallel=max_parallel,
+                    progress=display,
+                )  # fmt: skip
+        except TuneError as e:
+            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            err.print("interrupted; run `ablate tune` again to resume")
+            raise typer.Exit(130) from None
+    rows = [
+        {"trial": t.number, "state": t.state, "value": t.value,
+         **{k.rsplit(".", 1)[-1]: v for k, v in t.params.items()}}
+        for t in outcome.trials
+    ]  # fmt: skip
+    print_rows(rows, tuple(rows[0]) if rows else ("trial",), title=f"tuning study {study.name}")
+    if outcome.best is not None:
+        typer.echo(
+            f"best: trial {outcome.best.number} = {outcome.best.value:.4f} "
+            f"({outcome.added} trials added in {outcome.seconds:.0f}s)"
+        )
+
+
+@app.command()
+def ui(
+    study: Annotated[
+        str | None, typer.Argument(help="study name or spec: print its run-comparison page")
+    ] = None,
+    workdir: WorkdirOpt = None,
+    port: Annotated[int, typer.Option(help="port to serve on")] = 5000,
+) -> None:
+    """Serve the MLflow UI over the work directory's store on 127.0.0.1."""
+    wd = Workdir.resolve(workdir)
+    base = f"http://127.0.0.1:{port}"
+    page = base
+    if study is not None:
+        from ablate.report.build import ReportError
+        from ablate.tracking.results import UnknownStudyError
+        from ablate.tracking.ui import study_page
+
+        try:
+            page = study_page(wd, study, base)
+        except (ReportError, UnknownStudyError) as e:
+            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+            raise typer.Exit(2) from None
+    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", wd.tracking_uri]
+    cmd += ["--host", "127.0.0.1", "--port", str(port)]
+    if wd.tracking_uri_override is None:
+        cmd += ["--default-artifact-root", wd.artifact_root.as_uri()]
+    typer.echo(f"MLflow UI on {base} (store {wd.tracking_uri})")
+    if study is not None:
+        typer.echo(f"compare the runs of {study}: {page}")
+    sys.stdout.flush()
+    _exec(cmd)
+
+
+def _exec(cmd: list[str], execv: Callable[[str, list[str]], object] = os.execv) -> None:
+    execv(cmd[0], cmd)
+
+
+if __name__ == "__main__":
+    app()

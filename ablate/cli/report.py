@@ -1,0 +1,114 @@
+"""Typer commands `ablate report` and `ablate import-results` (registered in ablate/cli/__init__.py).
+
+Thin wrappers: argument parsing and error-to-exit-code mapping only; the work is in
+ablate.report and ablate.reference. Bad input exits with code 2 and a message on stderr.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ablate.report.build import ReportError, ReportOptions, make_report, parse_formats
+from ablate.report.checkpoints import CheckpointRuleError
+from ablate.report.uncertainty import DEFAULT_SEED_SD
+from ablate.tracking.reference import DEFAULT_AXIS, ReferenceImportError, import_reference
+from ablate.tracking.results import UnknownStudyError
+from ablate.workdir import Workdir
+
+WorkdirOption = Annotated[
+    Path | None,
+    typer.Option("--workdir", help="work directory with the MLflow store (default ./.ablate)"),
+]
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=2)
+
+
+def report(
+    study_or_spec: Annotated[
+        str | None,
+        typer.Argument(help="study name or spec file (.yaml); optional if only one study"),
+    ] = None,
+    workdir: WorkdirOption = None,
+    figure: Annotated[
+        bool, typer.Option("--figure", help="also draw ablation.{png,pdf} and checkpoints.png")
+    ] = False,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="output folder (default reports/<study>)")
+    ] = None,
+    format: Annotated[
+        str, typer.Option("--format", help="comma-separated table formats: md,csv,tex")
+    ] = "md,csv,tex",
+    checkpoint: Annotated[
+        str | None,
+        typer.Option("--checkpoint", help="rule override: last | epoch:N | best_k_mean:K"),
+    ] = None,
+    digits: Annotated[int, typer.Option("--digits", min=0, max=4, help="decimals shown")] = 1,
+    baseline: Annotated[str | None, typer.Option("--baseline", help="baseline variant")] = None,
+    method: Annotated[str | None, typer.Option("--method", help="full-method variant")] = None,
+    seed_sd: Annotated[
+        float,
+        typer.Option(
+            "--seed-sd",
+            min=0,
+            max=50,
+            help="seed-to-seed SD (pp) assumed where a design has one seed per cell",
+        ),
+    ] = 100 * DEFAULT_SEED_SD,
+    resample_tasks: Annotated[
+        bool,
+        typer.Option(
+            "--resample-tasks",
+            help="also resample tasks within categories (claims about the task distribution)",
+        ),
+    ] = False,
+) -> None:
+    """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
+    wd = Workdir.resolve(workdir)
+    try:
+        options = ReportOptions(
+            formats=parse_formats(format),
+            figure=figure,
+            digits=digits,
+            checkpoint=checkpoint,
+            baseline=baseline,
+            method=method,
+            seed_sd=seed_sd / 100,
+            resample_tasks=resample_tasks,
+            optuna_storage=wd.existing_optuna_storage,
+        )
+        result = make_report(study_or_spec, wd.tracking_uri, out, options)
+    except (ReportError, UnknownStudyError, CheckpointRuleError) as e:
+        raise _fail(str(e)) from None
+    for path in result.paths:
+        typer.echo(str(path))
+    for line in result.missing:
+        typer.echo(f"missing: {line}", err=True)
+    if result.logged_to:
+        typer.echo(f"logged {len(result.paths)} artifacts to parent run {result.logged_to}")
+
+
+def import_results(
+    file: Annotated[Path, typer.Argument(help="wide CSV: category, task, one column per system")],
+    study: Annotated[str, typer.Option("--study", help="study to attach the numbers to")],
+    workdir: WorkdirOption = None,
+    axis: Annotated[
+        str, typer.Option("--axis", help="axis the published columns are summarised under")
+    ] = DEFAULT_AXIS,
+) -> None:
+    """Import published per-task success rates (percent) as reference runs of a study."""
+    wd = Workdir.resolve(workdir)
+    # Same artifact layout as the tracker's experiments, should the import create the study.
+    location = None if wd.tracking_uri_override else (wd.artifact_root / study).as_uri()
+    try:
+        run_ids = import_reference(
+            wd.tracking_uri, study, file, axis=axis, artifact_location=location
+        )
+    except ReferenceImportError as e:
+        raise _fail(str(e)) from None
+    typer.echo(f"imported {len(run_ids)} reference run(s) into study {study!r}")

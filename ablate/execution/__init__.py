@@ -1,0 +1,1 @@
+"""Execution: the scheduler (skip finished, dedupe, resume), the Ray executor, the worker (the only remote code), progress."""

@@ -1,0 +1,404 @@
+"""The Ray side of the scheduler: launch runs as tasks, stream their events, collect results.
+
+Each run is one Ray task requesting the spec's CPUs/GPUs. Workers never touch MLflow: their
+events go fire-and-forget to a tiny actor that the driver drains between ``ray.wait`` polls and
+hands to the :class:`~ablate.tracking.Tracker`. The MLflow child run is created when a worker
+actually starts (a run queued behind busy CPUs is not shown as RUNNING).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import socket
+import sys
+import tempfile
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from ablate.execution.progress import StudyProgress
+from ablate.execution.worker import Fault, RunResult
+from ablate.plan.runs import RunSpec
+from ablate.tracking import records as R
+from ablate.tracking.tracker import Tracker
+from ablate.workdir import Workdir
+
+
+class RunMonitor(Protocol):
+    """Watches evaluations as they stream in and may stop runs early (e.g. Optuna pruning)."""
+
+    def on_eval(self, run: RunSpec, epoch: int, success: float) -> None: ...
+
+    def should_stop(self, run: RunSpec) -> bool: ...
+
+
+class RayUnavailableError(RuntimeError):
+    """``--address``/$RAY_ADDRESS names no reachable cluster (a user-facing error)."""
+
+
+@dataclass
+class Outcome:
+    run: RunSpec
+    status: str  # finished | cached | failed | killed
+    mlflow_run_id: str | None = None
+    detail: str = ""
+    seconds: float = 0.0  # time inside run_one (trained runs only)
+
+
+@dataclass
+class _Item:
+    """A run key to train: its leader RunSpec and same-key runs that copy the leader's result."""
+
+    group: list[RunSpec]
+    attempt: int = 1
+    mlflow_run_id: str | None = None
+    resumed_tagged: bool = False
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def run(self) -> RunSpec:
+        return self.group[0]
+
+
+def init_ray(address: str | None) -> bool:
+    """Start a quiet local Ray, or join ``address``/$RAY_ADDRESS; True if this call started it."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    logging.getLogger("ray").setLevel(logging.ERROR)
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    kwargs: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False}
+    root = Path(__file__).resolve().parents[2]  # the checkout: ablate/ and core_policy/
+    if address is None:
+        # Local workers import ablate/core_policy from this checkout even when not installed.
+        paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+        os.environ["PYTHONPATH"] = os.pathsep.join(
+            [str(root), *(p for p in paths if p != str(root))]
+        )
+        kwargs["include_dashboard"] = False
+    else:
+        _check_reachable(address)
+        # Cluster nodes run exactly the driver's code (run keys assume it): ship both packages.
+        # Their third-party dependencies (torch, metaworld, ...) must be installed on the nodes.
+        kwargs["runtime_env"] = {"py_modules": [str(root / "ablate"), str(root / "core_policy")]}
+    try:
+        with _native_stderr_filtered(NATIVE_NOISE):
+            ray.init(address=address, **kwargs)
+    except ConnectionError as e:
+        raise RayUnavailableError(f"cannot connect to the Ray cluster at {address}: {e}") from None
+    return True
+
+
+# Informational lines Ray's C++ core writes to fd 2 during ray.init, before any log level
+# applies (the first start on a machine generates ~/.ray/auth_token and says so).
+NATIVE_NOISE = ("Generated new authentication token",)
+
+
+@contextlib.contextmanager
+def _native_stderr_filtered(noise: tuple[str, ...]) -> Iterator[None]:
+    """Capture what native code writes to fd 2 meanwhile; pass on every line but ``noise``."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            for line in captured.read().decode(errors="replace").splitlines(keepends=True):
+                if not any(n in line for n in noise):
+                    sys.stderr.write(line)
+            sys.stderr.flush()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail in seconds on a wrong host:port (Ray itself retries for minutes)."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto" and other forms are Ray's to resolve
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise RayUnavailableError(f"no Ray cluster at {address}: {e}") from None
+
+
+def _execute_remote(
+    run: RunSpec, run_dir: str, cache_dir: str, sink: Any, fault: Fault | None
+) -> RunResult:
+    """Body of the Ray task: ``run_one`` with events forwarded to the driver's sink actor.
+
+    Events are sent fire-and-forget: a blocking ``ray.get`` inside a task makes Ray lend the
+    task's CPU to another task meanwhile, which starts extra worker processes and runs more
+    trainings than there are CPUs. Calls from one caller to an actor execute in order, so one
+    blocking call at the end guarantees every event arrived before the result does.
+    """
+    import ray
+
+    from ablate.execution.worker import run_one
+
+    cpus = max(1, int(run.resources.cpus))
+    device = "cuda" if run.resources.gpus > 0 else "cpu"
+    try:
+        return run_one(
+            run, run_dir=Path(run_dir), cache_dir=Path(cache_dir), cpus=cpus, device=device,
+            emit=sink.put.remote, fault=fault,
+        )  # fmt: skip
+    finally:
+        ray.get(sink.put.remote({"type": "flushed", "run_key": run.run_key}))
+
+
+def _prepare_remote(run: RunSpec, cache_dir: str) -> str:
+    """Build (or find) one dataset once, before the runs that share it start."""
+    from core_policy.envs import get_benchmark
+
+    bench = get_benchmark(run.benchmark.name, **run.benchmark.options)
+    ref = bench.make_dataset(
+        list(run.tasks), run.data.demos, run.data.seed, Path(cache_dir), progress=False
+    )
+    return str(ref.path)
+
+
+class _Sink:
+    """Ray actor holding streamed events until the driver drains them."""
+
+    def __init__(self) -> None:
+        self.events: list[dict[str, Any]] = []
+
+    def put(self, event: dict[str, Any]) -> None:
+        self.events.append(event)
+
+    def drain(self) -> list[dict[str, Any]]:
+        out, self.events = self.events, []
+        return out
+
+
+class RayExecutor:
+    """Trains a set of run keys on Ray; the caller owns the study-level MLflow state."""
+
+    def __init__(
+        self, workdir: Workdir, tracker: Tracker, exp_id: str, parent_id: str,
+        existing: dict[tuple, Any], progress: StudyProgress, address: str | None = None,
+        monitor: RunMonitor | None = None,
+    ) -> None:  # fmt: skip
+        self.workdir, self.tracker, self.progress = workdir, tracker, progress
+        self.exp_id, self.parent_id, self.existing = exp_id, parent_id, existing
+        self.address, self.monitor = address, monitor
+
+    def execute(
+        self, todo: list[list[RunSpec]], max_parallel: int | None = None, retries: int = 0
+    ) -> list[Outcome]:
+        import ray
+
+        started = init_ray(self.address)
+        try:
+            self.sink = ray.remote(num_cpus=0)(_Sink).remote()
+            self.task = ray.remote(max_retries=0)(_execute_remote)
+            prepare = ray.remote(max_retries=0)(_prepare_remote)
+            # One dataset task per distinct demo request. Runs are launched by the driver once
+            # their data is ready, not given the ref as an argument: Ray then pipelines all
+            # tasks that share it onto a single worker, one after the other.
+            self.data_refs: dict[str, Any] = {}
+            self.data_state: dict[str, tuple[bool, str]] = {}
+            for group in todo:
+                lead = group[0]
+                if lead.dataset_digest not in self.data_refs:
+                    opts = {"num_cpus": lead.resources.cpus, "num_gpus": 0}
+                    ref = prepare.options(**opts).remote(lead, str(self.workdir.data_dir))
+                    self.data_refs[lead.dataset_digest] = ref
+            return self._loop(deque(_Item(g) for g in todo), max_parallel, retries)
+        finally:
+            if started:
+                ray.shutdown()
+
+    # ------------------------------------------------------------------ main loop
+    def _loop(self, pending: deque[_Item], max_parallel: int | None, retries: int) -> list[Outcome]:
+        import ray
+
+        active: dict[Any, _Item] = {}
+        outcomes: list[Outcome] = []
+        try:
+            while pending or active:
+                for item in list(pending):
+                    if max_parallel and len(active) >= max_parallel:
+                        break
+                    data = self._data_ready(item.run.dataset_digest)
+                    if data is None:
+                        continue
+                    pending.remove(item)
+                    if data[0]:
+                        active[self._launch(item)] = item
+                    else:  # the demos could not be built: every run needing them fails
+                        outcomes += self._failed(item, data[1])
+                waiting = [r for d, r in self.data_refs.items() if d not in self.data_state]
+                refs = list(active) + waiting
+                done = ray.wait(refs, num_returns=1, timeout=0.25)[0] if refs else []
+                self._drain(active)
+                outcomes += self._stop_requested(active)
+                for ref in [r for r in done if r in active]:
+                    item = active.pop(ref)
+                    try:
+                        result: RunResult = ray.get(ref)
+                    except Exception as e:  # the task raised, or its worker died
+                        error = describe(e)
+                        if item.attempt <= retries:
+                            self.progress.note(item.run, "retry", error.splitlines()[0][:160])
+                            item.errors.append(error)
+                            item.attempt += 1
+                            pending.appendleft(item)
+                        else:
+                            outcomes += self._failed(item, error)
+                        continue
+                    outcomes += self._finished(item, result)
+        except BaseException:  # Ctrl-C or a driver error: stop the workers, record KILLED
+            for ref, item in active.items():
+                ray.cancel(ref, force=True)
+                if item.mlflow_run_id is not None:
+                    self.tracker.fail_run(item.mlflow_run_id, "interrupted", status="KILLED")
+                self.progress.note(item.run, "killed")
+            raise
+        return outcomes
+
+    def _data_ready(self, digest: str) -> tuple[bool, str] | None:
+        """None while the dataset task runs; then (ok, path or error)."""
+        import ray
+
+        if digest not in self.data_state:
+            ref = self.data_refs[digest]
+            if not ray.wait([ref], timeout=0)[0]:
+                return None
+            try:
+                self.data_state[digest] = (True, ray.get(ref))
+            except Exception as e:
+                self.data_state[digest] = (False, "building the dataset failed: " + describe(e))
+        return self.data_state[digest]
+
+    def _launch(self, item: _Item) -> Any:
+        run = item.run
+        return self.task.options(
+            num_cpus=run.resources.cpus, num_gpus=run.resources.gpus, name=run.name
+        ).remote(
+            run, str(self.workdir.run_dir(run.run_key)), str(self.workdir.data_dir), self.sink,
+            Fault.from_env(run.variant),
+        )  # fmt: skip
+
+    def _ensure_run(self, item: _Item) -> str:
+        """The MLflow child run of ``item`` (created, or re-opened when interrupted before)."""
+        if item.mlflow_run_id is None:
+            slot = self.existing.get(slot_of(item.run))
+            item.mlflow_run_id = self.tracker.start_run(
+                self.exp_id, self.parent_id, item.run, slot, item.attempt
+            )
+        else:
+            self.tracker.set_tags(item.mlflow_run_id, {R.TAG_ATTEMPTS: str(item.attempt)})
+        return item.mlflow_run_id
+
+    # ------------------------------------------------------------------ events
+    def _drain(self, active: dict[Any, _Item]) -> None:
+        import ray
+
+        by_key = {item.run.run_key: item for item in active.values()}
+        for event in ray.get(self.sink.drain.remote()):
+            item = by_key.get(event.get("run_key", ""))
+            if item is not None:
+                self._handle(item, event)
+
+    def _handle(self, item: _Item, event: dict[str, Any]) -> None:
+        kind = event.get("type")
+        if kind == "started":
+            self._ensure_run(item)
+            self.progress.started(item.run)
+            return
+        run_id = item.mlflow_run_id
+        if run_id is None:
+            return
+        if kind == "train":
+            self.tracker.log_metrics(run_id, event["metrics"], event["step"])
+            if event.get("resumed_from") and not item.resumed_tagged:
+                self.tracker.set_tags(run_id, {R.TAG_RESUMED_FROM: str(event["resumed_from"])})
+                item.resumed_tagged = True
+            loss = event["metrics"].get("loss")
+            self.progress.update(item.run.run_key, epoch=event["step"], loss=loss)
+        elif kind == "eval":
+            self.tracker.log_eval(
+                run_id, event["step"], event["success"], event["episodes"], event["rows"]
+            )
+            self.progress.update(item.run.run_key, success=event["mean"])
+            if self.monitor is not None:
+                self.monitor.on_eval(item.run, int(event["step"]), float(event["mean"]))
+
+    # ------------------------------------------------------------------ endings
+    def _stop_requested(self, active: dict[Any, _Item]) -> list[Outcome]:
+        """Cancel the runs the monitor gave up on: KILLED, tagged pruned, not retried."""
+        import ray
+
+        if self.monitor is None:
+            return []
+        out: list[Outcome] = []
+        for ref, item in list(active.items()):
+            if not self.monitor.should_stop(item.run):
+                continue
+            ray.cancel(ref, force=True)
+            del active[ref]
+            run_id = self._ensure_run(item) if item.mlflow_run_id is None else item.mlflow_run_id
+            self.tracker.set_tags(run_id, {R.TAG_PRUNED: "true"})
+            self.tracker.fail_run(run_id, "stopped early (pruned)", status="KILLED")
+            self.progress.note(item.run, "pruned")
+            out += [
+                Outcome(run, "pruned", run_id if run is item.run else None) for run in item.group
+            ]
+        return out
+
+    def _finished(self, item: _Item, result: RunResult) -> list[Outcome]:
+        run_id = self._ensure_run(item) if item.mlflow_run_id is None else item.mlflow_run_id
+        self.tracker.finish_run(run_id, result.checkpoint, result.resumed_from_epoch, result.host)
+        detail = f"{result.duration_s:.0f}s"
+        if result.resumed_from_epoch:
+            detail += f", resumed from epoch {result.resumed_from_epoch}"
+        self.progress.note(item.run, "finished", detail)
+        out = [Outcome(item.run, "finished", run_id, detail, result.duration_s)]
+        source = self.tracker.client.get_run(run_id)
+        for follower in item.group[1:]:
+            slot = self.existing.get(slot_of(follower))
+            copy_id = self.tracker.copy_run(self.exp_id, self.parent_id, follower, source, slot)
+            self.progress.note(follower, "cached", f"same config as {item.run.variant}")
+            out.append(Outcome(follower, "cached", copy_id))
+        return out
+
+    def _failed(self, item: _Item, error: str) -> list[Outcome]:
+        run_id = self._ensure_run(item)
+        history = "".join(
+            f"attempt {i + 1}: {e.splitlines()[0]}\n" for i, e in enumerate(item.errors)
+        )
+        self.tracker.fail_run(run_id, history + error)
+        self.progress.note(item.run, "failed", error.splitlines()[0][:200])
+        out = [Outcome(item.run, "failed", run_id, error)]
+        for follower in item.group[1:]:
+            self.progress.note(follower, "failed", f"same config as {item.run.variant}")
+            out.append(Outcome(follower, "failed", None, error))
+        return out
+
+
+def slot_of(run: RunSpec) -> tuple[str, str, int, str]:
+    """How a study identifies a child run: (variant, task, seed, run_key)."""
+    return (run.variant, run.task, run.seed, run.run_key)
+
+
+def describe(error: BaseException) -> str:
+    """A one-line cause first (for tables and tags), then the remote traceback."""
+    import ray.exceptions as rex
+
+    if isinstance(error, rex.RayTaskError):
+        cause = getattr(error, "cause", None) or error
+        if isinstance(cause, rex.RayTaskError) and cause is not error:
+            return describe(cause)
+        return f"{type(cause).__name__}: {cause}\n{error}"
+    if isinstance(error, rex.WorkerCrashedError | rex.NodeDiedError | rex.TaskCancelledError):
+        return f"worker died: {type(error).__name__}: {error}"
+    return f"{type(error).__name__}: {error}"

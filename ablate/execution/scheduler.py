@@ -1,0 +1,145 @@
+"""Executing a plan: skip what is finished, dedupe by run key, resume what was interrupted.
+
+The driver is the single writer of MLflow state. For every planned run it decides:
+- FINISHED in this study under the same key: skip ("cached");
+- FINISHED anywhere else in the work directory (another study, or a same-config variant):
+  copy its results into a child run of this study, tagged with the source ("cached");
+- otherwise train it on Ray (:mod:`ablate.ray_exec`); runs sharing a key train once.
+A task that raises, hits a NaN loss or whose worker dies becomes a FAILED run (after
+``retries`` relaunches, each resuming from the last checkpoint) while the others continue.
+
+A file lock per study makes "RUNNING in MLflow but no driver holds the lock" mean "stale": the
+next invocation marks such runs KILLED, then resumes them from their checkpoints.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from ablate.execution.progress import StudyProgress
+from ablate.execution.ray_exec import Outcome, RayExecutor, RunMonitor, slot_of
+from ablate.plan.runs import RunSpec
+from ablate.spec.models import StudySpec
+from ablate.tracking import records as R
+from ablate.tracking.tracker import Tracker
+from ablate.workdir import Workdir
+
+
+class StudyBusyError(RuntimeError):
+    """Another ``ablate run`` holds this study in this work directory."""
+
+
+@contextmanager
+def study_lock(workdir: Workdir, study: str) -> Iterator[None]:
+    path = workdir.root / "locks" / f"{study}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise StudyBusyError(
+                f"study {study!r} is being run by another ablate process in {workdir.root}"
+            ) from None
+        f.truncate(0)
+        f.write(str(os.getpid()))
+        f.flush()
+        yield
+
+
+def study_locked(workdir: Workdir, study: str) -> bool:
+    """True while some driver runs ``study`` (its RUNNING runs are live, not stale)."""
+    try:
+        with study_lock(workdir, study):
+            return False
+    except StudyBusyError:
+        return True
+
+
+PLAN_COLUMNS = ("variant", "axis", "task", "seed", "params", "run_key", "status")
+
+
+def plan_rows(spec: StudySpec, runs: list[RunSpec], workdir: Workdir) -> list[dict[str, Any]]:
+    """The plan table: one row per run with its current status (never creates a store)."""
+    if Tracker.store_exists(workdir):
+        statuses = Tracker(workdir).statuses(spec.name, runs, study_locked(workdir, spec.name))
+    else:
+        statuses = ["pending"] * len(runs)
+    return [
+        {"variant": r.variant, "axis": r.axis, "task": r.task, "seed": r.seed,
+         "params": r.params, "run_key": r.run_key, "status": s}
+        for r, s in zip(runs, statuses, strict=True)
+    ]  # fmt: skip
+
+
+@dataclass
+class StudyOutcome:
+    outcomes: list[Outcome] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def count(self, status: str) -> int:
+        return sum(o.status == status for o in self.outcomes)
+
+    @property
+    def ok(self) -> bool:
+        return all(o.status in ("finished", "cached", "pruned") for o in self.outcomes)
+
+
+def run_study(
+    spec: StudySpec,
+    runs: list[RunSpec],
+    workdir: Workdir,
+    *,
+    address: str | None = None,
+    max_parallel: int | None = None,
+    retries: int = 0,
+    progress: StudyProgress | None = None,
+    monitor: RunMonitor | None = None,
+) -> StudyOutcome:
+    """Bring every run of the plan to FINISHED (or FAILED), tracking everything in MLflow."""
+    t0 = time.time()
+    progress = progress or StudyProgress(len(runs), enabled=False)
+    with study_lock(workdir, spec.name):
+        tracker = Tracker(workdir)
+        exp_id = tracker.experiment_id(spec.name, create=True)
+        assert exp_id is not None
+        for name in tracker.mark_stale(exp_id):
+            progress.line(f"[yellow]marked KILLED[/yellow] {name} (its driver had stopped)")
+        exp_id, parent_id = tracker.begin_study(spec)
+        existing = tracker.study_runs(exp_id)
+        finished = tracker.finished_by_key()
+        outcome = StudyOutcome()
+        todo: dict[str, list[RunSpec]] = {}  # run_key -> [leader, followers...]
+        for run in runs:
+            slot = existing.get(slot_of(run))
+            if slot is not None and slot.info.status == "FINISHED":
+                outcome.outcomes.append(Outcome(run, "cached", slot.info.run_id))
+                progress.note(run, "cached")
+            elif run.run_key in finished:
+                src = finished[run.run_key]
+                run_id = tracker.copy_run(exp_id, parent_id, run, src, slot)
+                outcome.outcomes.append(Outcome(run, "cached", run_id))
+                progress.note(run, "cached", f"from study {src.data.tags.get(R.TAG_STUDY)}")
+            else:
+                todo.setdefault(run.run_key, []).append(run)
+        status = "FINISHED"
+        try:
+            if todo:
+                pool = RayExecutor(
+                    workdir, tracker, exp_id, parent_id, existing, progress, address, monitor
+                )
+                outcome.outcomes += pool.execute(list(todo.values()), max_parallel, retries)
+            if not outcome.ok:
+                status = "FAILED"
+        except BaseException:
+            status = "KILLED"
+            raise
+        finally:
+            tracker.end_study(parent_id, status)
+            outcome.seconds = time.time() - t0
+    return outcome

@@ -1,0 +1,269 @@
+"""The code that runs remotely: train one RunSpec with periodic evaluation, streaming events.
+
+``run_one`` knows nothing of Ray or MLflow. It reports through an ``emit`` callback (the
+scheduler forwards events to the driver, the only MLflow writer) and keeps a small journal of
+those events in the run directory, next to the checkpoint. Evaluation happens before the
+checkpoint of the same epoch is written, so after an interruption the journal holds every
+event up to the checkpoint; the resumed attempt replays them first and the driver, which keeps
+the first value per (metric, step), ends up with exactly one complete history.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ablate.plan.runs import RunSpec
+
+Event = dict[str, Any]
+Emit = Callable[[Event], None]
+FAULT_ENV = "ABLATE_FAULT_INJECT"
+
+
+class RunBusyError(RuntimeError):
+    """Another process is training the same run key (e.g. a concurrent study)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """TEST-ONLY fault injection, from ``ABLATE_FAULT_INJECT=variant[:epoch[:mode]]``.
+
+    mode ``raise`` (default) raises in the training loop at the end of ``epoch`` (default 1);
+    ``exit`` kills the worker process abruptly (a crashed/OOM-killed worker). The driver reads
+    the variable and passes the fault explicitly, so it also reaches workers on other machines.
+    """
+
+    epoch: int = 1
+    mode: str = "raise"
+
+    @classmethod
+    def from_env(cls, variant: str, environ: dict[str, str] | None = None) -> Fault | None:
+        text = (environ if environ is not None else os.environ).get(FAULT_ENV, "")
+        for item in filter(None, (t.strip() for t in text.split(","))):
+            name, *rest = item.split(":")
+            if name == variant:
+                epoch = int(rest[0]) if rest and rest[0] else 1
+                return cls(epoch, rest[1] if len(rest) > 1 else "raise")
+        return None
+
+    def trigger(self, epoch: int) -> None:
+        if epoch != self.epoch:
+            return
+        if self.mode == "exit":
+            os._exit(17)
+        raise RuntimeError(f"fault injected at epoch {epoch} ({FAULT_ENV})")
+
+
+@dataclass
+class RunResult:
+    run_key: str
+    epochs: int
+    metrics: dict[str, float]
+    checkpoint: str | None
+    resumed_from_epoch: int
+    duration_s: float
+    host: str = field(default_factory=socket.gethostname)
+
+
+class Journal:
+    """Append-only JSON-lines copy of the events of the current run directory."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def append(self, event: Event) -> None:
+        with self.path.open("a") as f:
+            f.write(json.dumps(event) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def keep_until(self, epoch: int) -> list[Event]:
+        """Events of epochs <= ``epoch`` (those a checkpoint covers); later ones are dropped."""
+        events = []
+        if self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    event = json.loads(line)
+                except json.JSONDecodeError:  # a torn last line from a kill
+                    continue
+                if event.get("step", 0) <= epoch:
+                    events.append(event)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text("".join(json.dumps(e) + "\n" for e in events))
+        os.replace(tmp, self.path)
+        return events
+
+
+@contextmanager
+def _run_lock(run_dir: Path, wait_s: float = 60.0) -> Iterator[None]:
+    """Exclusive use of a run directory (checkpoint + journal).
+
+    Waits a while first: after a driver is killed, its workers may take a few seconds to be
+    reaped, and a restarted driver must not fail the run because of that.
+    """
+    run_dir.mkdir(parents=True, exist_ok=True)
+    deadline = time.time() + wait_s
+    with (run_dir / ".lock").open("w") as f:
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.time() > deadline:
+                    raise RunBusyError(
+                        f"run {run_dir.name} is being trained by another process"
+                    ) from None
+                time.sleep(0.5)
+        yield
+
+
+def run_one(
+    run: RunSpec,
+    *,
+    run_dir: Path,
+    cache_dir: Path,
+    emit: Emit | None = None,
+    cpus: int = 1,
+    device: str = "cpu",
+    fault: Fault | None = None,
+) -> RunResult:
+    """Train and evaluate ``run``; resume from ``run_dir/latest.ckpt`` when present."""
+    import torch
+
+    from core_policy.config import TrainConfig
+    from core_policy.envs import get_benchmark
+    from core_policy.train import train
+
+    started = time.time()
+    send = emit or (lambda event: None)
+    send({"type": "started", "run_key": run.run_key, "host": socket.gethostname(), "t": started})
+    torch.set_num_threads(max(1, cpus))
+    train_cfg = TrainConfig.model_validate({**run.train.model_dump(), "num_threads": max(1, cpus)})
+    bench = get_benchmark(run.benchmark.name, **run.benchmark.options)
+    with _run_lock(run_dir):
+        dataset = bench.make_dataset(
+            list(run.tasks), run.data.demos, run.data.seed, cache_dir, progress=False
+        )
+        journal = Journal(run_dir / "events.jsonl")
+        evaluator = _Evaluation(run, bench)
+        eval_epochs = set(run.eval.eval_epochs(train_cfg.epochs))
+        state: dict[str, Any] = {"resumed": None}
+
+        def record(event: Event) -> None:
+            journal.append(event)
+            send(event)
+
+        def replay(resumed: int) -> None:
+            state["resumed"] = resumed
+            for event in journal.keep_until(resumed):
+                send({**event, "replayed": True, "resumed_from": resumed})
+
+        def log(metrics: dict[str, float], step: int) -> None:
+            if state["resumed"] is None:
+                replay(step - 1)
+            event = {"type": "train", "run_key": run.run_key, "step": step, "metrics": metrics}
+            record({**event, "resumed_from": state["resumed"]})
+
+        def on_epoch_end(epoch: int, policy: Any) -> dict[str, float] | None:
+            if fault is not None:
+                fault.trigger(epoch)
+            if epoch not in eval_epochs:
+                return None
+            event = evaluator(epoch, policy)
+            if event is None:
+                return None
+            record(event)
+            return {"success": event["mean"]}
+
+        try:
+            result = train(
+                run.policy,
+                train_cfg,
+                dataset.path,
+                checkpoint_dir=run_dir,
+                log=log,
+                on_epoch_end=on_epoch_end,
+                device=device,
+                checkpoint_every=run.eval.every_epochs,
+            )
+        finally:
+            evaluator.close()
+        if state["resumed"] is None:  # the checkpoint was already final: nothing left to train
+            replay(result.resumed_from_epoch)
+    return RunResult(
+        run_key=run.run_key,
+        epochs=result.epochs,
+        metrics=dict(result.metrics),
+        checkpoint=None if result.checkpoint is None else str(result.checkpoint),
+        resumed_from_epoch=result.resumed_from_epoch,
+        duration_s=time.time() - started,
+    )
+
+
+class _Evaluation:
+    """Per-task success of the EMA policy at one epoch, over every eval seed of the protocol."""
+
+    def __init__(self, run: RunSpec, bench: Any) -> None:
+        self.run = run
+        self.bench = bench
+        self.evaluators: dict[str, Any] = {}
+
+    def __call__(self, epoch: int, policy: Any) -> Event | None:
+        success: dict[str, float] = {}
+        episodes: dict[str, int] = {}
+        rows: list[dict[str, Any]] = []
+        for task_id, task in enumerate(self.run.tasks):
+            if task not in self.evaluators:
+                self.evaluators[task] = self.bench.make_evaluator(task)
+            env = self.evaluators[task]
+            if env is None:  # dataset-only benchmark: train without success metrics
+                continue
+            from core_policy.evaluate import evaluate
+
+            records = []
+            for cfg in self.run.eval.configs():
+                tid = task_id if self.run.policy.task_embedding.n_tasks else None
+                for r in evaluate(env, policy, cfg, task_id=tid):
+                    records.append(r)
+                    rows.append(_row(epoch, task, cfg.seed, r))
+            episodes[task] = len(records)
+            success[task] = sum(bool(r.success) for r in records) / max(1, len(records))
+        if not success:
+            return None
+        mean = sum(success.values()) / len(success)
+        return {
+            "type": "eval",
+            "run_key": self.run.run_key,
+            "step": epoch,
+            "success": success,
+            "episodes": episodes,
+            "mean": mean,
+            "rows": rows,
+        }
+
+    def close(self) -> None:
+        for env in self.evaluators.values():
+            close = getattr(env, "close", None)
+            if callable(close):
+                close()
+
+
+def _row(epoch: int, task: str, eval_seed: int, record: Any) -> dict[str, Any]:
+    first = getattr(record, "first_success_step", None)
+    return {
+        "epoch": epoch,
+        "task": task,
+        "eval_seed": eval_seed,
+        "seed": int(record.seed),
+        "success": bool(record.success),
+        "steps": int(record.steps),
+        "first_success_step": None if first is None else int(first),
+    }

@@ -1,0 +1,180 @@
+"""Power planning before training: what difference can a declared design resolve?
+
+``ablate plan SPEC --design`` answers it from the design alone (tasks x seeds x episodes,
+per-task or mixed training) and a variance model with two levels, the same two levels the
+report's intervals carry (see :mod:`ablate.uncertainty`):
+
+- episodes: a paired difference of two success rates on n shared episodes has variance
+  2 p (1 - p) (1 - rho) / n, with p the success rate and rho the correlation of the paired
+  outcomes (rho = 0 by default: no credit for pairing, the conservative choice);
+- seeds: each variant's run differs from its expectation by a seed effect of SD sigma, so a
+  difference of two cells with S seeds each carries 2 sigma^2 / S. With per-task training each
+  task's runs have their own seed effects (the variance of the mean over M tasks is divided by
+  M); one mixed-training run serves every task, so its seed effect is not averaged away.
+
+Repeated evaluations of one run (``best_k_mean`` over K epochs) are not independent draws and
+are not counted: a run contributes one evaluation's episodes. p and sigma are stated defaults
+(p = 0.5, the widest binomial case; sigma = 10 pp), or the values measured by earlier studies on
+the same tasks in the same work directory when there are any (the output says which).
+
+Half-width = 1.96 SD(Δ); minimum detectable effect at 80% power (two-sided 5% test) =
+(1.96 + 0.84) SD(Δ).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from ablate.report.uncertainty import DEFAULT_SEED_SD, SeedVariance
+from ablate.spec.models import StudySpec
+
+Z_95, Z_80 = 1.959964, 0.841621
+DEFAULT_RATE = 0.5
+
+
+@dataclass(frozen=True)
+class Assumptions:
+    success_rate: float = DEFAULT_RATE
+    seed_sd: float = DEFAULT_SEED_SD
+    episode_corr: float = 0.0
+    source: str = "ablate defaults (p = 0.5, seed SD 10 pp, no pairing credit)"
+
+
+@dataclass(frozen=True)
+class Design:
+    tasks: int
+    seeds: int
+    episodes: int  # per task and evaluation (all eval seeds together)
+    training: str  # per_task | mixed
+    checkpoint: str
+
+    @classmethod
+    def of(cls, spec: StudySpec) -> Design:
+        return cls(
+            tasks=len(spec.tasks),
+            seeds=len(spec.seeds),
+            episodes=spec.eval.episodes * len(spec.eval.seeds),
+            training=spec.training,
+            checkpoint=spec.eval.checkpoint,
+        )
+
+
+def delta_sd(design: Design, a: Assumptions) -> float:
+    """SD of the paired difference of two variants' mean success (fractions)."""
+    p, n, s, m = a.success_rate, design.episodes, design.seeds, design.tasks
+    episode = 2 * p * (1 - p) * (1 - a.episode_corr) / n
+    seed = 2 * a.seed_sd**2
+    if design.training == "mixed":
+        return math.sqrt(seed / s + episode / (s * m))
+    return math.sqrt((seed + episode) / (s * m))
+
+
+@dataclass
+class DesignReport:
+    study: str
+    design: Design
+    assumptions: Assumptions
+    delta_half_width_pp: float
+    min_detectable_effect_pp: float
+    baseline: str
+    variants: list[dict[str, Any]] = field(default_factory=list)
+    effect_pp: float | None = None
+
+    @property
+    def resolvable(self) -> bool | None:
+        if self.effect_pp is None:
+            return None
+        return self.min_detectable_effect_pp <= self.effect_pp
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "study": self.study,
+            "design": asdict(self.design),
+            "assumptions": asdict(self.assumptions),
+            "baseline": self.baseline,
+            "delta_half_width_pp": round(self.delta_half_width_pp, 3),
+            "min_detectable_effect_pp": round(self.min_detectable_effect_pp, 3),
+            "effect_pp": self.effect_pp,
+            "resolvable": self.resolvable,
+            "variants": self.variants,
+        }
+
+    def lines(self) -> list[str]:
+        d, a = self.design, self.assumptions
+        out = [
+            f"design of study {self.study}: {d.tasks} task(s) x {d.seeds} seed(s) x "
+            f"{d.episodes} episode(s) per task and evaluation, {d.training} training, "
+            f"checkpoint {d.checkpoint} (repeated evaluations of a run not counted)",
+            f"assumed: success {100 * a.success_rate:.0f}%, seed-to-seed SD "
+            f"{100 * a.seed_sd:.1f} pp, paired-episode correlation {a.episode_corr:.2f} "
+            f"[{a.source}]",
+            f"Δ vs {self.baseline}: expected 95% half-width ±{self.delta_half_width_pp:.1f} pp; "
+            f"minimum detectable effect at 80% power {self.min_detectable_effect_pp:.1f} pp",
+        ]
+        if self.effect_pp is not None and not self.resolvable:
+            out.append(
+                f"warning: this design cannot resolve an effect of {self.effect_pp:g} pp "
+                f"(needs {self.min_detectable_effect_pp:.1f}); add seeds, episodes or tasks"
+            )
+        return out
+
+
+def design_report(
+    spec: StudySpec, assumptions: Assumptions | None = None, effect_pp: float | None = None
+) -> DesignReport:
+    a = assumptions or Assumptions()
+    design = Design.of(spec)
+    sd = 100 * delta_sd(design, a)
+    variants = [
+        {"variant": v.name, "axis": v.axis, "delta_half_width_pp": round(Z_95 * sd, 3),
+         "min_detectable_effect_pp": round((Z_95 + Z_80) * sd, 3)}
+        for v in spec.variants
+        if v.name != spec.baseline
+    ]  # fmt: skip
+    return DesignReport(
+        spec.name, design, a, Z_95 * sd, (Z_95 + Z_80) * sd, spec.baseline, variants, effect_pp
+    )
+
+
+def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | None:
+    """Success rate and seed SD measured by the studies in this store on the same tasks.
+
+    Every study's runs on these tasks are read under its own checkpoint rule as recorded on
+    its parent run. None when the store holds no evaluation on any of the tasks.
+    """
+    from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
+    from ablate.report.evidence import best_k, build_evidence
+    from ablate.report.uncertainty import estimate_seed_variance
+    from ablate.tracking.results import list_studies, load_study_info, load_study_runs, tidy_table
+
+    wanted = set(tasks)
+    rates, pooled, episode, df, names = [], 0.0, 0.0, 0, []
+    for study in list_studies(tracking_uri):
+        rule = CheckpointRule.parse(load_study_info(tracking_uri, study).checkpoint_rule)
+        tidy = tidy_table(load_study_runs(tracking_uri, study))
+        tidy = tidy[tidy["task"].isin(wanted) & ~tidy["imported"].astype(bool)]
+        candidates = candidate_evaluations(tidy, rule)
+        candidates = candidates[~candidates["interim"]] if len(candidates) else candidates
+        if candidates.empty:
+            continue
+        evidence = build_evidence(candidates, {})
+        sv: SeedVariance = estimate_seed_variance(evidence, best_k(rule))
+        rates += [r.point(best_k(rule)) for t in evidence.values() for rs in t.values() for r in rs]
+        pooled, episode, df = (
+            pooled + sv.pooled * sv.df,
+            episode + sv.episode_part * sv.df,
+            df + sv.df,
+        )
+        names.append(study)
+    if not rates:
+        return None
+    rate = min(max(sum(rates) / len(rates), 0.05), 0.95)
+    if df:
+        sd = math.sqrt(max(pooled / df - episode / df, 0.0))
+        source = f"measured in {', '.join(names)} ({df} seed df)"
+    else:
+        sd = DEFAULT_SEED_SD
+        source = f"success measured in {', '.join(names)}; seed SD 10 pp default (one seed)"
+    return Assumptions(rate, sd, 0.0, source)

@@ -1,0 +1,1 @@
+"""Reporting: checkpoint rules, statistics with honest intervals, tables (md/csv/tex), figures, captions -> reports/<study>/."""

@@ -1,0 +1,333 @@
+"""`ablate report`: a study's tracked runs -> per-task and summary tables, figures, artifacts.
+
+Writes into ``reports/<study>/`` (or ``--out``)::
+
+    per_task.{md,csv,tex}   one row per task, one column per variant, category/overall averages
+    summary.{md,csv,tex}    per axis: success, 95% CIs, IQM, delta and P(improvement) vs the
+                            baseline, tasks improved, parameter count and overhead
+    ablation.{png,pdf}      with --figure: one panel per axis, a point and 95% CI per variant
+    checkpoints.png         with --figure: success vs epoch per variant
+
+and logs the same files as artifacts (``report/``) of the study's parent run. Every caption
+names the checkpoint rule, the seed count and the episode count, and lists missing cells.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import yaml
+from mlflow.tracking import MlflowClient
+
+from ablate.report.captions import interim_notes, missing_lines, write_captions
+from ablate.report.categories import resolve_categories
+from ablate.report.checkpoints import CheckpointRule, candidate_evaluations, select_checkpoints
+from ablate.report.evidence import best_k, build_evidence
+from ablate.report.figures import ablation_figure, checkpoint_figure, save
+from ablate.report.summary import (
+    ColumnInfo,
+    Summary,
+    build_summary,
+    summary_csv,
+    summary_latex,
+    summary_markdown,
+)
+from ablate.report.tables import (
+    PerTaskTable,
+    build_per_task_table,
+    per_task_csv,
+    per_task_latex,
+    per_task_markdown,
+)
+from ablate.report.tuning import tuning_figures
+from ablate.report.uncertainty import (
+    DEFAULT_SEED_SD,
+    Posterior,
+    RunEvidence,
+    estimate_seed_variance,
+    single_run_interval,
+)
+from ablate.tracking import records as R
+from ablate.tracking.results import (
+    StudyInfo,
+    UnknownStudyError,
+    label_of,
+    list_studies,
+    load_episode_outcomes,
+    load_study_info,
+    load_study_runs,
+    study_tasks,
+    tidy_table,
+)
+
+FORMATS = ("md", "csv", "tex")
+ARTIFACT_DIR = "report"
+
+
+class ReportError(Exception):
+    """A report that cannot be made; the message says why and what exists instead."""
+
+
+@dataclass
+class ReportOptions:
+    formats: tuple[str, ...] = FORMATS
+    figure: bool = False
+    digits: int = 1
+    checkpoint: str | None = None  # overrides the study's rule
+    baseline: str | None = None  # overrides the parent run's tag
+    method: str | None = None
+    reps: int = 2000
+    seed_sd: float = DEFAULT_SEED_SD  # prior seed-to-seed SD (fraction) when one seed per cell
+    resample_tasks: bool = False  # also resample tasks within categories (claims about tasks)
+    optuna_storage: str | None = None  # with figure: add the tuning figures of a tuned study
+
+
+@dataclass
+class StudyReport:
+    study: str
+    info: StudyInfo
+    rule: CheckpointRule
+    tidy: pd.DataFrame
+    selected: pd.DataFrame
+    columns: dict[str, ColumnInfo]
+    categories: dict[str, str]
+    per_task: PerTaskTable
+    summary: Summary
+    posterior: Posterior
+    missing: list[str] = field(default_factory=list)
+
+
+def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
+    items = [f.strip().lower() for f in (text.split(",") if isinstance(text, str) else text)]
+    bad = [f for f in items if f not in FORMATS]
+    if bad or not items:
+        raise ReportError(f"unknown format(s) {bad}; choose from {','.join(FORMATS)}")
+    return tuple(dict.fromkeys(items))
+
+
+@dataclass(frozen=True)
+class SpecHints:
+    """What a spec file says about presentation, when the tracker has not recorded it."""
+
+    name: str
+    checkpoint: str | None = None
+    baseline: str | None = None
+    method: str | None = None
+    variants: tuple[str, ...] = ()
+
+
+def read_spec_hints(path: Path) -> SpecHints:
+    """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order."""
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise ReportError(f"{path}: cannot read spec: {e}") from None
+    name = raw.get("name") if isinstance(raw, dict) else None
+    try:
+        from ablate.spec.models import load_spec
+
+        spec = load_spec(path)
+        return SpecHints(
+            name or spec.name,
+            spec.eval.checkpoint,
+            spec.baseline,
+            spec.method,
+            tuple(v.name for v in spec.variants),
+        )
+    except Exception:
+        if not name:
+            raise ReportError(f"{path}: spec has no 'name:' field") from None
+        return SpecHints(str(name))
+
+
+def resolve_study(study_or_spec: str | None, tracking_uri: str) -> tuple[str, SpecHints | None]:
+    """A study name, a spec path, or nothing (only valid when the store holds one study)."""
+    if study_or_spec and (
+        study_or_spec.endswith((".yaml", ".yml")) or Path(study_or_spec).is_file()
+    ):
+        hints = read_spec_hints(Path(study_or_spec))
+        return hints.name, hints
+    if study_or_spec:
+        return study_or_spec, None
+    studies = list_studies(tracking_uri)
+    if len(studies) == 1:
+        return studies[0], None
+    found = ", ".join(studies) if studies else "none"
+    raise ReportError(f"name a study or spec; studies in this tracking store: {found}")
+
+
+def _columns(records: list[R.RunRecord], order: Sequence[str], base: str | None, meth: str | None):
+    """Column order: the declared variant order, else baseline, method, then first-seen order;
+    published columns after all measured ones, in import order."""
+    info: dict[str, list[R.RunRecord]] = {}
+    for rec in records:
+        info.setdefault(label_of(rec.variant, rec.imported), []).append(rec)
+    rank: dict[str, int] = {}
+    for v in (*order, base, meth):
+        if v:
+            rank.setdefault(v, len(rank))
+    measured = [lab for lab, recs in info.items() if not recs[0].imported]
+    measured.sort(key=lambda lab: rank.get(lab, len(rank)))
+    published = [lab for lab, recs in info.items() if recs[0].imported]
+    out = {}
+    for lab in measured + published:
+        recs = info[lab]
+        params = Counter(r.params for r in recs if r.params).most_common(1)
+        axis = Counter(r.axis for r in recs).most_common(1)[0][0]
+        pc = params[0][0] if params else None
+        out[lab] = ColumnInfo(lab, recs[0].variant, axis, recs[0].imported, pc)
+    return out
+
+
+def _resolve_label(name: str | None, columns: dict[str, ColumnInfo]) -> str | None:
+    if name is None:
+        return None
+    if name in columns:
+        return name
+    published = label_of(name, True)
+    return published if published in columns else None
+
+
+def build_report(
+    tracking_uri: str, study: str, options: ReportOptions, hints: SpecHints | None = None
+) -> StudyReport:
+    info = load_study_info(tracking_uri, study)
+    records = load_study_runs(tracking_uri, study)
+    # An explicit spec wins over the parent run's tags: the rule is not part of run identity,
+    # so editing it in the spec and re-reporting must take effect.
+    rule = CheckpointRule.parse(
+        options.checkpoint or (hints and hints.checkpoint) or info.checkpoint_rule or None
+    )
+    tasks = study_tasks(records)
+    categories = resolve_categories(tasks, info.benchmark, info.reference_categories)
+    tidy = tidy_table(records, categories)
+    selected = select_checkpoints(tidy, rule)
+    order = (hints.variants if hints else ()) or info.variant_order
+    baseline = options.baseline or (hints and hints.baseline) or info.baseline or None
+    method = options.method or (hints and hints.method) or info.method or None
+    columns = _columns(records, order, baseline, method)
+    if not columns:
+        raise ReportError(f"study {study!r} has no runs yet (only its parent run)")
+    base_label = _resolve_label(baseline, columns) or next(iter(columns))
+    method_label = _resolve_label(method, columns)
+    candidates = candidate_evaluations(tidy, rule)
+    evidence = build_evidence(candidates, load_episode_outcomes(tracking_uri, records))
+    seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd)
+    posterior = Posterior(
+        evidence, list(categories), best_k(rule), seed_variance, categories,
+        resample_tasks=options.resample_tasks, reps=options.reps,
+    )  # fmt: skip
+    intervals = _single_run_intervals(evidence, best_k(rule), options.reps)
+    table = build_per_task_table(selected, list(columns), categories, options.digits, intervals)
+    summary = build_summary(
+        selected, columns, categories, base_label, method_label, posterior, options.digits
+    )
+    summary.checkpoint = str(rule)
+    missing = missing_lines(records, selected, columns, list(categories), rule)
+    report = StudyReport(
+        study, info, rule, tidy, selected, columns, categories, table, summary, posterior, missing
+    )
+    write_captions(report, base_label, interim_notes(candidates), options.reps)
+    return report
+
+
+def _single_run_intervals(
+    evidence: dict[str, dict[str, list[RunEvidence]]], k: int | None, reps: int
+) -> dict[tuple[str, str], tuple[float, float]]:
+    """(label, task) -> the run's interval in percent, for measured cells of exactly one run."""
+    out = {}
+    for label, by_task in evidence.items():
+        for task, runs in by_task.items():
+            if len(runs) == 1 and runs[0].fixed is None:
+                ci = single_run_interval(runs[0], k, reps)
+                out[(label, task)] = (100 * ci.low, 100 * ci.high)
+    return out
+
+
+def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    writers = {
+        "md": (per_task_markdown, summary_markdown),
+        "csv": (per_task_csv, summary_csv),
+        "tex": (per_task_latex, summary_latex),
+    }
+    paths = []
+    for fmt in options.formats:
+        per_task, summary = writers[fmt]
+        for stem, text in (
+            ("per_task", per_task(report.per_task)),
+            ("summary", summary(report.summary)),
+        ):
+            path = out_dir / f"{stem}.{fmt}"
+            path.write_text(text, encoding="utf-8")
+            paths.append(path)
+    if options.figure:
+        s = report.summary
+        paths += save(ablation_figure(s), out_dir / "ablation", description=s.caption)
+        sections = [(axis, [r.info.label for r in rows]) for axis, rows in s.sections()]
+        fig = checkpoint_figure(report.tidy, sections, _curve_title(report), s.baseline, s.method)
+        paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)
+    return paths
+
+
+def _curve_title(report: StudyReport) -> str:
+    seeds = report.tidy[~report.tidy["imported"].astype(bool)]["seed"].nunique()
+    band = "band: ±1 sample std across seeds" if seeds >= 2 else "one seed, no band"
+    return f"{report.study}: success vs epoch, mean over tasks and seeds ({band})"
+
+
+def log_artifacts(tracking_uri: str, run_id: str | None, paths: Sequence[Path]) -> bool:
+    """Attach the report files to the study's parent run; False when there is none."""
+    if run_id is None:
+        return False
+    client = MlflowClient(tracking_uri)
+    for path in paths:
+        client.log_artifact(run_id, str(path), artifact_path=ARTIFACT_DIR)
+    return True
+
+
+@dataclass
+class ReportResult:
+    study: str
+    out_dir: Path
+    paths: list[Path]
+    logged_to: str | None
+    missing: list[str]
+
+
+def make_report(
+    study_or_spec: str | None,
+    tracking_uri: str,
+    out: Path | None = None,
+    options: ReportOptions | None = None,
+) -> ReportResult:
+    """Everything `ablate report` does; raises ReportError / UnknownStudyError on bad input."""
+    options = options or ReportOptions()
+    study, hints = resolve_study(study_or_spec, tracking_uri)
+    report = build_report(tracking_uri, study, options, hints)
+    out_dir = out or Path("reports") / re.sub(r"[^\w.-]+", "_", study)
+    paths = write_report(report, out_dir, options)
+    if options.figure:
+        paths += tuning_figures(options.optuna_storage, study, out_dir)
+    logged = log_artifacts(tracking_uri, report.info.parent_run_id, paths)
+    return ReportResult(
+        study, out_dir, paths, report.info.parent_run_id if logged else None, report.missing
+    )
+
+
+__all__ = [
+    "ReportError",
+    "ReportOptions",
+    "ReportResult",
+    "StudyReport",
+    "UnknownStudyError",
+    "build_report",
+    "make_report",
+    "parse_formats",
+    "write_report",
+]

@@ -1,0 +1,118 @@
+"""What a report says about itself: missing cells, interim runs, and every caption.
+
+Captions name the checkpoint rule, the seed and episode counts, the interval method and the
+verdict rule, so a table separated from its report still says how its numbers were made.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import pandas as pd
+
+from ablate.report.checkpoints import CheckpointRule
+from ablate.tracking import records as R
+from ablate.tracking.results import label_of
+
+if TYPE_CHECKING:
+    from ablate.report.build import StudyReport
+
+
+def _span(values: Sequence[int]) -> str:
+    values = sorted(set(values))
+    if not values:
+        return "n/a"
+    return str(values[0]) if len(values) == 1 else f"{values[0]}–{values[-1]}"
+
+
+def _statuses(records, label: str, tasks) -> str:
+    counts = Counter(
+        r.status for r in records if label_of(r.variant, r.imported) == label
+        and (r.task == R.MIXED or r.task in tasks)
+    )  # fmt: skip
+    return ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "no runs"
+
+
+def missing_lines(records, selected, columns, tasks, rule: CheckpointRule) -> list[str]:
+    """One line per column with missing cells or seeds, with the statuses of the runs behind."""
+    seeds = selected.groupby(["label", "task"])["seed"].nunique().to_dict() if len(selected) else {}
+    extra = "" if rule.needs_finished_run else f"; a cell needs an evaluation at epoch {rule.value}"
+    lines = []
+    for lab, col in columns.items():
+        absent = [t for t in tasks if (lab, t) not in seeds]
+        if absent and col.imported:
+            lines.append(f"{lab}: not reported for {len(absent)} task(s): {', '.join(absent)}")
+        elif absent:
+            which = "all tasks" if len(absent) == len(tasks) else ", ".join(absent)
+            why = _statuses(records, lab, absent)
+            lines.append(
+                f"{lab}: missing {len(absent)} of {len(tasks)} ({which}); runs: {why}{extra}"
+            )
+        most = max((n for (c, _), n in seeds.items() if c == lab), default=0)
+        short = [t for t in tasks if 0 < seeds.get((lab, t), most) < most]
+        for t in short:
+            why = _statuses(records, lab, [t])
+            lines.append(f"{lab} × {t}: {seeds[(lab, t)]} of {most} seeds; runs: {why}{extra}")
+    return lines
+
+
+def interim_notes(candidates: pd.DataFrame) -> list[str]:
+    """One line per unfinished run standing in for a result: its status and latest epoch."""
+    if candidates.empty or not candidates["interim"].any():
+        return []
+    rows = candidates[candidates["interim"]]
+    latest = rows.groupby(["label", "seed", "status", "run_id"], sort=False)["epoch"].max()
+    return [
+        f"{label} seed {seed}: {status} run, latest evaluation at epoch {int(epoch)}"
+        for (label, seed, status, _), epoch in latest.items()
+    ]
+
+
+def write_captions(report: StudyReport, base_label: str, interim: list[str], reps: int) -> None:
+    study, rule, selected = report.study, report.rule, report.selected
+    table, summary, columns = report.per_task, report.summary, report.columns
+    measured = selected[~selected["imported"].astype(bool)] if len(selected) else selected
+    seeds = measured.groupby("label")["seed"].nunique().tolist() if len(measured) else []
+    episodes = measured["episodes"].astype(int).tolist() if len(measured) else []
+    published = [c for c, i in columns.items() if i.imported]
+    protocol = (
+        f"{rule.describe()}; seeds: {_span(seeds)}; "
+        f"episodes per task and evaluation: {_span(episodes)}"
+        if len(measured)
+        else "published numbers only: checkpoint rule, seeds and episodes as in their source"
+    )
+    if interim:
+        protocol += f"; includes interim results of {len(interim)} unfinished run(s), marked ‡"
+    pub = (
+        " Columns marked (published) are imported numbers, taken as their source reports them."
+        if published
+        else ""
+    )
+    table.caption = (
+        f"Per-task success rate (%) of study {study} ({protocol}). Mean ± sample std across "
+        f"seeds where a cell has several; where one run stands behind a cell, [low, high] is "
+        f"that run's 95% interval over its evaluation episodes (Jeffreys"
+        f"{'; the best-of-K selection re-applied' if rule.kind == 'best_k_mean' else ''}). "
+        f"Category and overall averages are unweighted over tasks. Best value per row in "
+        f"bold.{pub}"
+    )
+    summary.caption = (
+        f"Overall success (%) per variant of study {study} by ablation axis ({protocol}). "
+        f"95% intervals: {report.posterior.method}; {reps} replicates, percentile. "
+        f"IQM = interquartile mean over runs × tasks. Δ (pp) and P(improve) are against "
+        f"{base_label} on the tasks both have, paired on the same evaluation episodes; the "
+        f"verdict is better/worse when Δ's interval excludes 0, else not resolved. Per-task "
+        f"verdicts (better / worse / not resolved) are Holm-adjusted over the tasks "
+        f"compared.{pub}"
+    )
+    notes = [f"Incomplete — {m}" for m in report.missing]
+    notes += [f"‡ Interim — {line}" for line in interim]
+    if any(c.partial for r in table.rows for c in r.cells.values()):
+        notes.append("† rests on fewer seeds or tasks than the rest of its column.")
+    table.notes = notes
+    summary.notes = tuple(notes)
+    slug = re.sub(r"[^A-Za-z0-9]+", "_", study)
+    table.label, summary.label = f"tab:{slug}_per_task", f"tab:{slug}_summary"

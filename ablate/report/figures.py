@@ -1,0 +1,165 @@
+"""The paper's ablation figure and the checkpoint curve (matplotlib, Agg, no pyplot state).
+
+Sized for a two-column paper: the ablation figure spans both columns (figure*, 7 in wide) and
+stays legible at that size (8 pt text). Figures are built on ``matplotlib.figure.Figure``
+directly, so importing this module never switches the process-wide pyplot backend.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+from ablate.report.summary import Summary
+
+WIDTH_IN = 7.0
+HEIGHT_IN = 2.5
+FONT, SMALL = 8, 7  # pt: the body text size of a two-column paper, and ticks/legend
+BASELINE_STYLE = {"color": "0.35", "linestyle": "--", "linewidth": 1.0}
+METHOD_STYLE = {"color": "tab:red", "linestyle": ":", "linewidth": 1.2}
+
+
+def _style(ax) -> None:
+    """Font sizes set per axes, not via rcParams, so a report never changes global state."""
+    ax.tick_params(labelsize=SMALL)
+    ax.title.set_fontsize(FONT)
+    ax.xaxis.label.set_fontsize(FONT)
+    ax.yaxis.label.set_fontsize(FONT)
+    ax.grid(axis="y", linewidth=0.3, alpha=0.5)
+
+
+def ablation_figure(summary: Summary) -> Figure:
+    """Top row, one panel per axis: a point per variant with its 95% interval, horizontal
+    lines at the baseline's and the full method's overall success. Bottom row (when there is
+    a baseline to compare with): each variant's paired Δ vs the baseline with its interval,
+    filled where the verdict is resolved, hollow where the interval includes 0."""
+    sections = summary.sections()
+    panels = []
+    for axis, rows in sections:
+        points = [r for r in rows if r.role == "variant"] or rows
+        panels.append((axis, points))
+    with_delta = any(r.delta is not None for _, rows in panels for r in rows)
+    fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN * (1.8 if with_delta else 1)), layout="constrained")
+    ratios = [max(len(p), 2) for _, p in panels]
+    grid = fig.subplots(
+        2 if with_delta else 1, len(panels), sharey="row", sharex="col", squeeze=False,
+        gridspec_kw={"width_ratios": ratios},
+    )  # fmt: skip
+    refs = {r.role: r for _, rows in sections for r in rows if r.role in ("baseline", "method")}
+    for ax, (axis, points) in zip(grid[0], panels, strict=True):
+        for role, style in (("baseline", BASELINE_STYLE), ("method", METHOD_STYLE)):
+            ref = refs.get(role)
+            if ref is not None and ref.success.mean is not None:
+                ax.axhline(ref.success.mean, label=ref.info.label, zorder=1, **style)
+        for i, row in enumerate(points):
+            _point(ax, i, row.mean_ci, row, filled=not row.info.imported)
+        ax.set_title(axis)
+    grid[0][0].set_ylabel("Success rate (%)")
+    if with_delta:
+        base = summary.baseline or "baseline"
+        for ax, (_, points) in zip(grid[1], panels, strict=True):
+            ax.axhline(0.0, zorder=1, **BASELINE_STYLE)
+            for i, row in enumerate(points):
+                if row.delta is not None:
+                    resolved = row.delta.verdict != "not resolved"
+                    _point(ax, i, row.delta.interval, row, filled=resolved)
+        grid[1][0].set_ylabel(f"Δ vs {base} (pp)")
+    for ax, (_, points) in zip(grid[-1], panels, strict=True):
+        ax.set_xticks(range(len(points)))
+        ax.set_xticklabels([r.info.label for r in points], rotation=30, ha="right")
+        ax.set_xlim(-0.6, len(points) - 0.4)
+    for ax in grid.flat:
+        _style(ax)
+    handles, labels = grid[0][0].get_legend_handles_labels()
+    if handles:  # above the panels, so it never hides a point or an interval
+        fig.legend(
+            handles, labels, loc="outside upper center", ncols=len(handles), frameon=False,
+            fontsize=SMALL,
+        )  # fmt: skip
+    return fig
+
+
+def _point(ax, x: int, ci, row, filled: bool) -> None:
+    """A point with its 95% interval (percent); 'missing' where there is no estimate."""
+    if not np.isfinite(ci.point):
+        ax.annotate("missing", (x, 0), ha="center", fontsize=6, color="0.5")
+        return
+    y = 100 * ci.point
+    err = [[y - 100 * ci.low], [100 * ci.high - y]] if np.isfinite(ci.low) else None
+    color = "tab:red" if row.role == "method" else "black"
+    ax.errorbar(
+        x, y, yerr=err, fmt="D" if row.info.imported else "o", markersize=4, capsize=2,
+        color=color, markerfacecolor=None if filled else "white", zorder=3,
+    )  # fmt: skip
+
+
+def checkpoint_figure(
+    tidy: pd.DataFrame,
+    sections: Sequence[tuple[str, Sequence[str]]],
+    title: str = "",
+    baseline: str | None = None,
+    method: str | None = None,
+) -> Figure:
+    """Success vs epoch per variant: per seed the mean over tasks, then the mean over seeds
+    with a band of +-1 sample std across seeds (no band with a single seed). Measured runs
+    only: published numbers have no training history. A variant keeps its colour in every
+    panel (baseline grey, method red) and one shared legend sits below the panels."""
+    measured = tidy[~tidy["imported"].astype(bool)] if not tidy.empty else tidy
+    labels = list(dict.fromkeys(lab for _, labs in sections for lab in labs))
+    cycle = iter(c for c in ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown",
+                             "tab:pink", "tab:olive", "tab:cyan") * 4)  # fmt: skip
+    colors = {
+        lab: "0.35" if lab == baseline else "tab:red" if lab == method else next(cycle)
+        for lab in labels
+    }
+    fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, max(len(sections), 1), sharey=True))
+    handles: dict[str, object] = {}
+    for ax, (axis, labs) in zip(axes, sections, strict=False):
+        for label in labs:
+            runs = measured[measured["label"] == label]
+            if runs.empty:
+                continue
+            per_seed = runs.groupby(["seed", "epoch"])["success"].mean().unstack("seed") * 100
+            mean = per_seed.mean(axis=1)
+            color = colors[label]
+            (line,) = ax.plot(mean.index, mean.values, marker=".", markersize=3, color=color)
+            handles.setdefault(label, line)
+            if per_seed.shape[1] >= 2:
+                std = per_seed.std(axis=1, ddof=1)
+                ax.fill_between(mean.index, mean - std, mean + std, alpha=0.2, color=color)
+        ax.set_title(axis)
+        ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[0].set_ylabel("Success rate (%)")
+    for ax in axes:
+        _style(ax)
+    if handles:
+        fig.legend(
+            list(handles.values()), list(handles), loc="outside lower center",
+            ncols=min(len(handles), 6), frameon=False, fontsize=SMALL,
+        )  # fmt: skip
+    if title:
+        fig.suptitle(title, fontsize=FONT)
+    return fig
+
+
+def save(
+    fig: Figure, stem: Path, formats: Sequence[str] = ("png", "pdf"), description: str = ""
+) -> list[Path]:
+    """Write ``stem.<fmt>`` for every format (PNG at 300 dpi). ``description`` (checkpoint
+    rule, seeds, interval method) goes into the file's metadata, so a figure separated from
+    its report still says how its numbers were selected."""
+    paths = []
+    for fmt in formats:
+        path = stem.with_suffix(f".{fmt}")
+        key = "Description" if fmt == "png" else "Subject"
+        meta = {"Title": stem.name, key: description} if fmt in ("png", "pdf") else None
+        fig.savefig(path, dpi=300 if fmt == "png" else None, bbox_inches="tight", metadata=meta)
+        paths.append(path)
+    return paths

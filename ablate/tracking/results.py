@@ -1,0 +1,245 @@
+"""Tracked runs of a study -> one tidy table: the only place that reads results from MLflow.
+
+Runs are found by the ``ablate.*`` tags of ``ablate.records`` (never by experiment or run
+names), so a study is readable wherever the tracker put it. Evaluations come from the per-task
+metrics ``eval/success/{task}`` (step = epoch) with their episode counts; a mixed-training run
+(task tag ``mixed``) carries one such metric per task it was evaluated on.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
+
+from ablate.tracking import records as R
+from ablate.tracking import store as store
+
+TASK_PREFIX = R.METRIC_TASK_SUCCESS.format(task="")
+TIDY_COLUMNS = R.TIDY_COLUMNS
+PUBLISHED_SUFFIX = " (published)"
+
+
+class UnknownStudyError(LookupError):
+    """No run carries the requested study tag; ``found`` lists the studies that do exist."""
+
+    def __init__(self, study: str, found: list[str]):
+        self.study, self.found = study, found
+        listing = ", ".join(found) if found else "none"
+        super().__init__(f"unknown study {study!r}; studies in this tracking store: {listing}")
+
+
+@dataclass
+class StudyInfo:
+    """What the study's parent run says about how to present it (all optional)."""
+
+    name: str
+    parent_run_id: str | None = None
+    baseline: str | None = None
+    method: str | None = None
+    benchmark: str | None = None
+    checkpoint_rule: str | None = None
+    variant_order: list[str] = field(default_factory=list)
+    # Categories named by imported reference CSVs (task -> category).
+    reference_categories: dict[str, str] = field(default_factory=dict)
+
+
+def label_of(variant: str, imported: bool) -> str:
+    """Column label: published numbers never share a column name with measured ones."""
+    return f"{variant}{PUBLISHED_SUFFIX}" if imported else variant
+
+
+def quote(value: str) -> str:
+    """A string literal for an MLflow filter."""
+    return "'" + value.replace("'", "\\'") + "'"
+
+
+def search_runs(client: MlflowClient, filter_string: str) -> list[Run]:
+    """All active runs of every experiment matching the filter, oldest first (all pages)."""
+    return store.search_runs(client, store.all_experiment_ids(client), filter_string)
+
+
+def list_studies(tracking_uri: str) -> list[str]:
+    """Names of every study that has at least one ablate-tagged run."""
+    runs = search_runs(MlflowClient(tracking_uri), f"tags.`{R.TAG_STUDY}` LIKE '%'")
+    return sorted({r.data.tags[R.TAG_STUDY] for r in runs})
+
+
+def _study_runs(client: MlflowClient, study: str) -> list[Run]:
+    return search_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
+
+
+def load_study_info(tracking_uri: str, study: str) -> StudyInfo:
+    """Read the study's parent run (kind 'study'; the latest if several) and reference tags.
+
+    Raises UnknownStudyError (listing the studies found) when no run has this study tag.
+    """
+    runs = _study_runs(MlflowClient(tracking_uri), study)
+    if not runs:
+        raise UnknownStudyError(study, list_studies(tracking_uri))
+    info = StudyInfo(study)
+    for run in runs:
+        tags = run.data.tags
+        if tags.get(R.TAG_KIND) == R.KIND_REFERENCE and tags.get(R.TAG_CATEGORIES):
+            cats = json.loads(tags[R.TAG_CATEGORIES])
+            info.reference_categories |= {t: c for t, c in cats.items() if c}
+    parents = [r for r in runs if r.data.tags.get(R.TAG_KIND) == R.KIND_STUDY]
+    if parents:
+        tags = parents[-1].data.tags
+        info.parent_run_id = parents[-1].info.run_id
+        info.baseline = tags.get(R.TAG_BASELINE) or None
+        info.method = tags.get(R.TAG_METHOD) or None
+        info.benchmark = tags.get(R.TAG_BENCHMARK) or None
+        info.checkpoint_rule = tags.get(R.TAG_CHECKPOINT_RULE) or None
+        if tags.get(R.TAG_VARIANTS):
+            info.variant_order = list(json.loads(tags[R.TAG_VARIANTS]))
+    return info
+
+
+def _history(client: MlflowClient, run_id: str, key: str) -> dict[int, float]:
+    """step -> value; a step logged twice (e.g. re-evaluated after a resume) keeps the latest."""
+    points = sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))
+    return {int(m.step): float(m.value) for m in points}
+
+
+def _evals(client: MlflowClient, run: Run) -> list[R.EvalPoint]:
+    task_tag = run.data.tags.get(R.TAG_TASK, R.MIXED)
+    keys = [k for k in run.data.metrics if k.startswith(TASK_PREFIX)]
+    tasks = [k[len(TASK_PREFIX) :] for k in keys]
+    if not keys and task_tag != R.MIXED and R.METRIC_SUCCESS in run.data.metrics:
+        # A single-task run that logged only the overall success metric.
+        keys, tasks = [R.METRIC_SUCCESS], [task_tag]
+    points = []
+    for key, task in zip(keys, tasks, strict=True):
+        success = _history(client, run.info.run_id, key)
+        episodes = _history(client, run.info.run_id, R.METRIC_TASK_EPISODES.format(task=task))
+        points += [
+            R.EvalPoint(epoch=e, task=task, success=v, episodes=int(episodes.get(e, 0)))
+            for e, v in sorted(success.items())
+        ]
+    return points
+
+
+def _record(client: MlflowClient, run: Run) -> R.RunRecord:
+    tags = run.data.tags
+    params = tags.get(R.TAG_PARAMS)
+    return R.RunRecord(
+        study=tags[R.TAG_STUDY],
+        variant=tags.get(R.TAG_VARIANT, run.info.run_name or run.info.run_id),
+        axis=tags.get(R.TAG_AXIS, ""),
+        task=tags.get(R.TAG_TASK, R.MIXED),
+        seed=int(tags.get(R.TAG_SEED, 0)),
+        run_key=tags.get(R.TAG_RUN_KEY, run.info.run_id),
+        status=run.info.status,
+        params=int(float(params)) if params else None,
+        evals=_evals(client, run),
+        imported=tags.get(R.TAG_IMPORTED) == "true" or tags.get(R.TAG_KIND) == R.KIND_REFERENCE,
+        mlflow_run_id=run.info.run_id,
+    )
+
+
+def load_study_runs(tracking_uri: str, study: str, all_attempts: bool = False) -> list[R.RunRecord]:
+    """Every trained ('run') and imported ('reference') run of a study, oldest first.
+
+    By default only one attempt per (variant, axis, task, seed, imported) is kept: the latest
+    FINISHED one, else the latest of any status. A retried failure or a re-run after a code
+    change (new run key) would otherwise count the same seed twice.
+    """
+    client = MlflowClient(tracking_uri)
+    runs = [
+        r
+        for r in _study_runs(client, study)
+        if r.data.tags.get(R.TAG_KIND) in (R.KIND_RUN, R.KIND_REFERENCE)
+    ]
+    records = [_record(client, r) for r in runs]
+    return records if all_attempts else latest_attempts(records)
+
+
+def latest_attempts(records: Iterable[R.RunRecord]) -> list[R.RunRecord]:
+    """Keep one run per identity (see load_study_runs); input order is taken as age order."""
+    chosen: dict[tuple, R.RunRecord] = {}
+    for rec in records:
+        key = (rec.variant, rec.axis, rec.task, rec.seed, rec.imported)
+        old = chosen.get(key)
+        if old is None or rec.status == "FINISHED" or old.status != "FINISHED":
+            chosen[key] = rec
+    kept = {id(r) for r in chosen.values()}
+    return [r for r in records if id(r) in kept]
+
+
+def tidy_table(
+    records: Iterable[R.RunRecord], categories: Mapping[str, str] | None = None
+) -> pd.DataFrame:
+    """One row per run x task x evaluated epoch; success is a fraction in [0, 1].
+
+    Runs without evaluations contribute no rows; the report finds them in the records.
+    ``label`` is the table column: the variant, with ' (published)' for imported numbers.
+    """
+    categories = categories or {}
+    rows = [
+        {
+            "study": rec.study,
+            "variant": rec.variant,
+            "label": label_of(rec.variant, rec.imported),
+            "axis": rec.axis,
+            "task": ev.task,
+            "category": categories.get(ev.task, "All"),
+            "seed": rec.seed,
+            "epoch": ev.epoch,
+            "success": ev.success,
+            "episodes": ev.episodes,
+            "params": rec.params,
+            "run_key": rec.run_key,
+            "imported": rec.imported,
+            "status": rec.status,
+            "run_id": rec.mlflow_run_id or rec.run_key,
+        }
+        for rec in records
+        for ev in rec.evals
+    ]
+    return pd.DataFrame(rows, columns=TIDY_COLUMNS)
+
+
+def study_tasks(records: Iterable[R.RunRecord]) -> list[str]:
+    """Every task the study evaluated or scheduled a single-task run for, in first-seen order."""
+    tasks: list[str] = []
+    for rec in records:
+        if rec.task != R.MIXED:
+            tasks.append(rec.task)
+        tasks += [ev.task for ev in rec.evals]
+    return list(dict.fromkeys(tasks))
+
+
+# (run id, task, epoch) -> {(eval seed, env seed): success}
+EpisodeOutcomes = dict[tuple[str, str, int], dict[tuple[int, int], bool]]
+
+
+def load_episode_outcomes(tracking_uri: str, records: Iterable[R.RunRecord]) -> EpisodeOutcomes:
+    """Per-episode successes from each run's ``episodes.json``, the evidence that pairs two
+    variants episode by episode. A run without the artifact (imported, or not evaluated yet)
+    is skipped; an artifact that exists but cannot be read is an error, never silently lost.
+    """
+    client = MlflowClient(tracking_uri)
+    out: EpisodeOutcomes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for rec in records:
+            if rec.imported or not rec.evals or rec.mlflow_run_id is None:
+                continue
+            run_id = rec.mlflow_run_id
+            if R.ARTIFACT_EPISODES not in {a.path for a in client.list_artifacts(run_id)}:
+                continue
+            local = client.download_artifacts(run_id, R.ARTIFACT_EPISODES, f"{tmp}/{run_id}")
+            table = json.loads(Path(local).read_text())
+            cols = table["columns"]
+            for values in table["data"]:
+                row = dict(zip(cols, values, strict=True))
+                key = (run_id, str(row["task"]), int(row["epoch"]))
+                episode = (int(row["eval_seed"]), int(row["seed"]))
+                out.setdefault(key, {})[episode] = bool(row["success"])
+    return out

@@ -1,0 +1,74 @@
+"""The few MLflow store operations every part of ablate shares (one implementation each).
+
+- ``search_runs``: every page of a run search, oldest first;
+- ``get_or_create_experiment``: a study's experiment, created tagged as a model-training
+  experiment, so MLflow 3's UI opens it on its runs (not on the GenAI tracing page);
+- ``comparison_url``: the UI page that compares a study's runs side by side.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from urllib.parse import quote as url_quote
+
+from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
+
+from ablate.tracking import records as R
+
+# Artifact downloads (episode records, resume) would otherwise draw tqdm bars on the terminal.
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
+# MLflow 3's UI picks an experiment's landing page from this tag.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
+
+
+def search_runs(client: MlflowClient, experiment_ids: list[str], filter_string: str) -> list[Run]:
+    """All active runs matching the filter in these experiments, oldest first (all pages)."""
+    if not experiment_ids:
+        return []
+    runs: list[Run] = []
+    token = None
+    while True:
+        page = client.search_runs(experiment_ids, filter_string, max_results=1000, page_token=token)
+        runs.extend(page)
+        token = page.token
+        if not token:
+            return sorted(runs, key=lambda r: (r.info.start_time or 0, r.info.run_id))
+
+
+def all_experiment_ids(client: MlflowClient) -> list[str]:
+    return [e.experiment_id for e in client.search_experiments()]
+
+
+def get_or_create_experiment(
+    client: MlflowClient, study: str, artifact_location: str | None, create: bool = True
+) -> str | None:
+    """The study's experiment (restored if deleted), else a new one when ``create``."""
+    exp = client.get_experiment_by_name(study)
+    if exp is not None:
+        if exp.lifecycle_stage == "deleted":
+            client.restore_experiment(exp.experiment_id)
+        if exp.tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
+            client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+        return exp.experiment_id
+    if not create:
+        return None
+    return client.create_experiment(
+        study, artifact_location=artifact_location, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
+    )
+
+
+def comparison_url(client: MlflowClient, base_url: str, study: str) -> str:
+    """The UI's run-comparison page for every trained run of the study (its experiment page
+    when it has none yet)."""
+    runs = search_runs(client, all_experiment_ids(client), f"tags.`{R.TAG_STUDY}` = '{study}'")
+    trained = [r for r in runs if r.data.tags.get(R.TAG_KIND) == R.KIND_RUN]
+    if not trained:
+        exp = client.get_experiment_by_name(study)
+        return f"{base_url}/#/experiments/{exp.experiment_id}" if exp else base_url
+    ids = json.dumps([r.info.run_id for r in trained], separators=(",", ":"))
+    exps = json.dumps(sorted({r.info.experiment_id for r in trained}), separators=(",", ":"))
+    return f"{base_url}/#/compare-runs?runs={url_quote(ids)}&experiments={url_quote(exps)}"

@@ -1,0 +1,311 @@
+"""MLflow bookkeeping: a study is an experiment with one parent run, a RunSpec is a child run.
+
+Only the driver process touches MLflow (workers stream their metrics back), so any number of
+parallel runs never contend for the sqlite file and remote workers need no database access.
+Every tag and metric name comes from :mod:`ablate.records`, the contract with the readers.
+
+Logging is idempotent per (metric, step): a resumed run replays its journal and re-sends
+epochs that were logged before the interruption; the first value logged for a step is kept.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import tempfile
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mlflow.entities import Metric, Param, Run, RunTag
+from mlflow.tracking import MlflowClient
+
+from ablate.plan.runs import RunSpec
+from ablate.spec.models import StudySpec, dump_spec
+from ablate.tracking import records as R
+from ablate.tracking import store as store
+from ablate.workdir import Workdir
+
+_BATCH = 900  # MLflow accepts at most 1000 entities per log_batch
+_STATUS = {"FINISHED": "finished", "RUNNING": "running", "FAILED": "failed", "KILLED": "killed"}
+
+
+def _now() -> int:
+    return int(time.time() * 1000)
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, str]:
+    """Nested config -> {"policy.unet.down_dims": "[64, 128]", ...} (MLflow params are text)."""
+    out: dict[str, str] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix[:-1]] = json.dumps(d) if isinstance(d, list | tuple) else str(d)
+    return out
+
+
+def run_tags(run: RunSpec) -> dict[str, str]:
+    return {
+        R.TAG_KIND: R.KIND_RUN,
+        R.TAG_STUDY: run.study,
+        R.TAG_VARIANT: run.variant,
+        R.TAG_AXIS: run.axis,
+        R.TAG_RUN_KEY: run.run_key,
+        R.TAG_SEED: str(run.seed),
+        R.TAG_TASK: run.task,
+        R.TAG_PARAMS: str(run.params),
+    }
+
+
+class Tracker:
+    """Reads and writes ablate's runs in one MLflow store (the work directory's by default)."""
+
+    def __init__(self, workdir: Workdir) -> None:
+        self.workdir = workdir
+        self.client = MlflowClient(tracking_uri=workdir.tracking_uri)
+        self._logged: dict[str, set[tuple[str, int]]] = {}
+        self._episodes: dict[str, dict[tuple, list[Any]]] = {}
+
+    @staticmethod
+    def store_exists(workdir: Workdir) -> bool:
+        """False for a fresh work directory: read-only commands then need not create a store."""
+        return workdir.tracking_uri_override is not None or (workdir.root / "mlflow.db").exists()
+
+    # ---------------------------------------------------------------- study level
+    def experiment_id(self, study: str, create: bool = False) -> str | None:
+        location = None
+        if self.workdir.tracking_uri_override is None:
+            location = (self.workdir.artifact_root / study).as_uri()
+        return store.get_or_create_experiment(self.client, study, location, create=create)
+
+    def begin_study(self, spec: StudySpec) -> tuple[str, str]:
+        """(experiment id, parent run id); the parent is reused across invocations."""
+        exp_id = self.experiment_id(spec.name, create=True)
+        assert exp_id is not None
+        tags = {
+            R.TAG_KIND: R.KIND_STUDY,
+            R.TAG_STUDY: spec.name,
+            R.TAG_BASELINE: spec.baseline,
+            R.TAG_METHOD: spec.method,
+            R.TAG_CHECKPOINT_RULE: spec.eval.checkpoint,
+            R.TAG_BENCHMARK: spec.benchmark.name,
+            R.TAG_TRAINING: spec.training,
+            R.TAG_VARIANTS: json.dumps([v.name for v in spec.variants]),
+        }
+        if spec.description:
+            tags["mlflow.note.content"] = spec.description
+        parents = self._search([exp_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+        if parents:
+            parent_id = parents[-1].info.run_id
+            self.client.update_run(parent_id, status="RUNNING")
+        else:
+            parent_id = self.client.create_run(exp_id, run_name=spec.name).info.run_id
+        self._tags(parent_id, tags)
+        self.client.log_text(parent_id, dump_spec(spec), R.ARTIFACT_SPEC)
+        return exp_id, parent_id
+
+    def end_study(self, parent_id: str, status: str) -> None:
+        self.client.set_terminated(parent_id, status=status)
+
+    def mark_stale(self, exp_id: str) -> list[str]:
+        """RUNNING runs left by a driver that died: mark them KILLED (the caller holds the lock)."""
+        stale = self._search([exp_id], "attributes.status = 'RUNNING'")
+        for run in stale:
+            if run.data.tags.get(R.TAG_KIND) == R.KIND_RUN:
+                self._tags(run.info.run_id, {R.TAG_ERROR: "driver stopped while running"})
+            self.client.set_terminated(run.info.run_id, status="KILLED")
+        return [r.info.run_name or r.info.run_id for r in stale]
+
+    # ---------------------------------------------------------------- lookups
+    def study_runs(self, exp_id: str) -> dict[tuple[str, str, int, str], Run]:
+        """(variant, task, seed, run_key) -> the child run (the latest if several)."""
+        out: dict[tuple[str, str, int, str], Run] = {}
+        for run in self._search([exp_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'"):
+            t = run.data.tags
+            out[(t[R.TAG_VARIANT], t[R.TAG_TASK], int(t[R.TAG_SEED]), t[R.TAG_RUN_KEY])] = run
+        return out
+
+    def finished_by_key(self) -> dict[str, Run]:
+        """run_key -> a FINISHED trained run anywhere in the store (originals preferred)."""
+        exp_ids = store.all_experiment_ids(self.client)
+        flt = f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}' and attributes.status = 'FINISHED'"
+        out: dict[str, Run] = {}
+        for run in self._search(exp_ids, flt) if exp_ids else []:
+            key = run.data.tags[R.TAG_RUN_KEY]
+            if key not in out or R.TAG_SOURCE_RUN in out[key].data.tags:
+                out[key] = run
+        return out
+
+    # ---------------------------------------------------------------- child runs
+    def start_run(
+        self, exp_id: str, parent_id: str, run: RunSpec, existing: Run | None, attempt: int
+    ) -> str:
+        """Create the child run, or re-open an interrupted one so its history continues."""
+        if existing is not None:
+            run_id = existing.info.run_id
+            self.client.update_run(run_id, status="RUNNING")
+            self._load_logged(existing)
+        else:
+            tags = {**run_tags(run), "mlflow.parentRunId": parent_id}
+            run_id = self.client.create_run(exp_id, run_name=run.name, tags=tags).info.run_id
+            self._logged[run_id] = set()
+            self._episodes[run_id] = {}
+            params = [Param(k, v) for k, v in flatten(run.identity()).items()]
+            for i in range(0, len(params), 100):
+                self.client.log_batch(run_id, params=params[i : i + 100])
+            config = yaml.safe_dump({"name": run.name, **run.identity()}, sort_keys=False)
+            self.client.log_text(run_id, config, R.ARTIFACT_CONFIG)
+        self._tags(run_id, {R.TAG_ATTEMPTS: str(attempt)})
+        return run_id
+
+    def log_metrics(self, run_id: str, metrics: dict[str, float], step: int) -> None:
+        ts = _now()
+        self._log_points(run_id, [Metric(k, float(v), ts, step) for k, v in metrics.items()])
+
+    def _log_points(self, run_id: str, points: list[Metric]) -> None:
+        """Log the points whose (key, step) the run does not hold yet; the first value wins."""
+        done = self._logged.setdefault(run_id, set())
+        new = [m for m in points if (m.key, m.step) not in done]
+        done.update((m.key, m.step) for m in new)
+        for i in range(0, len(new), _BATCH):
+            self.client.log_batch(run_id, metrics=new[i : i + _BATCH])
+
+    def log_eval(
+        self, run_id: str, epoch: int, success: dict[str, float], episodes: dict[str, int],
+        rows: Iterable[dict[str, Any]] = (),
+    ) -> None:  # fmt: skip
+        """Per-task success (and episode counts) at ``epoch``, their mean, and episode rows."""
+        metrics: dict[str, float] = {}
+        for task, value in success.items():
+            metrics[R.METRIC_TASK_SUCCESS.format(task=task)] = value
+            metrics[R.METRIC_TASK_EPISODES.format(task=task)] = float(episodes.get(task, 0))
+        if success:
+            metrics[R.METRIC_SUCCESS] = sum(success.values()) / len(success)
+        self.log_metrics(run_id, metrics, epoch)
+        table = self._episodes.setdefault(run_id, {})
+        for row in rows:
+            key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
+            table.setdefault(key, [row.get(c) for c in R.EPISODE_COLUMNS])
+        if table:
+            data = {"columns": list(R.EPISODE_COLUMNS), "data": sorted(table.values(), key=_order)}
+            self.client.log_text(run_id, json.dumps(data), R.ARTIFACT_EPISODES)
+
+    def set_tags(self, run_id: str, tags: dict[str, str]) -> None:
+        self._tags(run_id, tags)
+
+    def finish_run(
+        self, run_id: str, checkpoint: str | None, resumed_from: int, host: str | None = None
+    ) -> None:
+        """FINISHED, with the final checkpoint as an artifact when this machine can read it."""
+        tags = {R.TAG_HOST: host or socket.gethostname()}
+        if resumed_from:
+            tags[R.TAG_RESUMED_FROM] = str(resumed_from)
+        self._tags(run_id, tags)
+        if checkpoint and Path(checkpoint).is_file():
+            self.client.log_artifact(run_id, checkpoint, R.ARTIFACT_CHECKPOINT_DIR)
+        self.client.set_terminated(run_id, status="FINISHED")
+
+    def fail_run(self, run_id: str, error: str, status: str = "FAILED") -> None:
+        self._tags(run_id, {R.TAG_ERROR: error[-4000:]})
+        self.client.set_terminated(run_id, status=status)
+
+    def copy_run(
+        self, exp_id: str, parent_id: str, run: RunSpec, source: Run, existing: Run | None
+    ) -> str:
+        """A child run in this study holding a finished run's results (same key, no training)."""
+        run_id = self.start_run(exp_id, parent_id, run, existing, attempt=0)
+        src = source.info.run_id
+        origin = source.data.tags.get(R.TAG_SOURCE_RUN, src)
+        origin_study = source.data.tags.get(R.TAG_SOURCE_STUDY, source.data.tags[R.TAG_STUDY])
+        self._tags(run_id, {R.TAG_SOURCE_RUN: origin, R.TAG_SOURCE_STUDY: origin_study})
+        for key in source.data.metrics:
+            history = self.client.get_metric_history(src, key)
+            self._log_points(run_id, [Metric(m.key, m.value, m.timestamp, m.step) for m in history])
+        with tempfile.TemporaryDirectory() as tmp:
+            for artifact in (R.ARTIFACT_EPISODES,):
+                try:
+                    local = self.client.download_artifacts(src, artifact, tmp)
+                except Exception:  # the source may predate the artifact; metrics are what count
+                    continue
+                self.client.log_artifact(run_id, local)
+        for tag in (R.TAG_RESUMED_FROM, R.TAG_HOST):
+            if tag in source.data.tags:
+                self._tags(run_id, {tag: source.data.tags[tag]})
+        self.client.set_terminated(run_id, status="FINISHED")
+        return run_id
+
+    # ---------------------------------------------------------------- read-only views
+    def statuses(self, study: str, runs: list[RunSpec], live: bool) -> list[str]:
+        """Per planned run: finished | running | failed | killed | cached | pending.
+
+        ``cached``: finished in another study or by a same-config variant (copied, not
+        trained); ``killed``: interrupted (also a RUNNING run whose driver is gone, i.e. not
+        ``live``); both kinds resume or copy on the next ``ablate run``.
+        """
+        exp_id = self.experiment_id(study)
+        existing = self.study_runs(exp_id) if exp_id else {}
+        finished = self.finished_by_key()
+        out = []
+        for run in runs:
+            slot = existing.get((run.variant, run.task, run.seed, run.run_key))
+            if slot is not None:
+                status = slot.info.status
+                if status == "RUNNING":
+                    out.append("running" if live else "killed")
+                else:
+                    out.append(_STATUS.get(status, "pending"))
+            else:
+                out.append("cached" if run.run_key in finished else "pending")
+        return out
+
+    def study_summaries(self) -> list[dict[str, Any]]:
+        """One row per study in the store: run counts by MLflow status."""
+        rows = []
+        for exp in self.client.search_experiments():
+            kinds = self._search([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+            parents = self._search([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+            if not parents:
+                continue
+            counts = {s: 0 for s in ("finished", "running", "failed", "killed")}
+            for run in kinds:
+                status = _STATUS.get(run.info.status, "running")
+                counts[status] = counts.get(status, 0) + 1
+            rows.append({"study": exp.name, "runs": len(kinds), **counts})
+        return rows
+
+    # ---------------------------------------------------------------- helpers
+    def _tags(self, run_id: str, tags: dict[str, str]) -> None:
+        self.client.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def _load_logged(self, run: Run) -> None:
+        """Remember what an existing run already holds, so replays do not duplicate it."""
+        run_id = run.info.run_id
+        done: set[tuple[str, int]] = set()
+        for key in run.data.metrics:
+            done.update((key, m.step) for m in self.client.get_metric_history(run_id, key))
+        self._logged[run_id] = done
+        table: dict[tuple, list[Any]] = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                data = json.loads(
+                    Path(
+                        self.client.download_artifacts(run_id, R.ARTIFACT_EPISODES, tmp)
+                    ).read_text()
+                )
+                cols = data["columns"]
+                for values in data["data"]:
+                    row = dict(zip(cols, values, strict=False))
+                    table[(row["epoch"], row["task"], row["eval_seed"], row["seed"])] = values
+            except Exception:  # no episodes logged yet
+                pass
+        self._episodes[run_id] = table
+
+    def _search(self, exp_ids: list[str], flt: str) -> list[Run]:
+        return store.search_runs(self.client, exp_ids, flt)
+
+
+def _order(values: list[Any]) -> tuple:
+    return tuple((v is None, v) for v in values[:4])

@@ -1,0 +1,23 @@
+"""`ablate ui STUDY`: where in the MLflow UI a study's runs are compared."""
+
+from __future__ import annotations
+
+from mlflow.tracking import MlflowClient
+
+from ablate.report.build import ReportError, resolve_study
+from ablate.tracking.results import UnknownStudyError, list_studies
+from ablate.tracking.store import comparison_url
+from ablate.tracking.tracker import Tracker
+from ablate.workdir import Workdir
+
+
+def study_page(workdir: Workdir, study_or_spec: str, base_url: str) -> str:
+    """The run-comparison URL of a study (name or spec file) in this work directory's store."""
+    if not Tracker.store_exists(workdir):
+        raise ReportError(f"{workdir.root}: no tracking store yet (run a study first)")
+    study, _ = resolve_study(study_or_spec, workdir.tracking_uri)
+    client = MlflowClient(workdir.tracking_uri)
+    if client.get_experiment_by_name(study) is None:
+        raise UnknownStudyError(study, list_studies(workdir.tracking_uri))
+    Tracker(workdir).experiment_id(study)  # tags an older experiment as model training
+    return comparison_url(client, base_url, study)

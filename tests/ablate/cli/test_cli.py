@@ -1,0 +1,158 @@
+"""The command line: thin wrappers, clean errors, and a driver killed mid-study (subprocess)."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+from typer.testing import CliRunner
+
+from ablate.cli import app
+from ablate.tracking import records as R
+from tests.ablate.conftest import tiny_study
+
+ROOT = Path(__file__).resolve().parents[3]
+runner = CliRunner()
+
+
+def test_help_lists_every_command() -> None:
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for command in ("run", "plan", "status", "ui", "report", "import-results"):
+        assert command in result.output
+
+
+def test_plan_json_before_anything_ran(write_yaml, tmp_path: Path) -> None:
+    spec = write_yaml("s.yaml", tiny_study())
+    result = runner.invoke(app, ["plan", str(spec), "--workdir", str(tmp_path / "wd"), "--json"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)
+    assert len(rows) == 4
+    assert all(
+        set(r) == {"variant", "axis", "task", "seed", "params", "run_key", "status"} for r in rows
+    )
+    assert {r["status"] for r in rows} == {"pending"}
+    assert not (tmp_path / "wd" / "mlflow.db").exists()  # reading never creates a store
+    table = runner.invoke(
+        app, ["plan", str(spec), "--workdir", str(tmp_path / "wd"), "--set", "seeds=[3]"]
+    )
+    assert table.exit_code == 0 and "drawer-open-v3" in table.output and "pending" in table.output
+
+
+def test_bad_spec_exits_2_with_a_message_not_a_traceback(write_yaml, tmp_path: Path) -> None:
+    raw = tiny_study()
+    raw["variants"][1]["diff"] = {"policy": {"trend": {"ofsets": [5]}}}
+    spec = write_yaml("bad.yaml", raw)
+    for command in ("plan", "run", "status"):
+        result = runner.invoke(app, [command, str(spec), "--workdir", str(tmp_path / "wd")])
+        assert result.exit_code == 2, result.output
+        text = result.output + (result.stderr or "")
+        assert "bad.yaml" in text and "variants[1].diff.policy.trend.ofsets" in text
+        assert "unknown key" in text and "Traceback" not in text
+    result = runner.invoke(app, ["plan", str(spec), "--set", "nonsense"])
+    assert result.exit_code == 2 and "KEY.PATH=VALUE" in result.output + (result.stderr or "")
+
+
+def test_status_without_a_store_and_ui_command(tmp_path: Path, monkeypatch) -> None:
+    result = runner.invoke(app, ["status", "--workdir", str(tmp_path / "wd"), "--json"])
+    assert result.exit_code == 0 and json.loads(result.stdout) == []
+    seen: list[list[str]] = []
+    monkeypatch.setattr("ablate.cli._exec", lambda cmd: seen.append(cmd))
+    result = runner.invoke(app, ["ui", "--workdir", str(tmp_path / "wd"), "--port", "5123"])
+    assert result.exit_code == 0
+    (cmd,) = seen
+    assert cmd[1:4] == ["-m", "mlflow", "ui"]
+    assert f"sqlite:///{tmp_path / 'wd' / 'mlflow.db'}" in cmd
+    assert cmd[cmd.index("--host") + 1] == "127.0.0.1" and "5123" in cmd
+
+
+def _ablate(*args: str, **kwargs) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("ABLATE_FAULT_INJECT", None)
+    return subprocess.Popen(
+        [sys.executable, "-m", "ablate.cli", *args], cwd=ROOT, env=env, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, **kwargs,
+    )  # fmt: skip
+
+
+def _wait_unlocked(run_dirs: list[Path], timeout: float = 60) -> None:
+    """Until no old worker holds a run directory (Ray reaps them after the driver dies)."""
+    deadline = time.time() + timeout
+    for d in run_dirs:
+        with (d / ".lock").open("a") as f:
+            while True:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    fcntl.flock(f, fcntl.LOCK_UN)
+                    break
+                except BlockingIOError:
+                    assert time.time() < deadline, f"{d} still locked"
+                    time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -> None:
+    raw = tiny_study(name="killed", seeds=[0])
+    raw["train"]["epochs"] = 20
+    raw["eval"]["every_epochs"] = 5
+    spec = write_yaml("k.yaml", raw)
+    args = [
+        "run",
+        str(spec),
+        "--workdir",
+        str(workdir.root),
+        "--max-parallel",
+        "2",
+        "--no-progress",
+    ]
+    driver = _ablate(*args)
+    runs = workdir.root / "runs"
+    deadline = time.time() + 180
+    try:
+        while not list(runs.glob("*/latest.ckpt")):
+            assert driver.poll() is None, driver.communicate()[0]
+            assert time.time() < deadline, "no checkpoint appeared"
+            time.sleep(0.05)
+        interrupted = {p.parent.name for p in runs.glob("*/latest.ckpt")}
+        os.kill(driver.pid, signal.SIGKILL)  # the driver only; Ray reaps its own workers
+        driver.wait()
+    finally:
+        time.sleep(2)
+        # Ray's per-node agents started by that driver outlive it: clean them up.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(driver.pid, signal.SIGKILL)
+    _wait_unlocked([p for p in runs.iterdir() if (p / ".lock").exists()])
+    client = MlflowClient(workdir.tracking_uri)
+    exp = client.get_experiment_by_name("killed")
+    assert any(r.info.status == "RUNNING" for r in client.search_runs([exp.experiment_id]))
+
+    restarted = _ablate(*args)
+    output = restarted.communicate(timeout=300)[0]
+    assert restarted.returncode == 0, output
+    assert "marked KILLED" in output
+
+    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    assert sorted(c.data.tags[R.TAG_VARIANT] for c in children) == ["dp3", "ours"]  # no duplicates
+    assert {c.info.status for c in client.search_runs([exp.experiment_id])} == {"FINISHED"}
+    resumed = [c for c in children if c.data.tags[R.TAG_RUN_KEY] in interrupted]
+    assert resumed
+    for child in resumed:
+        assert int(child.data.tags[R.TAG_RESUMED_FROM]) >= 5
+    for child in children:  # one complete history: every step exactly once
+        loss = [m.step for m in client.get_metric_history(child.info.run_id, "loss")]
+        assert sorted(loss) == list(range(1, 21))
+        success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
+        assert sorted(m.step for m in success) == [5, 10, 15, 20]
+    # And a third invocation has nothing left to do.
+    final = _ablate(*args)
+    output = final.communicate(timeout=120)[0]
+    assert final.returncode == 0 and "0 trained, 2 cached, 0 failed" in output, output

@@ -1,0 +1,49 @@
+"""The driver as a user meets it: a second driver on a busy study, and Ctrl-C (subprocesses)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from ablate.tracking import records as R
+from tests.ablate.cli.test_cli import _ablate
+from tests.ablate.conftest import tiny_study
+
+
+@pytest.mark.slow
+def test_second_driver_is_refused_and_ctrl_c_marks_runs_killed(write_yaml, workdir) -> None:
+    raw = tiny_study(name="interrupted", seeds=[0])
+    raw["train"]["epochs"] = 40
+    spec = write_yaml("i.yaml", raw)
+    args = ["run", str(spec), "--workdir", str(workdir.root), "--max-parallel", "2"]
+    driver = _ablate(*args, "--no-progress")
+    runs = workdir.root / "runs"
+    deadline = time.time() + 180
+    try:
+        while not list(runs.glob("*/latest.ckpt")):
+            assert driver.poll() is None, driver.communicate()[0]
+            assert time.time() < deadline, "no checkpoint appeared"
+            time.sleep(0.05)
+        # A second driver on the same study and work directory is a clean user error.
+        second = _ablate(*args, "--no-progress")
+        out = second.communicate(timeout=120)[0]
+        assert second.returncode == 2, out
+        assert "being run by another ablate process" in out and "Traceback" not in out
+        # Ctrl-C (SIGINT to the driver, as a terminal sends it): exit 130, runs KILLED.
+        os.kill(driver.pid, signal.SIGINT)
+        out = driver.communicate(timeout=120)[0]
+        assert driver.returncode == 130, out
+        assert "interrupted; run `ablate run` again to resume" in out
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(driver.pid, signal.SIGKILL)
+    client = MlflowClient(workdir.tracking_uri)
+    exp = client.get_experiment_by_name("interrupted")
+    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    assert children and {c.info.status for c in children} == {"KILLED"}
+    assert all(c.data.tags.get(R.TAG_ERROR) == "interrupted" for c in children)

@@ -1,0 +1,148 @@
+"""End to end through real Ray and a real sqlite MLflow store, on tiny real MetaWorld runs."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from ablate.execution.scheduler import run_study
+from ablate.plan.runs import plan
+from ablate.spec.models import load_spec
+from ablate.tracking import records as R
+from tests.ablate.conftest import tiny_study
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_session():
+    """One local Ray for the module (workers and their imports are reused across tests)."""
+    import ray
+
+    from ablate.execution.ray_exec import init_ray
+
+    init_ray(None)
+    yield
+    ray.shutdown()
+
+
+def _children(client: MlflowClient, study: str) -> list:
+    exp = client.get_experiment_by_name(study)
+    flt = f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'"
+    return client.search_runs([exp.experiment_id], flt)
+
+
+def _parent(client: MlflowClient, study: str):
+    exp = client.get_experiment_by_name(study)
+    (parent,) = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+    return parent
+
+
+def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
+    spec = load_spec(write_yaml("a.yaml", tiny_study(name="alpha")))
+    runs = plan(spec)
+    out = run_study(spec, runs, workdir, max_parallel=2)
+    assert out.ok and out.count("finished") == 4
+
+    client = MlflowClient(workdir.tracking_uri)
+    children = _children(client, "alpha")
+    assert sorted((c.data.tags[R.TAG_VARIANT], c.data.tags[R.TAG_SEED]) for c in children) == [
+        ("dp3", "0"), ("dp3", "1"), ("ours", "0"), ("ours", "1"),
+    ]  # fmt: skip
+    parent = _parent(client, "alpha")
+    assert parent.info.status == "FINISHED"
+    by_key = {r.run_key: r for r in runs}
+    for child in children:
+        tags = child.data.tags
+        run = by_key[tags[R.TAG_RUN_KEY]]
+        assert child.info.status == "FINISHED"
+        assert tags["mlflow.parentRunId"] == parent.info.run_id
+        assert (tags[R.TAG_STUDY], tags[R.TAG_AXIS], tags[R.TAG_TASK]) == (
+            "alpha",
+            "guidance",
+            "drawer-open-v3",
+        )
+        assert (tags[R.TAG_VARIANT], int(tags[R.TAG_SEED])) == (run.variant, run.seed)
+        assert int(tags[R.TAG_PARAMS]) == run.params and tags[R.TAG_KIND] == R.KIND_RUN
+        loss = client.get_metric_history(child.info.run_id, "loss")
+        assert sorted(m.step for m in loss) == [1, 2, 3, 4]
+        success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
+        assert sorted(m.step for m in success) == [2, 4]
+        artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
+        assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
+
+    # Second invocation: every key is FINISHED, nothing trains, no new MLflow runs.
+    t0 = time.time()
+    again = run_study(spec, plan(spec), workdir, max_parallel=2)
+    assert again.count("cached") == 4 and again.count("finished") == 0
+    assert time.time() - t0 < 15
+    assert len(_children(client, "alpha")) == 4
+
+    # Another study in the same work directory: equal configs are copied, not trained.
+    other = tiny_study(name="beta", seeds=[0])
+    other["variants"] = [*other["variants"], {"name": "bottleneck", "axis": "injection",
+                                              "diff": {"policy": {"trend": {"injection": "bottleneck"}}}}]  # fmt: skip
+    beta = load_spec(write_yaml("b.yaml", other))
+    out = run_study(beta, plan(beta), workdir)
+    assert out.count("cached") == 3 and out.count("finished") == 0
+    copies = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "beta")}
+    assert set(copies) == {"dp3", "ours", "bottleneck"}
+    source = {c.data.tags[R.TAG_RUN_KEY]: c.info.run_id for c in children}
+    for copy in copies.values():
+        assert copy.info.status == "FINISHED" and copy.data.tags[R.TAG_SOURCE_STUDY] == "alpha"
+        assert copy.data.tags[R.TAG_SOURCE_RUN] == source[copy.data.tags[R.TAG_RUN_KEY]]
+        assert "eval/success/drawer-open-v3" in copy.data.metrics
+
+
+def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, monkeypatch) -> None:
+    spec = load_spec(write_yaml("f.yaml", tiny_study(name="faulty", seeds=[0])))
+    monkeypatch.setenv("ABLATE_FAULT_INJECT", "dp3:1")
+    out = run_study(spec, plan(spec), workdir, retries=1)
+    status = {o.run.variant: o.status for o in out.outcomes}
+    assert status == {"dp3": "failed", "ours": "finished"} and not out.ok
+
+    client = MlflowClient(workdir.tracking_uri)
+    runs = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "faulty")}
+    failed = runs["dp3"]
+    assert failed.info.status == "FAILED"
+    assert "RuntimeError: fault injected at epoch 1" in failed.data.tags[R.TAG_ERROR]
+    assert failed.data.tags[R.TAG_ATTEMPTS] == "2"  # retried once, failed again
+    assert _parent(client, "faulty").info.status == "FAILED"
+
+    # Fixed: the FAILED run is retried (same MLflow run), the finished one is not touched.
+    monkeypatch.delenv("ABLATE_FAULT_INJECT")
+    out = run_study(spec, plan(spec), workdir)
+    assert {o.run.variant: o.status for o in out.outcomes} == {"dp3": "finished", "ours": "cached"}
+    after = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "faulty")}
+    assert after["dp3"].info.run_id == failed.info.run_id
+    assert after["dp3"].info.status == "FINISHED"
+    assert _parent(client, "faulty").info.status == "FINISHED"
+
+
+def test_a_crashed_worker_is_a_failed_run(write_yaml, workdir, monkeypatch) -> None:
+    spec = load_spec(write_yaml("c.yaml", tiny_study(name="crash", seeds=[0])), ["train.epochs=2"])
+    monkeypatch.setenv("ABLATE_FAULT_INJECT", "ours:1:exit")
+    out = run_study(spec, plan(spec), workdir)
+    status = {o.run.variant: (o.status, o.detail) for o in out.outcomes}
+    assert status["dp3"][0] == "finished"
+    assert status["ours"][0] == "failed" and "worker died" in status["ours"][1]
+
+
+def test_dataset_errors_fail_the_runs_that_need_it(write_yaml, workdir, tmp_path: Path) -> None:
+    """A dataset-only benchmark pointing at a file that disappears after planning."""
+    from core_policy.synthetic import make_synthetic_dataset
+
+    path = make_synthetic_dataset(tmp_path / "demo.zarr", n_episodes=2, length=20, n_points=64)
+    raw = tiny_study(name="zarrgone", seeds=[0], tasks=["synthetic-0"])
+    raw["benchmark"] = {"name": "zarr", "options": {"path": str(path)}}
+    raw["variants"] = raw["variants"][:1]
+    raw["method"] = "dp3"
+    spec = load_spec(write_yaml("z.yaml", raw))
+    runs = plan(spec)
+    import shutil
+
+    shutil.rmtree(path)
+    out = run_study(spec, runs, workdir)
+    (only,) = out.outcomes
+    assert only.status == "failed" and "building the dataset failed" in only.detail

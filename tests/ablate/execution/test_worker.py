@@ -1,0 +1,74 @@
+"""run_one without Ray: event stream, evaluation records, journal replay on resume, faults."""
+
+from __future__ import annotations
+
+import pytest
+
+from ablate.execution.worker import Fault, Journal, run_one
+from ablate.plan.runs import plan
+from ablate.spec.models import load_spec
+from tests.ablate.conftest import tiny_study
+
+
+@pytest.fixture
+def tiny_run(write_yaml):
+    spec = load_spec(write_yaml("s.yaml", tiny_study(seeds=[0])), ["train.epochs=4"])
+    return next(r for r in plan(spec) if r.variant == "ours")
+
+
+def test_run_one_streams_train_and_eval_events(tiny_run, workdir) -> None:
+    events: list[dict] = []
+    result = run_one(
+        tiny_run, run_dir=workdir.run_dir(tiny_run.run_key), cache_dir=workdir.data_dir,
+        emit=events.append,
+    )  # fmt: skip
+    assert result.epochs == 4 and result.resumed_from_epoch == 0
+    assert result.checkpoint and result.checkpoint.endswith("latest.ckpt")
+    kinds = [e["type"] for e in events]
+    assert kinds[0] == "started"
+    train = [e for e in events if e["type"] == "train"]
+    assert [e["step"] for e in train] == [1, 2, 3, 4]
+    assert {"loss", "loss_diff", "loss_future", "lr"} <= set(train[0]["metrics"])
+    evals = [e for e in events if e["type"] == "eval"]
+    assert [e["step"] for e in evals] == [2, 4]
+    assert evals[0]["episodes"] == {"drawer-open-v3": 1}
+    row = evals[0]["rows"][0]
+    assert row["task"] == "drawer-open-v3" and row["eval_seed"] == 100_000 and row["steps"] <= 40
+
+
+def test_resume_replays_the_journal_up_to_the_checkpoint(tiny_run, workdir) -> None:
+    run_dir = workdir.run_dir(tiny_run.run_key)
+    first: list[dict] = []
+    with pytest.raises(RuntimeError, match="fault injected at epoch 3"):
+        run_one(
+            tiny_run, run_dir=run_dir, cache_dir=workdir.data_dir, emit=first.append,
+            fault=Fault(epoch=3),
+        )  # fmt: skip
+    # Epoch 3 was trained and logged, but the checkpoint (every 2 epochs) is from epoch 2.
+    assert [e["step"] for e in first if e["type"] == "train"] == [1, 2, 3]
+    second: list[dict] = []
+    result = run_one(tiny_run, run_dir=run_dir, cache_dir=workdir.data_dir, emit=second.append)
+    assert result.resumed_from_epoch == 2
+    replayed = [(e["type"], e["step"]) for e in second if e.get("replayed")]
+    assert replayed == [("train", 1), ("train", 2), ("eval", 2)]
+    fresh = [e["step"] for e in second if e["type"] == "train" and not e.get("replayed")]
+    assert fresh == [3, 4]
+    assert all(e["resumed_from"] == 2 for e in second if e["type"] == "train")
+    # The journal now holds exactly one complete history.
+    steps = [(e["type"], e["step"]) for e in Journal(run_dir / "events.jsonl").keep_until(99)]
+    assert steps == [
+        ("train", 1),
+        ("train", 2),
+        ("eval", 2),
+        ("train", 3),
+        ("train", 4),
+        ("eval", 4),
+    ]
+
+
+def test_fault_spec_from_environment() -> None:
+    env = {"ABLATE_FAULT_INJECT": "dp3:3:exit, ours"}
+    assert Fault.from_env("dp3", env) == Fault(3, "exit")
+    assert Fault.from_env("ours", env) == Fault(1, "raise")
+    assert Fault.from_env("other", env) is None
+    assert Fault.from_env("dp3", {}) is None

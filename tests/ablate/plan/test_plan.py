@@ -1,0 +1,135 @@
+"""Planning: run expansion and the content-hash identity (what changes a run key, what not)."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import pytest
+
+import ablate.plan.runs as plan_mod
+from ablate.plan.runs import plan
+from ablate.spec.models import load_spec
+from ablate.tracking.records import MIXED
+
+SPEC: dict[str, Any] = {
+    "name": "keys",
+    "benchmark": {"name": "fake", "options": {"n_points": 64}},
+    "tasks": ["reach-v3", "push-v3"],
+    "seeds": [0, 1],
+    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "train": {"epochs": 4, "batch_size": 8},
+    "data": {"demos": 2},
+    "eval": {"every_epochs": 2, "episodes": 1},
+    "variants": [
+        {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
+        {"name": "ours", "axis": "guidance"},
+        # Same resolved config as "ours": must share its key (trained once).
+        {
+            "name": "bottleneck",
+            "axis": "injection",
+            "diff": {"policy": {"trend": {"injection": "bottleneck"}}},
+        },
+    ],
+}
+
+
+@pytest.fixture
+def keys_of(fake_benchmark, write_yaml):
+    """keys_of(changes, overrides) -> {(variant, task, seed): run_key}."""
+
+    def keys(changes: dict[str, Any] | None = None, overrides: list[str] | None = None) -> dict:
+        raw = copy.deepcopy(SPEC)
+        raw.update(changes or {})
+        spec = load_spec(write_yaml("spec.yaml", raw), overrides or [])
+        return {(r.variant, r.task, r.seed): r.run_key for r in plan(spec)}
+
+    return keys
+
+
+def test_expansion_and_params(fake_benchmark, write_yaml) -> None:
+    runs = plan(load_spec(write_yaml("s.yaml", SPEC)))
+    assert len(runs) == 3 * 2 * 2
+    assert [(r.variant, r.task, r.seed) for r in runs[:4]] == [
+        ("dp3", "reach-v3", 0), ("dp3", "reach-v3", 1), ("dp3", "push-v3", 0), ("dp3", "push-v3", 1),
+    ]  # fmt: skip
+    assert all(r.train.seed == r.seed for r in runs)
+    by = {r.variant: r.params for r in runs}
+    assert 0 < by["dp3"] < by["ours"] == by["bottleneck"]
+    mixed = plan(load_spec(write_yaml("m.yaml", {**SPEC, "training": "mixed"})))
+    assert len(mixed) == 3 * 2
+    assert {r.task for r in mixed} == {MIXED}
+    assert all(r.tasks == ("reach-v3", "push-v3") for r in mixed)
+    assert all(r.policy.task_embedding.n_tasks == 2 for r in mixed)
+
+
+def test_keys_are_deterministic_and_shared_by_equal_configs(keys_of) -> None:
+    first = keys_of()
+    assert first == keys_of()
+    assert len(set(first.values())) == 2 * 2 * 2  # 12 runs, "bottleneck" == "ours"
+    for task in ("reach-v3", "push-v3"):
+        for seed in (0, 1):
+            assert first[("ours", task, seed)] == first[("bottleneck", task, seed)]
+            assert first[("ours", task, seed)] != first[("dp3", task, seed)]
+    assert first[("ours", "reach-v3", 0)] != first[("ours", "reach-v3", 1)]
+    assert first[("ours", "reach-v3", 0)] != first[("ours", "push-v3", 0)]
+
+
+def test_names_and_reporting_choices_do_not_change_keys(keys_of) -> None:
+    base = keys_of()
+    renamed = keys_of(
+        {"name": "other-study", "description": "words"},
+        ["variants.1.axis=main", "eval.checkpoint=best_k_mean:2", "resources.cpus=2"],
+    )
+    assert set(base.values()) == set(renamed.values())
+    variant_renamed = keys_of(overrides=["variants.1.name=mtg", "method=mtg"])
+    assert variant_renamed[("mtg", "reach-v3", 0)] == base[("ours", "reach-v3", 0)]
+
+
+IDENTITY_CHANGES = [
+    ["policy.trend.offsets=[5, 10]"],
+    ["policy.unet.kernel_size=3"],
+    ["train.lr=0.0003"],
+    ["train.epochs=6"],
+    ["data.demos=3"],
+    ["data.seed=1"],
+    ["benchmark.options.n_points=128"],
+    ["eval.episodes=2"],
+    ["eval.seeds=[7, 17]"],
+    ["eval.max_steps=50"],
+    ["training=mixed"],
+]
+
+
+@pytest.mark.parametrize("change", IDENTITY_CHANGES, ids=[c[0] for c in IDENTITY_CHANGES])
+def test_every_identity_field_changes_the_key(keys_of, change) -> None:
+    base = keys_of()
+    changed = keys_of(overrides=change)
+    assert not set(base.values()) & set(changed.values())
+
+
+def test_seeds_change_only_their_runs(keys_of) -> None:
+    base = keys_of()
+    more = keys_of({"seeds": [0, 1, 2]})
+    assert all(more[k] == v for k, v in base.items())
+    assert more[("ours", "reach-v3", 2)] not in base.values()
+
+
+def test_code_version_is_part_of_the_key(keys_of, monkeypatch) -> None:
+    base = keys_of()
+    monkeypatch.setattr(plan_mod, "CODE_VERSION", plan_mod.CODE_VERSION + "-next")
+    assert not set(base.values()) & set(keys_of().values())
+
+
+def test_extends_and_inline_give_the_same_keys(fake_benchmark, write_yaml) -> None:
+    inline = plan(load_spec(write_yaml("inline.yaml", SPEC)))
+    write_yaml("base.yaml", {k: v for k, v in SPEC.items() if k not in ("name", "variants")})
+    child = write_yaml(
+        "child.yaml", {"extends": "base.yaml", "name": "x", "variants": SPEC["variants"]}
+    )
+    assert [r.run_key for r in plan(load_spec(child))] == [r.run_key for r in inline]
+
+
+def test_identity_is_canonical_json() -> None:
+    assert plan_mod.canonical_json({"b": 1, "a": [1, 2.5]}) == '{"a":[1,2.5],"b":1}'
+    assert plan_mod.sha256({"a": 1, "b": 2}) == plan_mod.sha256({"b": 2, "a": 1})

@@ -1,0 +1,44 @@
+"""The shipped specs: every one loads, and their variant diffs are the catalogue's own.
+
+core_policy.variants is the one catalogue of the paper's variants (params, benches, docs use
+it); the specs spell the same diffs in YAML. This test keeps the two from drifting apart.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ablate.spec.models import load_spec
+from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS, OFFSET_SETS
+
+SPECS = Path(__file__).resolve().parents[3] / "specs"
+
+
+def _policy_diffs(name: str) -> dict[str, dict]:
+    raw = yaml.safe_load((SPECS / name).read_text())
+    return {v["name"]: v.get("diff", {}).get("policy", {}) for v in raw["variants"]}
+
+
+def test_guidance_spec_matches_the_catalogue() -> None:
+    assert _policy_diffs("guidance.yaml") == GUIDANCE_VARIANTS
+
+
+def test_injection_spec_matches_the_catalogue() -> None:
+    diffs = _policy_diffs("injection.yaml")
+    assert diffs.pop("dp3") == GUIDANCE_VARIANTS["dp3"]
+    assert diffs == INJECTION_VARIANTS
+
+
+def test_offsets_spec_matches_the_catalogue() -> None:
+    diffs = _policy_diffs("offsets.yaml")
+    assert diffs.pop("dp3") == GUIDANCE_VARIANTS["dp3"]
+    assert {name: d["trend"]["offsets"] for name, d in diffs.items()} == OFFSET_SETS
+
+
+@pytest.mark.parametrize("path", sorted(p.name for p in SPECS.glob("*.yaml")))
+def test_every_shipped_spec_loads(path: str) -> None:
+    spec = load_spec(SPECS / path)
+    assert spec.variants and spec.baseline

@@ -1,0 +1,151 @@
+"""Published numbers: CSV validation, MLflow round trip, and the shipped RoboTwin example."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from ablate.report.build import ReportOptions, build_report, make_report
+from ablate.report.categories import ROBOTWIN_CATEGORIES, ROBOTWIN_GROUPS
+from ablate.report.formatting import fmt_number
+from ablate.report.tables import build_per_task_table
+from ablate.tracking.reference import ReferenceImportError, import_reference, read_reference_csv
+from ablate.tracking.results import load_study_runs
+from tests.ablate._study_store import StudyWriter, store_uri
+from tests.ablate.report.test_report import cli_app
+
+ROBOTWIN_CSV = Path(__file__).resolve().parents[3] / "specs" / "references" / "robotwin_guidance.csv"
+WIDE = """\
+category,task,DP3*,Ours*,RDT
+Grasp,reach,95,100,81
+Grasp,push,82,100,
+Place,pick,20,30,23
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "ref.csv") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("category,name,A\nx,t,1\n", "needs a 'task' column"),
+        ("task\nt\n", "no system columns"),
+        ("task,A,A\nt,1,2\n", "unique"),
+        ("task,A\nt,abc\n", "ref.csv:2, column 'A': 'abc' is not a number"),
+        ("task,A\nt,101\n", "not a success rate in percent"),
+        ("task,A\nt,1\nt,2\n", "ref.csv:3: task 't' appears twice"),
+        ("task,A\n", "no task rows"),
+    ],
+)
+def test_csv_errors_name_file_row_and_column(tmp_path, text, message):
+    with pytest.raises(ReferenceImportError, match=message):
+        read_reference_csv(write(tmp_path, text))
+
+
+def test_csv_without_category_and_with_percent_signs(tmp_path):
+    table = read_reference_csv(write(tmp_path, "task,A\nt1,12.5%\nt2,\n"))
+    assert table.values == {"A": {"t1": 12.5}} and table.categories == {"t1": "", "t2": ""}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    root = tmp_path_factory.mktemp("reference")
+    return store_uri(root), root
+
+
+def test_import_round_trips_into_the_same_per_task_table(store, tmp_path):
+    uri, root = store
+    src = write(tmp_path, WIDE)
+    import_reference(uri, "pub", src, artifact_location=(root / "art").as_uri())
+    records = load_study_runs(uri, "pub")
+    assert [r.variant for r in records] == ["DP3*", "Ours*", "RDT"]
+    assert all(r.imported and r.status == "FINISHED" for r in records)
+    out = tmp_path / "out"
+    make_report("pub", uri, out, ReportOptions(formats=("csv", "md"), reps=100))
+    got = list(csv.reader(io.StringIO((out / "per_task.csv").read_text())))
+    assert got[0][:5] == [
+        "category",
+        "task",
+        "DP3* (published)",
+        "Ours* (published)",
+        "RDT (published)",
+    ]
+    assert [r[:5] for r in got[1:]] == [
+        ["Grasp", "reach", "95", "100", "81"],
+        ["Grasp", "push", "82", "100", ""],
+        ["Grasp", "Category Avg.", "88.5", "100", "81"],
+        ["Place", "pick", "20", "30", "23"],
+        ["Place", "Category Avg.", "20", "30", "23"],
+        ["Overall", "Overall Average", "65.666666667", "76.666666667", "52"],
+    ]
+    md = (out / "per_task.md").read_text()
+    assert "RDT (published): not reported for 1 task(s): push" in md
+    assert "published numbers only" in md
+    # The report's own CSV imports again (average rows skipped) and gives the same table.
+    import_reference(uri, "pub2", out / "per_task.csv")
+    again = tmp_path / "again"
+    make_report("pub2", uri, again, ReportOptions(formats=("csv",), reps=100))
+    assert (again / "per_task.csv").read_text() == (out / "per_task.csv").read_text()
+
+
+def test_reimport_replaces_and_published_sits_beside_measured(store, tmp_path):
+    uri, root = store
+    w = StudyWriter(uri, root, "mixed_study")
+    w.parent(baseline="DP3*", method="ours")
+    w.run("ours", "guidance", "reach", 0, {"reach": {10: 0.99}})
+    src = write(tmp_path, WIDE)
+    import_reference(uri, "mixed_study", src, axis="guidance")
+    import_reference(uri, "mixed_study", src, axis="guidance")
+    assert len(load_study_runs(uri, "mixed_study", all_attempts=True)) == 4  # 1 + 3, not 1 + 6
+    rep = build_report(uri, "mixed_study", ReportOptions(reps=100))
+    assert list(rep.columns) == ["ours", "DP3* (published)", "Ours* (published)", "RDT (published)"]
+    reach = rep.per_task.rows[0]
+    assert reach.task == "reach" and reach.cells["ours"].mean == pytest.approx(99.0)
+    assert reach.cells["Ours* (published)"].best and not reach.cells["ours"].best  # 100 > 99
+    # The baseline named by the parent run resolves to the published column of that name.
+    assert rep.summary.baseline == "DP3* (published)"
+
+
+def test_cli_import_results(store, tmp_path):
+    _, root = store
+    res = CliRunner().invoke(
+        cli_app(),
+        ["import-results", str(write(tmp_path, WIDE)), "--study", "cli", "--workdir", str(root)],
+    )
+    assert res.exit_code == 0, res.output
+    assert "imported 3 reference run(s)" in res.output
+    bad = CliRunner().invoke(
+        cli_app(),
+        ["import-results", str(tmp_path / "none.csv"), "--study", "x", "--workdir", str(root)],
+    )
+    assert bad.exit_code == 2 and "no such file" in bad.output
+
+
+def test_shipped_robotwin_table_reproduces_the_paper_averages():
+    """The appendix's guidance ablation: Average row 56.1, 62.8, 57.1, 57.3, 58.6; its tasks
+    and categories are the RoboTwin2.0 mapping."""
+    table = read_reference_csv(ROBOTWIN_CSV)
+    assert table.systems == ["DP3*", "Ours*", "w/o gate", "Diff. pred.", "w/o norm."]
+    assert table.categories == ROBOTWIN_CATEGORIES and len(ROBOTWIN_GROUPS) == 7
+    rows = [
+        {"label": s, "task": t, "seed": 0, "success": v / 100}
+        for s in table.systems
+        for t, v in table.values[s].items()
+    ]
+    per_task = build_per_task_table(pd.DataFrame(rows), table.systems, table.categories, 1)
+    overall = per_task.rows[-1].cells
+    shown = [fmt_number(overall[s].mean, 1) for s in table.systems]
+    assert shown == ["56.1", "62.8", "57.1", "57.3", "58.6"]
+    # Paper's main table: Ours* Multi-Object Stacking 48.25 -> 48.3, Single-Arm 87.7.
+    cat = {r.category: r.cells for r in per_task.rows if r.kind == "category"}
+    assert fmt_number(cat["Multi-Object Stacking"]["Ours*"].mean, 1) == "48.3"
+    assert fmt_number(cat["Single-Arm Object Handling"]["Ours*"].mean, 1) == "87.7"

@@ -1,0 +1,159 @@
+"""Tracker against a real sqlite MLflow store: idempotent logging, stale runs, copies, statuses."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ablate.plan.runs import plan
+from ablate.spec.models import load_spec
+from ablate.tracking import records as R
+from ablate.tracking.tracker import Tracker, flatten
+from ablate.workdir import Workdir
+
+SPEC = {
+    "name": "study-a",
+    "benchmark": {"name": "fake"},
+    "tasks": ["reach-v3"],
+    "seeds": [0],
+    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "train": {"epochs": 2},
+    "eval": {"every_epochs": 1, "episodes": 2},
+    "variants": [
+        {"name": "dp3", "diff": {"policy": {"trend": {"enabled": False}}}},
+        {"name": "ours"},
+    ],
+}
+
+
+@pytest.fixture
+def setup(fake_benchmark, write_yaml, tmp_path: Path):
+    spec = load_spec(write_yaml("a.yaml", SPEC))
+    tracker = Tracker(Workdir.resolve(tmp_path / "wd"))
+    exp_id, parent_id = tracker.begin_study(spec)
+    return spec, plan(spec), tracker, exp_id, parent_id
+
+
+def _history(tracker: Tracker, run_id: str, key: str) -> list[tuple[int, float]]:
+    return [(m.step, m.value) for m in tracker.client.get_metric_history(run_id, key)]
+
+
+def test_study_parent_and_child_tags(setup) -> None:
+    spec, runs, tracker, exp_id, parent_id = setup
+    assert tracker.begin_study(spec) == (exp_id, parent_id)  # reused, not duplicated
+    parent = tracker.client.get_run(parent_id).data.tags
+    assert parent[R.TAG_KIND] == R.KIND_STUDY and parent[R.TAG_BASELINE] == "dp3"
+    assert parent[R.TAG_METHOD] == "ours" and parent[R.TAG_CHECKPOINT_RULE] == "last"
+    assert parent[R.TAG_BENCHMARK] == "fake" and json.loads(parent[R.TAG_VARIANTS]) == [
+        "dp3",
+        "ours",
+    ]
+    run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
+    child = tracker.client.get_run(run_id)
+    tags = child.data.tags
+    assert tags["mlflow.parentRunId"] == parent_id
+    assert (tags[R.TAG_STUDY], tags[R.TAG_VARIANT], tags[R.TAG_TASK]) == (
+        "study-a",
+        "ours",
+        "reach-v3",
+    )
+    assert tags[R.TAG_RUN_KEY] == runs[1].run_key and tags[R.TAG_SEED] == "0"
+    assert int(tags[R.TAG_PARAMS]) == runs[1].params and tags[R.TAG_KIND] == R.KIND_RUN
+    assert child.data.params["policy.trend.enabled"] == "True"
+    assert child.data.params["policy.unet.down_dims"] == "[16, 32]"
+    assert flatten({"a": {"b": [1, 2]}, "c": 3}) == {"a.b": "[1, 2]", "c": "3"}
+
+
+def test_metrics_are_logged_once_per_step_also_after_reopening(setup) -> None:
+    _, runs, tracker, exp_id, parent_id = setup
+    run_id = tracker.start_run(exp_id, parent_id, runs[0], None, attempt=1)
+    tracker.log_metrics(run_id, {"loss": 1.0}, 1)
+    tracker.log_metrics(run_id, {"loss": 9.0}, 1)  # a replay: ignored
+    rows = [{"epoch": 1, "task": "reach-v3", "eval_seed": 7, "seed": 7 + i, "success": i == 0,
+             "steps": 5, "first_success_step": 3 if i == 0 else None} for i in range(2)]  # fmt: skip
+    tracker.log_eval(run_id, 1, {"reach-v3": 0.5}, {"reach-v3": 2}, rows)
+    tracker.fail_run(run_id, "boom", status="KILLED")
+    # A new driver re-opens the interrupted run and replays the journal.
+    again = Tracker(tracker.workdir)
+    existing = again.study_runs(exp_id)[("dp3", "reach-v3", 0, runs[0].run_key)]
+    assert again.start_run(exp_id, parent_id, runs[0], existing, attempt=2) == run_id
+    again.log_metrics(run_id, {"loss": 5.0}, 1)
+    again.log_metrics(run_id, {"loss": 0.5}, 2)
+    again.log_eval(run_id, 1, {"reach-v3": 1.0}, {"reach-v3": 2}, rows)
+    assert _history(again, run_id, "loss") == [(1, 1.0), (2, 0.5)]
+    assert _history(again, run_id, R.METRIC_TASK_SUCCESS.format(task="reach-v3")) == [(1, 0.5)]
+    assert _history(again, run_id, R.METRIC_TASK_EPISODES.format(task="reach-v3")) == [(1, 2.0)]
+    assert _history(again, run_id, R.METRIC_SUCCESS) == [(1, 0.5)]
+    table = json.loads(
+        Path(again.client.download_artifacts(run_id, R.ARTIFACT_EPISODES)).read_text()
+    )
+    assert table["columns"] == list(R.EPISODE_COLUMNS) and len(table["data"]) == 2
+    assert again.client.get_run(run_id).info.status == "RUNNING"
+
+
+def test_stale_running_runs_become_killed(setup) -> None:
+    _, runs, tracker, exp_id, parent_id = setup
+    run_id = tracker.start_run(exp_id, parent_id, runs[0], None, attempt=1)
+    assert set(tracker.mark_stale(exp_id)) == {"study-a", runs[0].name}
+    run = tracker.client.get_run(run_id)
+    assert run.info.status == "KILLED" and "driver stopped" in run.data.tags[R.TAG_ERROR]
+
+
+def test_copy_into_another_study_and_statuses(setup, fake_benchmark, write_yaml) -> None:
+    spec, runs, tracker, exp_id, parent_id = setup
+    assert tracker.statuses(spec.name, runs, live=False) == ["pending", "pending"]
+    run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
+    for epoch in (1, 2):
+        tracker.log_metrics(run_id, {"loss": 1.0 / epoch}, epoch)
+        tracker.log_eval(run_id, epoch, {"reach-v3": epoch / 2}, {"reach-v3": 2})
+    assert tracker.statuses(spec.name, runs, live=True) == ["pending", "running"]
+    assert tracker.statuses(spec.name, runs, live=False) == ["pending", "killed"]
+    tracker.finish_run(run_id, None, 0)
+    assert tracker.statuses(spec.name, runs, live=False) == ["pending", "finished"]
+
+    other = load_spec(write_yaml("b.yaml", {**SPEC, "name": "study-b", "description": "x"}))
+    b_runs = plan(other)
+    assert b_runs[1].run_key == runs[1].run_key
+    assert tracker.statuses(other.name, b_runs, live=False) == ["pending", "cached"]
+    b_exp, b_parent = tracker.begin_study(other)
+    source = tracker.finished_by_key()[runs[1].run_key]
+    copy_id = tracker.copy_run(b_exp, b_parent, b_runs[1], source, None)
+    copy = tracker.client.get_run(copy_id)
+    assert copy.info.status == "FINISHED"
+    assert copy.data.tags[R.TAG_SOURCE_RUN] == run_id
+    assert copy.data.tags[R.TAG_SOURCE_STUDY] == "study-a"
+    assert copy.data.tags[R.TAG_STUDY] == "study-b"
+    key = R.METRIC_TASK_SUCCESS.format(task="reach-v3")
+    assert _history(tracker, copy_id, key) == _history(tracker, run_id, key) == [(1, 0.5), (2, 1.0)]
+    # Copies are never preferred as a source: the original is named.
+    assert tracker.finished_by_key()[runs[1].run_key].info.run_id == run_id
+    summary = {row["study"]: row for row in tracker.study_summaries()}
+    assert summary["study-a"] == {"study": "study-a", "runs": 1, "finished": 1, "running": 0,
+                                  "failed": 0, "killed": 0}  # fmt: skip
+    assert summary["study-b"]["finished"] == 1
+
+
+def test_readers_see_what_the_writer_wrote(setup) -> None:
+    """The results reader (another module) parses our runs: the records.py contract holds."""
+    from ablate.tracking.results import load_study_info, load_study_runs
+
+    spec, runs, tracker, exp_id, parent_id = setup
+    run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
+    tracker.log_eval(run_id, 2, {"reach-v3": 0.5}, {"reach-v3": 2})
+    tracker.finish_run(run_id, None, 0)
+    tracker.end_study(parent_id, "FINISHED")
+    info = load_study_info(tracker.workdir.tracking_uri, spec.name)
+    assert (info.baseline, info.method, info.checkpoint_rule) == ("dp3", "ours", "last")
+    (record,) = load_study_runs(tracker.workdir.tracking_uri, spec.name)
+    assert (record.variant, record.task, record.seed, record.status) == (
+        "ours",
+        "reach-v3",
+        0,
+        "FINISHED",
+    )
+    assert record.params == runs[1].params
+    assert [(p.epoch, p.task, p.success, p.episodes) for p in record.evals] == [
+        (2, "reach-v3", 0.5, 2)
+    ]

@@ -1,0 +1,128 @@
+"""`ablate ui STUDY` checked as a person would: a real MLflow UI over a finished tiny study,
+opened in headless Chromium (Debian's package, driven by Playwright without a browser of its
+own), showing every variant's run and its eval/success.
+
+Skipped when Chromium is not installed, except where ABLATE_REQUIRE_BROWSER=1 (CI installs it
+and sets that, so there the browser check can never be skipped silently).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from ablate.execution.scheduler import run_study
+from ablate.plan.runs import plan
+from ablate.spec.models import load_spec
+from ablate.tracking import records as R
+from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+from tests.ablate.conftest import tiny_study
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+if not Path(CHROMIUM).exists() and os.environ.get("ABLATE_REQUIRE_BROWSER") != "1":
+    pytest.skip(
+        "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
+    )
+
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def finished_study(tmp_path_factory):
+    import ray
+
+    from ablate.execution.ray_exec import init_ray
+    from ablate.workdir import Workdir
+
+    root = tmp_path_factory.mktemp("ui") / "wd"
+    root.mkdir()
+    spec_path = root.parent / "tiny.yaml"
+    import yaml
+
+    spec_path.write_text(yaml.safe_dump(tiny_study(name="uistudy", seeds=[0])))
+    spec = load_spec(spec_path)
+    wd = Workdir.resolve(root)
+    init_ray(None)
+    try:
+        assert run_study(spec, plan(spec), wd, max_parallel=2).ok
+    finally:
+        ray.shutdown()
+    return wd
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for(port: int, proc: subprocess.Popen, seconds: float = 90) -> None:
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"ablate ui exited early: {proc.stdout.read()}")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.5)
+    raise AssertionError("MLflow UI did not start")
+
+
+def test_comparison_page_shows_every_variant_and_its_success(finished_study) -> None:
+    from playwright.sync_api import sync_playwright
+
+    wd = finished_study
+    client = MlflowClient(wd.tracking_uri)
+    exp = client.get_experiment_by_name("uistudy")
+    assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND  # the UI opens on training runs
+    runs = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    expected = {r.info.run_name: r.data.metrics[R.METRIC_SUCCESS] for r in runs}
+    assert len(expected) == 2
+
+    port = _free_port()
+    cmd = [sys.executable, "-m", "ablate.cli", "ui", "uistudy", "--workdir", str(wd.root)]
+    proc = subprocess.Popen(
+        [*cmd, "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        first = proc.stdout.readline() + proc.stdout.readline()
+        url = re.search(r"compare the runs of uistudy: (\S+)", first).group(1)
+        assert url.startswith(f"http://127.0.0.1:{port}/#/compare-runs?runs=")
+        _wait_for(port, proc)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page()
+            page.goto(url, wait_until="networkidle", timeout=60_000)
+            for name in expected:
+                page.get_by_text(name).first.wait_for(timeout=30_000)
+            page.get_by_text(R.METRIC_SUCCESS).first.wait_for(timeout=30_000)
+            text = page.inner_text("body")
+            browser.close()
+        for name, success in expected.items():
+            assert name in text
+            assert f"{success:g}" in text or str(success) in text, (name, success)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def test_ui_unknown_study_is_a_clean_error(finished_study) -> None:
+    from typer.testing import CliRunner
+
+    from ablate.cli import app
+
+    result = CliRunner().invoke(app, ["ui", "nope", "--workdir", str(finished_study.root)])
+    assert result.exit_code == 2
+    assert "unknown study 'nope'" in result.output and "uistudy" in result.output
