@@ -101,28 +101,11 @@ def train(
     sampler = build_sampler(policy_cfg, train_cfg, buffer)
     policy = fit_policy(policy_cfg, buffer).to(device)
     ema_policy = copy.deepcopy(policy).eval() if train_cfg.use_ema else None
-    ema = (
-        EMAModel(
-            policy.parameters(),
-            decay=train_cfg.ema_max,
-            min_decay=0.0,
-            use_ema_warmup=True,
-            inv_gamma=1.0,
-            power=train_cfg.ema_power,
-        )
-        if train_cfg.use_ema
-        else None
-    )
-    optimizer = torch.optim.AdamW(
-        policy.parameters(),
-        lr=train_cfg.lr,
-        betas=train_cfg.betas,
-        weight_decay=train_cfg.weight_decay,
-    )
     steps_per_epoch = -(-len(sampler) // train_cfg.batch_size)
-    lr_sched = get_cosine_schedule_with_warmup(
-        optimizer, train_cfg.warmup_steps, steps_per_epoch * train_cfg.epochs
+    step = make_train_step(
+        policy, train_cfg, total_steps=steps_per_epoch * train_cfg.epochs, device=device
     )
+    optimizer, lr_sched, ema = step.optimizer, step.lr_scheduler, step.ema
     ckpt = _Checkpointer(Path(checkpoint_dir) if checkpoint_dir else None)
     start_epoch = 0
     if (state := ckpt.load()) is not None:
@@ -134,11 +117,6 @@ def train(
         torch.set_rng_state(state["torch_rng"])
         start_epoch = int(state["epoch"])
 
-    autocast = (
-        torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16)
-        if train_cfg.bf16
-        else contextlib.nullcontext()
-    )
     metrics: dict[str, float] = {}
     bar = Progress(disable=not progress, transient=True)
     task = bar.add_task("train", total=train_cfg.epochs, completed=start_epoch)
@@ -150,21 +128,10 @@ def train(
             sums: dict[str, float] = {}
             n_batches = 0
             for batch in sampler.iterate(train_cfg.batch_size, rng):
-                batch = _to_device(batch, device)
-                with autocast:
-                    loss, batch_metrics = policy.compute_loss(batch)
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(
-                        f"non-finite loss {float(loss.detach())} at epoch {epoch}"
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if train_cfg.grad_clip:
-                    torch.nn.utils.clip_grad_norm_(policy.parameters(), train_cfg.grad_clip)
-                optimizer.step()
-                lr_sched.step()
-                if ema is not None:
-                    ema.step(policy.parameters())
+                try:
+                    batch_metrics = step(_to_device(batch, device))
+                except FloatingPointError as err:
+                    raise FloatingPointError(f"{err} at epoch {epoch}") from None
                 for k, v in batch_metrics.items():
                     sums[k] = sums.get(k, 0.0) + v
                 n_batches += 1
@@ -190,6 +157,91 @@ def train(
 
     final = _eval_copy(policy, ema_policy, ema)
     return TrainResult(train_cfg.epochs, metrics, final, ckpt.path, start_epoch)
+
+
+class TrainStep:
+    """One optimisation step exactly as ``train()`` takes it: loss, backward, (clip), AdamW step,
+    learning-rate schedule, EMA update. Built by ``make_train_step``; ``step(batch) -> metrics``.
+
+    Speed without changing the maths (see tests/core_policy/test_train_step.py): AdamW's fused
+    CPU/GPU kernel instead of the per-parameter loop, and diffusers' EMAModel with ``foreach``
+    (one multi-tensor update instead of one small op per parameter). Both compute the same
+    update as the plain versions, up to float rounding.
+    """
+
+    def __init__(
+        self,
+        policy: MTGPolicy,
+        train_cfg: TrainConfig,
+        total_steps: int,
+        device: str = "cpu",
+        *,
+        fused: bool = True,
+        foreach_ema: bool = True,
+    ) -> None:
+        self.policy = policy
+        self.cfg = train_cfg
+        self.params = list(policy.parameters())  # all of them, in order: checkpoints index them
+        self.optimizer = torch.optim.AdamW(
+            self.params,
+            lr=train_cfg.lr,
+            betas=train_cfg.betas,
+            weight_decay=train_cfg.weight_decay,
+            fused=fused or None,
+        )
+        self.lr_scheduler = get_cosine_schedule_with_warmup(
+            self.optimizer, train_cfg.warmup_steps, total_steps
+        )
+        self.ema = (
+            EMAModel(
+                self.params,
+                decay=train_cfg.ema_max,
+                min_decay=0.0,
+                use_ema_warmup=True,
+                inv_gamma=1.0,
+                power=train_cfg.ema_power,
+                foreach=foreach_ema,
+            )
+            if train_cfg.use_ema
+            else None
+        )
+        self.autocast = (
+            torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16)
+            if train_cfg.bf16
+            else contextlib.nullcontext()
+        )
+
+    def __call__(self, batch: dict[str, Any]) -> dict[str, float]:
+        with self.autocast:
+            loss, metrics = self.policy.compute_loss(batch)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {float(loss.detach())}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.params, self.cfg.grad_clip, foreach=True)
+        self.optimizer.step()
+        self.lr_scheduler.step()
+        if self.ema is not None:
+            self.ema.step(self.params)
+        return metrics
+
+
+def make_train_step(
+    policy: MTGPolicy,
+    train_cfg: TrainConfig,
+    total_steps: int | None = None,
+    device: str = "cpu",
+    **options: bool,
+) -> TrainStep:
+    """The per-step callable ``train()`` uses. ``total_steps`` sets the cosine schedule's length
+    (``train()`` passes batches per epoch x epochs); without it the schedule spans
+    ``train_cfg.epochs`` x 1000 steps, enough for timing and tests. ``options``: ``fused``,
+    ``foreach_ema`` (False gives the plain reference path).
+    """
+    if total_steps is None:
+        total_steps = train_cfg.epochs * 1000
+    return TrainStep(policy, train_cfg, total_steps, device, **options)
 
 
 def _eval_copy(policy: MTGPolicy, ema_policy: MTGPolicy | None, ema: EMAModel | None) -> MTGPolicy:
