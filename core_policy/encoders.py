@@ -21,8 +21,14 @@ class PointNetEncoder(nn.Module):
         self.project = nn.Sequential(nn.Linear(in_dim, out_dim), nn.LayerNorm(out_dim))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        # points: (B, P, 3) -> (B, out_dim)
-        return self.project(self.mlp(points).amax(dim=1))
+        # points: (B, P, 3) -> (B, out_dim). The same function as project(amax(mlp(points))),
+        # computed faster: the per-point layers run on a 2-D (B*P, C) matrix (3-D Linear and
+        # LayerNorm backward copy their (B, P, C) gradients), and the last ReLU runs after the
+        # max-pool (ReLU is monotone, so relu(max(x)) == max(relu(x)) exactly, on P x fewer values).
+        b, p, c = points.shape
+        per_point = self.mlp[:-1](points.reshape(b * p, c))  # (B*P, hidden[-1]), before last ReLU
+        pooled = per_point.view(b, p, -1).max(dim=1).values
+        return self.project(self.mlp[-1](pooled))
 
 
 class StateEncoder(nn.Module):
