@@ -128,7 +128,16 @@ class MTGPolicy(nn.Module):
         The latent is recomputed from this observation window on every call; decoded future
         targets are never computed here (except by the explicit_points ablation).
         """
-        cond, tokens, _ = self._condition(obs)
+        with torch.inference_mode():
+            return self._sample(obs, generator, noise)
+
+    def _sample(
+        self,
+        obs: dict[str, torch.Tensor],
+        generator: torch.Generator | None,
+        noise: torch.Tensor | None,
+    ) -> torch.Tensor:
+        cond, tokens, _ = self._condition(obs)  # once per call, shared by every denoising step
         h, a = self.cfg.horizon, self.cfg.action_dim
         scheduler = _make_scheduler(self.cfg)
         scheduler.set_timesteps(self.cfg.diffusion.inference_steps)
@@ -137,9 +146,14 @@ class MTGPolicy(nn.Module):
                 (len(cond), h.horizon, a), generator=generator, device=cond.device, dtype=cond.dtype
             )
         x = noise.to(device=cond.device, dtype=cond.dtype)
-        for t in scheduler.timesteps:
-            tt = torch.full((len(cond),), int(t), device=cond.device, dtype=torch.long)
-            x = scheduler.step(self.unet(x, tt, cond, tokens), t, x).prev_sample
+        # What the UNet derives from (timestep, condition) alone, for all steps in one batch.
+        b, steps = len(cond), scheduler.timesteps
+        all_t = steps.to(cond.device, torch.long).repeat_interleave(b)
+        table = self.unet.conditions(all_t, cond.repeat(len(steps), 1))
+        for i, t in enumerate(steps):
+            per_step = self.unet.slice_conditions(table, slice(i * b, (i + 1) * b))
+            pred = self.unet(x, None, None, tokens, conditions=per_step)
+            x = scheduler.step(pred, t, x).prev_sample
         actions = self.normalizer.unnormalize("action", x.float())
         start = h.n_obs - 1
         return actions[:, start : start + h.n_action]

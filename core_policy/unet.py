@@ -54,9 +54,17 @@ class ResidualBlock(nn.Module):
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
+    def condition(self, cond: torch.Tensor) -> torch.Tensor:
+        """The FiLM (scale, bias) for ``cond`` (B, cond_dim) -> (B, 2 C_out, 1)."""
+        return self.film(cond).unsqueeze(-1)
+
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         # x: (B, C_in, T), cond: (B, cond_dim) -> (B, C_out, T)
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+        return self.run(x, self.condition(cond))
+
+    def run(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """forward() given ``film = self.condition(cond)``."""
+        scale, bias = film.chunk(2, dim=1)
         out = self.block1(x) * scale + bias
         return self.block2(out) + self.skip(x)
 
@@ -78,11 +86,22 @@ class GatedFiLM(nn.Module):
             nn.init.zeros_(lin.bias)
         nn.init.constant_(self.gate.bias, gate_bias)
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-        # x: (B, C, T), cond: (B, cond_dim)
+    def condition(self, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(alpha, beta, gamma) for ``cond`` (B, cond_dim), each (B, C, 1)."""
         alpha = self.alpha(cond).unsqueeze(-1)
         beta = self.beta(cond).unsqueeze(-1)
         gamma = torch.sigmoid(self.gate(cond)).unsqueeze(-1)
+        return alpha, beta, gamma
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        # x: (B, C, T), cond: (B, cond_dim)
+        return self.run(x, self.condition(cond), tokens)
+
+    def run(
+        self, x: torch.Tensor, proj: tuple[torch.Tensor, ...], tokens: torch.Tensor
+    ) -> torch.Tensor:
+        """forward() given ``proj = self.condition(cond)``."""
+        alpha, beta, gamma = proj
         modulated = (1 + alpha) * x + beta
         return x + gamma * (modulated - x)
 
@@ -102,7 +121,13 @@ class CrossAttention(nn.Module):
         nn.init.zeros_(self.attn.out_proj.weight)
         nn.init.zeros_(self.attn.out_proj.bias)
 
+    def condition(self, cond: torch.Tensor) -> None:
+        return None
+
     def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return self.run(x, None, tokens)
+
+    def run(self, x: torch.Tensor, proj: None, tokens: torch.Tensor) -> torch.Tensor:
         # x: (B, C, T), tokens: (B, S, token_dim)
         q = self.norm(x).transpose(1, 2)  # (B, T, C)
         out, _ = self.attn(q, tokens, tokens, need_weights=False)
@@ -110,7 +135,13 @@ class CrossAttention(nn.Module):
 
 
 class NoInjection(nn.Module):
+    def condition(self, cond: torch.Tensor) -> None:
+        return None
+
     def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return x
+
+    def run(self, x: torch.Tensor, proj: None, tokens: torch.Tensor) -> torch.Tensor:
         return x
 
 
@@ -168,32 +199,53 @@ class ConditionalUnet1D(nn.Module):
         start = cfg.down_dims[0]
         self.final = nn.Sequential(Conv1dBlock(start, start, k, g), nn.Conv1d(start, action_dim, 1))
 
+        # every module that reads the condition, in the order forward() uses them
+        self._conditioned = [m for lvl in (*self.down, self.mid, *self.up) for m in lvl]
+
+    def conditions(self, timestep: torch.Tensor, global_cond: torch.Tensor) -> list:
+        """Everything the network derives from (timestep, global_cond) alone: each block's
+        FiLM / gate projections of [step embedding; global condition]. Rows are independent, so
+        a sampler can compute them for all its denoising steps in one call and slice
+        (``slice_conditions``); ``forward`` computes them itself when not given.
+        """
+        cond = torch.cat([self.step_embed(timestep), global_cond], dim=-1)  # (B, cond_dim)
+        return [m.condition(cond) for m in self._conditioned]
+
     @staticmethod
-    def _run(
-        blocks: nn.ModuleList, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor
-    ) -> torch.Tensor:
-        res1, inj1, res2, inj2 = blocks
-        x = inj1(res1(x, cond), cond, tokens)
-        return inj2(res2(x, cond), cond, tokens)
+    def slice_conditions(conditions: list, rows: slice) -> list:
+        return [
+            None if c is None else tuple(t[rows] for t in c) if isinstance(c, tuple) else c[rows]
+            for c in conditions
+        ]
 
     def forward(
         self,
         sample: torch.Tensor,
-        timestep: torch.Tensor,
-        global_cond: torch.Tensor,
+        timestep: torch.Tensor | None,
+        global_cond: torch.Tensor | None,
         tokens: torch.Tensor | None = None,
+        conditions: list | None = None,
     ) -> torch.Tensor:
-        # sample: (B, H, A), timestep: (B,), global_cond: (B, G), tokens: (B, S, token_dim)
-        cond = torch.cat([self.step_embed(timestep), global_cond], dim=-1)  # (B, cond_dim)
-        tok = tokens if tokens is not None else cond.new_zeros(cond.shape[0], 0, 0)
+        # sample: (B, H, A), timestep: (B,), global_cond: (B, G), tokens: (B, S, token_dim);
+        # conditions: self.conditions(timestep, global_cond), then timestep/global_cond unused
+        if conditions is None:
+            conditions = self.conditions(timestep, global_cond)
+        tok = tokens if tokens is not None else sample.new_zeros(sample.shape[0], 0, 0)
+        proj = iter(conditions)
+
+        def run(blocks: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
+            res1, inj1, res2, inj2 = blocks
+            x = inj1.run(res1.run(x, next(proj)), next(proj), tok)
+            return inj2.run(res2.run(x, next(proj)), next(proj), tok)
+
         x = sample.transpose(1, 2)  # (B, A, H)
         skips = []
         for blocks, down in zip(self.down, self.downsample, strict=True):
-            x = self._run(blocks, x, cond, tok)
+            x = run(blocks, x)
             skips.append(x)
             x = down(x)
-        x = self._run(self.mid, x, cond, tok)
+        x = run(self.mid, x)
         for blocks, up in zip(self.up, self.upsample, strict=True):
-            x = self._run(blocks, torch.cat([x, skips.pop()], dim=1), cond, tok)
+            x = run(blocks, torch.cat([x, skips.pop()], dim=1))
             x = up(x)
         return self.final(x).transpose(1, 2)  # (B, H, A)
