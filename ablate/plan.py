@@ -31,7 +31,7 @@ from ablate.spec import (
 from core_policy.config import PolicyConfig, TrainConfig
 
 # Bump by hand whenever training or evaluation semantics change, so old results are not reused.
-CODE_VERSION = "2026.12-2"  # -2: per-episode diffusion noise in evaluation
+CODE_VERSION = "2026.12-3"  # -3: fused AdamW, reordered float sums in the policy (same maths)
 
 
 class RunSpec(BaseModel):

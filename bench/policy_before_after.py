@@ -1,0 +1,192 @@
+"""Before/after speed of the policy in one process: this checkout's core_policy against an older
+commit's (a git worktree), interleaved round-robin so machine noise hits both alike.
+
+    git worktree add /tmp/speed-before 653456f
+    python bench/policy_before_after.py --before /tmp/speed-before [--repeats 10] [--threads 2]
+
+Per variant (dp3, ours at ``cpu_small``, batch 32 training step, batch 1 predict_action with 10
+DDIM steps): the training step is ``core_policy.train.make_train_step`` where the code has it,
+else what ``train()`` did per step before it (loss, backward, plain AdamW, lr schedule,
+diffusers EMAModel). Both sides get identical weights and batches. Prints a table and writes
+bench/results/policy_before_after.json. Compare ratios; absolute times drift with machine load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+VARIANTS = ("dp3", "ours")
+
+
+def load_core_policy(root: Path) -> dict[str, Any]:
+    """Import ``core_policy`` from ``root`` and detach it from sys.modules, so that another
+    checkout's ``core_policy`` can be imported next in the same process."""
+    saved = {
+        k: v for k, v in sys.modules.items() if k == "core_policy" or k.startswith("core_policy.")
+    }
+    for k in saved:
+        del sys.modules[k]
+    sys.path.insert(0, str(root))
+    try:
+        mods = {
+            n: importlib.import_module(f"core_policy.{n}")
+            for n in ("config", "policy", "variants", "train")
+        }
+    finally:
+        sys.path.remove(str(root))
+        for k in [k for k in sys.modules if k == "core_policy" or k.startswith("core_policy.")]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+    return mods
+
+
+def plain_step(mods: dict[str, Any], policy: torch.nn.Module, tc: Any):
+    """What train() did per step before make_train_step existed."""
+    from diffusers.optimization import get_cosine_schedule_with_warmup
+    from diffusers.training_utils import EMAModel
+
+    opt = torch.optim.AdamW(
+        policy.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay
+    )
+    sched = get_cosine_schedule_with_warmup(opt, tc.warmup_steps, tc.epochs * 1000)
+    ema = EMAModel(
+        policy.parameters(),
+        decay=tc.ema_max,
+        min_decay=0.0,
+        use_ema_warmup=True,
+        inv_gamma=1.0,
+        power=tc.ema_power,
+    )
+
+    def step(batch: dict[str, Any]) -> None:
+        loss, _ = policy.compute_loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        ema.step(policy.parameters())
+
+    return step
+
+
+def setup(mods: dict[str, Any], variant: str, state: dict | None, batch: dict, obs: dict):
+    v = mods["variants"]
+    cfg = v.preset("cpu_small", v.GUIDANCE_VARIANTS[variant])
+    policy = mods["policy"].MTGPolicy(cfg)
+    if state is not None:
+        policy.load_state_dict(state)
+    tc = mods["config"].TrainConfig()
+    if hasattr(mods["train"], "make_train_step"):
+        step = mods["train"].make_train_step(policy, tc)
+    else:
+        step = plain_step(mods, policy, tc)
+
+    def train_step() -> None:
+        policy.train()
+        step(batch)
+
+    def predict() -> None:
+        policy.eval()
+        policy.predict_action(obs)
+
+    return policy, train_step, predict
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--before", type=Path, required=True, help="worktree of the older commit")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=10)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    sides = {"before": load_core_policy(a.before.resolve()), "after": load_core_policy(ROOT)}
+    impls = {}
+    for variant in VARIANTS:
+        torch.manual_seed(0)
+        b, n = 32, 3
+        batch = {
+            "obs": {
+                "point_cloud": torch.randn(b, n, 128, 3),
+                "state": torch.randn(b, n, 9),
+                "task_id": torch.zeros(b, dtype=torch.long),
+            },
+            "action": torch.randn(b, 8, 4),
+            "future": torch.randn(b, 4, 2, 4),
+        }
+        obs = {k: x[:1].clone() for k, x in batch["obs"].items()}
+        state = None
+        for side, mods in sides.items():
+            policy, step, predict = setup(mods, variant, state, batch, obs)
+            state = policy.state_dict()  # the same initial weights on both sides
+            impls[(side, variant)] = (step, predict)
+    times = {k: ([], []) for k in impls}
+    for r in range(a.repeats + 2):
+        for key, (step, predict) in impls.items():
+            t0 = time.perf_counter()
+            step()
+            t1 = time.perf_counter()
+            predict()
+            t2 = time.perf_counter()
+            if r >= 2:
+                times[key][0].append(1e3 * (t1 - t0))
+                times[key][1].append(1e3 * (t2 - t1))
+    med = {k: (statistics.median(s), statistics.median(p)) for k, (s, p) in times.items()}
+    rows = []
+    for variant in VARIANTS:
+        (bs, bp), (as_, ap_) = med[("before", variant)], med[("after", variant)]
+        rows.append(
+            {
+                "variant": variant,
+                "step_ms_before": round(bs, 1),
+                "step_ms_after": round(as_, 1),
+                "step_speedup": round(bs / as_, 3),
+                "predict_ms_before": round(bp, 1),
+                "predict_ms_after": round(ap_, 1),
+                "predict_speedup": round(bp / ap_, 3),
+            }
+        )
+    for side in sides:
+        s0, p0 = med[(side, "dp3")]
+        s1, p1 = med[(side, "ours")]
+        rows.append(
+            {
+                "variant": f"ours/dp3 {side}",
+                "step_ratio": round(s1 / s0, 3),
+                "predict_ratio": round(p1 / p0, 3),
+            }
+        )
+    print(
+        f"cpu_small, {a.threads} threads, train batch 32, predict batch 1 x 10 DDIM, median of {a.repeats}"
+    )
+    print(
+        f"{'variant':<8}{'step before':>13}{'after':>8}{'speedup':>9}{'predict before':>16}{'after':>8}{'speedup':>9}"
+    )
+    for r in rows[: len(VARIANTS)]:
+        print(
+            f"{r['variant']:<8}{r['step_ms_before']:>13}{r['step_ms_after']:>8}{r['step_speedup']:>9}"
+            f"{r['predict_ms_before']:>16}{r['predict_ms_after']:>8}{r['predict_speedup']:>9}"
+        )
+    for r in rows[len(VARIANTS) :]:
+        print(f"{r['variant']:<18} step x{r['step_ratio']}  predict x{r['predict_ratio']}")
+    out = ROOT / "bench" / "results" / "policy_before_after.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(
+        json.dumps(
+            {"threads": a.threads, "repeats": a.repeats, "before": str(a.before), "rows": rows},
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
