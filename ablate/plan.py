@@ -31,7 +31,7 @@ from ablate.spec import (
 from core_policy.config import PolicyConfig, TrainConfig
 
 # Bump by hand whenever training or evaluation semantics change, so old results are not reused.
-CODE_VERSION = "2026.12-3"  # -3: fused AdamW, reordered float sums in the policy (same maths)
+CODE_VERSION = "2026.12-4"  # -4: MetaWorld seeds reset one env (new initial states); -3: fused AdamW
 
 
 class RunSpec(BaseModel):

@@ -136,13 +136,24 @@ def rollout(
     n_envs: int = 1,
     task_id: int | None = None,
     progress: bool = False,
+    envs: list[EpisodeEnv] | None = None,
 ) -> list[EpisodeRecord]:
-    """Run `episodes` episodes (seeds seed..seed+episodes-1) on up to n_envs envs in lockstep."""
+    """Run `episodes` episodes (seeds seed..seed+episodes-1) on up to n_envs envs in lockstep.
+
+    envs: already built envs to reuse (at least min(n_envs, episodes)); the caller keeps and
+    closes them. Without it, envs are built with make_env and closed at the end.
+    """
     if n_obs < 1 or episodes < 1 or max_steps < 1 or n_envs < 1:
         raise ValueError("n_obs, episodes, max_steps and n_envs must all be >= 1")
     raw = bool(getattr(policy_fn, "needs_raw_obs", False))
     pending = deque(range(episodes))
-    envs = [make_env() for _ in range(min(n_envs, episodes))]
+    owned = envs is None
+    n = min(n_envs, episodes)
+    if envs is None:
+        envs = [make_env() for _ in range(n)]
+    elif len(envs) < n:
+        raise ValueError(f"rollout needs {n} envs, got {len(envs)}")
+    envs = envs[:n]
     running: dict[int, _Slot] = {}  # env index -> its episode, in env order
     records: dict[int, EpisodeRecord] = {}
     with Progress(disable=not progress, transient=True) as bar:
@@ -171,17 +182,28 @@ def rollout(
                         del running[i]
                         bar.advance(job)
         finally:
-            for env in envs:
-                env.close()
+            if owned:
+                for env in envs:
+                    env.close()
     return [records[i] for i in range(episodes)]
 
 
 class Evaluator:
-    """Closed-loop evaluation of one task; built by Benchmark.make_evaluator(task)."""
+    """Closed-loop evaluation of one task; built by Benchmark.make_evaluator(task).
+
+    It keeps one env per batch slot across evaluate() calls (an env replays any seed, so
+    building one per episode or per call only costs time); close() releases them.
+    """
 
     def __init__(self, task: str, make_env: Callable[[], EpisodeEnv]) -> None:
         self.task = task
         self._make_env = make_env
+        self._envs: list[EpisodeEnv] = []
+
+    def close(self) -> None:
+        for env in self._envs:
+            env.close()
+        self._envs = []
 
     def evaluate(
         self,
@@ -193,6 +215,8 @@ class Evaluator:
         progress: bool = False,
     ) -> list[EpisodeRecord]:
         """cfg.episodes episodes from seed cfg.seed on cfg.n_envs lockstep envs (see module doc)."""
+        while len(self._envs) < min(cfg.n_envs, cfg.episodes):
+            self._envs.append(self._make_env())
         return rollout(
             self._make_env,
             policy_fn,
@@ -204,6 +228,7 @@ class Evaluator:
             n_envs=cfg.n_envs,
             task_id=task_id,
             progress=progress,
+            envs=self._envs,
         )
 
 

@@ -24,7 +24,9 @@ from rich.progress import Progress
 from core_policy.envs.replay_zarr import Episode
 from core_policy.evaluate import EpisodeEnv, Frame
 
-GENERATOR_VERSION = 1  # bump when anything here changes the generated data
+# Bump when anything here, or how a benchmark's env turns a seed into an initial state, changes
+# the generated data. 2: MetaWorld episodes reset one env from a seeded random vector (no rebuild).
+GENERATOR_VERSION = 2
 _SEED_BASE = 1_000_000_000
 _SEED_STRIDE = 100_000
 

@@ -7,16 +7,25 @@ Observation fed to the policy, faithful to DP3's MetaWorld wrapper:
 The MTG future target per frame is ee_pose (2, 4): `tcp_center` xyz + gripper opening (obs[3]),
 duplicated into both gripper slots for this single-arm robot.
 
-Seeding: episode seed s builds `gymnasium.make("Meta-World/MT1", env_name=task, seed=s)` and takes
-its first reset. MetaWorld ignores reset(seed=...), so a fresh env per seed is the only public way
-to get a reproducible initial state. It costs ~0.7 s per episode on this CPU (two MJCF compiles
-and the 50 goal-sampling resets of MT1), comparable to ~100 ray-cast frames.
+Seeding: MetaWorld ignores reset(seed=...), and building a fresh
+`gymnasium.make("Meta-World/MT1", env_name=task, seed=s)` per episode (the old definition) costs
+~0.8 s: two MJCF compiles and the 50 goal-sampling resets of MT1. Instead one env per (task, batch
+slot) is built once, and episode seed s resets it the way MetaWorld makes and sets its own tasks:
+the task's random vector (object and goal positions) is drawn within `_random_reset_space` from a
+numpy Generator seeded by (s, crc32(task)), with MetaWorld's own rejection of invalid layouts (an
+unfrozen reset_model), then frozen as `set_task` freezes a task's vector, and the unwrapped env is reset
+from it (the wrapper's reset would pick one of MT1's 50 tasks instead). The state after that
+reset depends only on (task, s): MuJoCo data is cleared and every model field a task moves is set
+from the vector. Same seed -> identical first observation in any process and after any history,
+in a few ms. Changing this definition changes demos and evaluations: bump
+demos.GENERATOR_VERSION and ablate.plan.CODE_VERSION (2 and 2026.12-4 introduced it).
 """
 
 from __future__ import annotations
 
 import importlib.metadata
 import warnings
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -47,7 +56,7 @@ def all_tasks() -> list[str]:
 
 
 class MetaWorldEnv:
-    """EpisodeEnv for one task: a fresh gymnasium env per episode seed, frames with point clouds."""
+    """EpisodeEnv for one task: one simulator, re-seeded per episode; frames with point clouds."""
 
     def __init__(self, task: str, point_cloud: PointCloudConfig) -> None:
         if task not in metaworld.ALL_V3_ENVIRONMENTS:
@@ -57,30 +66,47 @@ class MetaWorldEnv:
         self._env: gymnasium.Env | None = None
         self._camera: RayCastCamera | None = None
         self._steps = 0
+        self._started = False
 
     @property
     def sim(self) -> Any:
         """The live MetaWorld env (unwrapped) of the current episode, for inspection and benches."""
-        if self._env is None:
+        if not self._started or self._env is None:
             raise RuntimeError("call reset(seed) first")
         return self._env.unwrapped
 
+    def _build(self) -> gymnasium.Env:
+        """The one gymnasium env of this slot (built on first use, ~0.8 s), task set once."""
+        if self._env is None:
+            env = gymnasium.make(
+                "Meta-World/MT1", env_name=self.task, seed=0, disable_env_checker=True
+            )
+            env.reset()  # sets one of MT1's tasks: observability and task data; vector replaced below
+            self._env = env
+            self._camera = RayCastCamera(env.unwrapped.model, self.point_cloud)
+        return self._env
+
     def reset(self, seed: int) -> Frame:
-        self.close()
-        self._env = gymnasium.make(
-            "Meta-World/MT1", env_name=self.task, seed=seed, disable_env_checker=True
-        )
-        obs, _ = self._env.reset()
-        self._camera = RayCastCamera(self._env.unwrapped.model, self.point_cloud)
+        sim = self._build().unwrapped
+        rng = np.random.default_rng([int(seed), zlib.crc32(self.task.encode())])
+        sim.np_random = rng  # MetaWorld draws the random vector from np_random when seeded
+        sim.seeded_rand_vec = True
+        sim._freeze_rand_vec = False
+        sim.reset_model()  # draws (and where a task does, rejects) the vector; state reset below
+        sim._freeze_rand_vec = True  # _last_rand_vec is that vector, frozen as set_task does
+        obs, _ = sim.reset()  # the episode's initial state, from the frozen vector alone
         self._steps = 0
+        self._started = True
         return self._frame(obs)
 
     def step(self, action: np.ndarray) -> tuple[Frame, bool]:
-        if self._env is None:
+        if not self._started or self._env is None:
             raise RuntimeError("call reset(seed) before step()")
         if self._steps >= MAX_EPISODE_STEPS:
             raise ValueError(f"MetaWorld episodes last at most {MAX_EPISODE_STEPS} steps")
-        obs, _reward, _terminated, _truncated, info = self._env.step(
+        # the unwrapped env: its wrappers (time limit, episode statistics) would count across
+        # episodes, since episodes start with the unwrapped reset; they do not change the step
+        obs, _reward, _terminated, _truncated, info = self._env.unwrapped.step(
             np.asarray(action, dtype=np.float32)
         )
         self._steps += 1
@@ -91,6 +117,7 @@ class MetaWorldEnv:
             self._env.close()
         self._env = None
         self._camera = None
+        self._started = False
 
     def _frame(self, obs: np.ndarray) -> Frame:
         assert self._env is not None and self._camera is not None

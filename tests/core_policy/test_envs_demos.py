@@ -5,7 +5,6 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import gymnasium
 import numpy as np
 import pytest
 import zarr
@@ -13,7 +12,8 @@ import zarr
 from core_policy.data import ReplayBuffer
 from core_policy.envs import DatasetRef, get_benchmark
 from core_policy.envs import demos as demos_module
-from core_policy.envs.metaworld import MetaWorldBenchmark
+from core_policy.envs.camera import PointCloudConfig
+from core_policy.envs.metaworld import MetaWorldBenchmark, MetaWorldEnv
 
 TASKS = ["button-press-topdown-v3", "handle-press-v3"]
 SMALL = {"width": 48, "height": 48, "n_points": 64}
@@ -56,9 +56,9 @@ def test_kept_episodes_succeed_when_replayed(mixed: DatasetRef) -> None:
     starts = np.concatenate([[0], ends[:-1]])
     tasks = [root.attrs["tasks"][i] for i in root["meta/episode_task"][:]]
     for task, seed, s, e in zip(tasks, root.attrs["episode_seeds"], starts, ends, strict=True):
-        env = gymnasium.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
-        env.reset()
-        successes = [env.step(a)[4]["success"] for a in actions[s:e]]
+        env = MetaWorldEnv(task, PointCloudConfig(**SMALL))  # a fresh env replays the seed
+        env.reset(seed)
+        successes = [env.step(a)[1] for a in actions[s:e]]
         env.close()
         assert any(successes), f"{task} seed {seed} did not succeed"
         # stopped shortly after the first success (post_success_steps)

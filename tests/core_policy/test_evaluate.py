@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import gymnasium
 import numpy as np
 import pytest
 import torch
 
 from core_policy.config import EvalConfig
 from core_policy.envs import get_benchmark
-from core_policy.envs.metaworld import ExpertPolicy
+from core_policy.envs.camera import PointCloudConfig
+from core_policy.envs.metaworld import ExpertPolicy, MetaWorldEnv
 from core_policy.evaluate import (
     EPISODE_KEY,
     RAW_OBS_KEY,
@@ -91,13 +91,13 @@ def bench():  # type: ignore[no-untyped-def]
 
 
 def _expert_by_hand(task: str, seed: int, max_steps: int) -> int | None:
-    """Ground truth: the scripted expert in a plain gymnasium loop, first success step."""
-    env = gymnasium.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
-    obs, _ = env.reset()
+    """Ground truth: the scripted expert in a plain loop on a fresh env per episode."""
+    env = MetaWorldEnv(task, PointCloudConfig(width=32, height=32, n_points=32))
+    frame = env.reset(seed)
     expert = ExpertPolicy(task)
     for step in range(1, max_steps + 1):
-        obs, _, _, _, info = env.step(expert.act(obs))
-        if info["success"]:
+        frame, success = env.step(expert.act(frame.raw))
+        if success:
             env.close()
             return step
     env.close()
