@@ -14,40 +14,17 @@ bench/results/policy_before_after.json. Compare ratios; absolute times drift wit
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
+from _checkout import load_core_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("dp3", "ours")
-
-
-def load_core_policy(root: Path) -> dict[str, Any]:
-    """Import ``core_policy`` from ``root`` and detach it from sys.modules, so that another
-    checkout's ``core_policy`` can be imported next in the same process."""
-    saved = {
-        k: v for k, v in sys.modules.items() if k == "core_policy" or k.startswith("core_policy.")
-    }
-    for k in saved:
-        del sys.modules[k]
-    sys.path.insert(0, str(root))
-    try:
-        mods = {
-            n: importlib.import_module(f"core_policy.{n}")
-            for n in ("config", "policy", "variants", "train")
-        }
-    finally:
-        sys.path.remove(str(root))
-        for k in [k for k in sys.modules if k == "core_policy" or k.startswith("core_policy.")]:
-            del sys.modules[k]
-        sys.modules.update(saved)
-    return mods
 
 
 def plain_step(mods: dict[str, Any], policy: torch.nn.Module, tc: Any):
@@ -109,7 +86,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    sides = {"before": load_core_policy(a.before.resolve()), "after": load_core_policy(ROOT)}
+    names = ("config", "policy", "variants", "train")
+    sides = {
+        "before": load_core_policy(a.before.resolve(), names),
+        "after": load_core_policy(ROOT, names),
+    }
     impls = {}
     for variant in VARIANTS:
         torch.manual_seed(0)
