@@ -15,6 +15,7 @@ import itertools
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from core_policy.config import Injection, UNetConfig
@@ -33,12 +34,51 @@ class SinusoidalPosEmb(nn.Module):
         return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+class SameConv1d(nn.Conv1d):
+    """``nn.Conv1d(c_in, c_out, k, padding=k // 2)`` (odd k): the same parameters, state_dict
+    keys and function; without autograd (sampling) it runs as one GEMM with a cached weight.
+
+    At batch 1 and the UNet's short lengths (T = 8, 4, 2) a convolution is a matrix-vector
+    product bound by reading its weight, and THNN/oneDNN re-layout it on every call. Without
+    autograd this module keeps the weight as a ready (C_in * k', C_out) matrix, rebuilt whenever
+    the weight changes (its version counter moves on every in-place update: optimizer steps,
+    EMA copies, load_state_dict), and multiplies the unfolded windows by it. Taps that can only
+    reach the zero padding (2T - 1 < k, the T = 2 bottleneck) add exact zeros and are left out
+    (k' = min(k, 2T - 1)). With autograd (training) it is F.conv1d unchanged.
+    """
+
+    def __init__(self, c_in: int, c_out: int, kernel: int) -> None:
+        if kernel % 2 == 0:
+            raise ValueError(f"SameConv1d needs an odd kernel, got {kernel}")
+        super().__init__(c_in, c_out, kernel, padding=kernel // 2)
+        self._packed: dict[int, tuple[tuple[int, int], torch.Tensor]] = {}
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or x.dim() != 3:
+            return super().forward(x)
+        b, c, t = x.shape
+        k = self.kernel_size[0]
+        keep = min(k, 2 * t - 1)
+        w = self.weight
+        key = (w._version, w.data_ptr())
+        cached = self._packed.get(t)
+        if cached is None or cached[0] != key:
+            cut = (k - keep) // 2
+            packed = w.detach()[:, :, cut : k - cut].reshape(self.out_channels, c * keep)
+            cached = (key, packed.t().contiguous())  # (C_in * k', C_out)
+            self._packed[t] = cached
+        pad = keep // 2
+        cols = F.pad(x, (pad, pad)).unfold(2, keep, 1).transpose(1, 2).reshape(b * t, c * keep)
+        out = cols @ cached[1] if self.bias is None else torch.addmm(self.bias, cols, cached[1])
+        return out.view(b, t, -1).transpose(1, 2).contiguous()  # (B, C_out, T)
+
+
 class Conv1dBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish, length preserving."""
 
     def __init__(self, c_in: int, c_out: int, kernel: int, groups: int) -> None:
         super().__init__(
-            nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2),
+            SameConv1d(c_in, c_out, kernel),
             nn.GroupNorm(groups, c_out),
             nn.Mish(),
         )
@@ -52,7 +92,7 @@ class ResidualBlock(nn.Module):
         self.block1 = Conv1dBlock(c_in, c_out, kernel, groups)
         self.block2 = Conv1dBlock(c_out, c_out, kernel, groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
-        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.skip = SameConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def condition(self, cond: torch.Tensor) -> torch.Tensor:
         """The FiLM (scale, bias) for ``cond`` (B, cond_dim) -> (B, 2 C_out, 1)."""
@@ -197,7 +237,9 @@ class ConditionalUnet1D(nn.Module):
             self.up.append(level(2 * c_out, c_in, "up"))
             self.upsample.append(nn.ConvTranspose1d(c_in, c_in, 4, 2, 1))
         start = cfg.down_dims[0]
-        self.final = nn.Sequential(Conv1dBlock(start, start, k, g), nn.Conv1d(start, action_dim, 1))
+        self.final = nn.Sequential(
+            Conv1dBlock(start, start, k, g), SameConv1d(start, action_dim, 1)
+        )
 
         # every module that reads the condition, in the order forward() uses them
         self._conditioned = [m for lvl in (*self.down, self.mid, *self.up) for m in lvl]

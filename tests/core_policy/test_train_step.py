@@ -2,9 +2,9 @@
 
 The plain reference path is the code before the speed work, written out here: PointNet as
 project(amax(mlp(points))) on (B, P, C) tensors, torch's default AdamW, diffusers' EMAModel
-without foreach, and a DDIM loop that calls the UNet with (timestep, condition) every step.
-Differences allowed: float32 rounding from reordered sums (fused AdamW kernel, 2-D matmuls,
-batched FiLM projections), stated as tolerances below.
+without foreach, a DDIM loop that calls the UNet with (timestep, condition) every step, and
+nn.Conv1d's own forward. Differences allowed: float32 rounding from reordered sums (fused AdamW
+kernel, 2-D matmuls, batched FiLM projections, GEMM convolutions), stated as tolerances below.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from core_policy.data import ReplayBuffer
 from core_policy.encoders import PointNetEncoder
 from core_policy.policy import MTGPolicy, _make_scheduler
 from core_policy.train import build_sampler, fit_policy, make_train_step
+from core_policy.unet import SameConv1d
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS
 
 from .conftest import tiny_config
@@ -129,6 +130,17 @@ def test_predict_action_matches_plain_path(
     fast = policy.predict_action(obs, noise=noise)
     with monkeypatch.context() as m:
         m.setattr(PointNetEncoder, "forward", _plain_pointnet)
+        m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)
+        plain = _plain_predict(policy, obs, noise)
+    torch.testing.assert_close(fast, plain, atol=ACTION_ATOL, rtol=0)
+    # weights changed in place (optimizer step, EMA copy): the sampler's packed conv weights follow
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.mul_(0.9)
+    fast = policy.predict_action(obs, noise=noise)
+    with monkeypatch.context() as m:
+        m.setattr(PointNetEncoder, "forward", _plain_pointnet)
+        m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)
         plain = _plain_predict(policy, obs, noise)
     torch.testing.assert_close(fast, plain, atol=ACTION_ATOL, rtol=0)
     # the same seed gives the same sample on the optimised path (batch 1, via generator)
