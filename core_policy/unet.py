@@ -94,9 +94,11 @@ class ResidualBlock(nn.Module):
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
         self.skip = SameConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
-    def condition(self, cond: torch.Tensor) -> torch.Tensor:
-        """The FiLM (scale, bias) for ``cond`` (B, cond_dim) -> (B, 2 C_out, 1)."""
-        return self.film(cond).unsqueeze(-1)
+    def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
+        """The FiLM (scale, bias) for ``cond`` (B, cond_dim) -> (B, 2 C_out, 1); ``act`` is
+        mish(cond) when the caller already has it (every block applies Mish to the same cond)."""
+        mish, linear = self.film
+        return linear(mish(cond) if act is None else act).unsqueeze(-1)
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         # x: (B, C_in, T), cond: (B, cond_dim) -> (B, C_out, T)
@@ -126,7 +128,9 @@ class GatedFiLM(nn.Module):
             nn.init.zeros_(lin.bias)
         nn.init.constant_(self.gate.bias, gate_bias)
 
-    def condition(self, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def condition(
+        self, cond: torch.Tensor, act: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(alpha, beta, gamma) for ``cond`` (B, cond_dim), each (B, C, 1)."""
         alpha = self.alpha(cond).unsqueeze(-1)
         beta = self.beta(cond).unsqueeze(-1)
@@ -161,7 +165,7 @@ class CrossAttention(nn.Module):
         nn.init.zeros_(self.attn.out_proj.weight)
         nn.init.zeros_(self.attn.out_proj.bias)
 
-    def condition(self, cond: torch.Tensor) -> None:
+    def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> None:
         return None
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
@@ -175,7 +179,7 @@ class CrossAttention(nn.Module):
 
 
 class NoInjection(nn.Module):
-    def condition(self, cond: torch.Tensor) -> None:
+    def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> None:
         return None
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
@@ -251,7 +255,8 @@ class ConditionalUnet1D(nn.Module):
         (``slice_conditions``); ``forward`` computes them itself when not given.
         """
         cond = torch.cat([self.step_embed(timestep), global_cond], dim=-1)  # (B, cond_dim)
-        return [m.condition(cond) for m in self._conditioned]
+        act = F.mish(cond)  # each FiLM's Mish(cond), the same for every block: computed once
+        return [m.condition(cond, act) for m in self._conditioned]
 
     @staticmethod
     def slice_conditions(conditions: list, rows: slice) -> list:
