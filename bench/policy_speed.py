@@ -1,11 +1,12 @@
 """Training-step time and inference latency of every guidance/injection variant vs DP3.
 
 Config: the `cpu_small` preset (down_dims 64/128/256, 128 points, N=3, H=8), batch 32 for a
-training step (loss + backward + AdamW), batch 1 with 10 DDIM steps for predict_action. The
-public DP3 code measured 290 ms / 81 ms on this machine at the same config (DESIGN.md).
+training step (core_policy.train.make_train_step: loss + backward + fused AdamW + lr schedule +
+EMA, what train() runs), batch 1 with 10 DDIM steps for predict_action. For the public DP3 code
+at the same config, time ../shared/peer/side_by_side.py (same process, ratios only); for the
+speed-up over an older commit, bench/policy_before_after.py.
 Variants are interleaved round-robin so that machine noise hits them alike; ratios vs dp3 are
-reported from the same run.  Usage: python bench/policy_speed.py [--threads 2] [--repeats 20]
-"""
+reported from the same run.  Usage: python bench/policy_speed.py [--threads 2] [--repeats 20]"""
 
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ from pathlib import Path
 
 import torch
 
+from core_policy.config import TrainConfig
 from core_policy.policy import MTGPolicy
+from core_policy.train import make_train_step
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS, preset
 
 
@@ -49,20 +52,16 @@ def main() -> None:
     for name in names:
         cfg = preset("cpu_small", catalogue[name])
         policy = MTGPolicy(cfg)
-        opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
-        setups[name] = (policy, opt, _batch(cfg, 32), _batch(cfg, 1)["obs"])
+        step = make_train_step(policy, TrainConfig(bf16=args.bf16))
+        setups[name] = (policy, step, _batch(cfg, 32), _batch(cfg, 1)["obs"])
     step_ms: dict[str, list[float]] = {n: [] for n in names}
     infer_ms: dict[str, list[float]] = {n: [] for n in names}
     for rep in range(args.repeats + 2):  # 2 warm-up rounds
         for name in names:
-            policy, opt, batch, obs = setups[name]
+            policy, step, batch, obs = setups[name]
             policy.train()
             t0 = time.perf_counter()
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-                loss, _ = policy.compute_loss(batch)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+            step(batch)
             t1 = time.perf_counter()
             policy.eval()
             policy.predict_action(obs)
