@@ -31,7 +31,10 @@ from ablate.spec import (
 from core_policy.config import PolicyConfig, TrainConfig
 
 # Bump by hand whenever training or evaluation semantics change, so old results are not reused.
-CODE_VERSION = "2026.12-4"  # -4: MetaWorld seeds reset one env (new initial states); -3: fused AdamW
+# -4: MetaWorld episode seeds re-seed one env (new initial states, demos GENERATOR_VERSION 2);
+# -3: fused AdamW, foreach EMA, reordered float sums in the policy (same maths, new rounding);
+# -2: per-episode diffusion noise in evaluation.
+CODE_VERSION = "2026.12-4"
 
 
 class RunSpec(BaseModel):
