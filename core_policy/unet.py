@@ -15,6 +15,7 @@ import itertools
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from core_policy.config import Injection, UNetConfig
@@ -33,12 +34,51 @@ class SinusoidalPosEmb(nn.Module):
         return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+class SameConv1d(nn.Conv1d):
+    """``nn.Conv1d(c_in, c_out, k, padding=k // 2)`` (odd k): the same parameters, state_dict
+    keys and function; without autograd (sampling) it runs as one GEMM with a cached weight.
+
+    At batch 1 and the UNet's short lengths (T = 8, 4, 2) a convolution is a matrix-vector
+    product bound by reading its weight, and THNN/oneDNN re-layout it on every call. Without
+    autograd this module keeps the weight as a ready (C_in * k', C_out) matrix, rebuilt whenever
+    the weight changes (its version counter moves on every in-place update: optimizer steps,
+    EMA copies, load_state_dict), and multiplies the unfolded windows by it. Taps that can only
+    reach the zero padding (2T - 1 < k, the T = 2 bottleneck) add exact zeros and are left out
+    (k' = min(k, 2T - 1)). With autograd (training) it is F.conv1d unchanged.
+    """
+
+    def __init__(self, c_in: int, c_out: int, kernel: int) -> None:
+        if kernel % 2 == 0:
+            raise ValueError(f"SameConv1d needs an odd kernel, got {kernel}")
+        super().__init__(c_in, c_out, kernel, padding=kernel // 2)
+        self._packed: dict[int, tuple[tuple[int, int], torch.Tensor]] = {}
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or x.dim() != 3:
+            return super().forward(x)
+        b, c, t = x.shape
+        k = self.kernel_size[0]
+        keep = min(k, 2 * t - 1)
+        w = self.weight
+        key = (w._version, w.data_ptr())
+        cached = self._packed.get(t)
+        if cached is None or cached[0] != key:
+            cut = (k - keep) // 2
+            packed = w.detach()[:, :, cut : k - cut].reshape(self.out_channels, c * keep)
+            cached = (key, packed.t().contiguous())  # (C_in * k', C_out)
+            self._packed[t] = cached
+        pad = keep // 2
+        cols = F.pad(x, (pad, pad)).unfold(2, keep, 1).transpose(1, 2).reshape(b * t, c * keep)
+        out = cols @ cached[1] if self.bias is None else torch.addmm(self.bias, cols, cached[1])
+        return out.view(b, t, -1).transpose(1, 2).contiguous()  # (B, C_out, T)
+
+
 class Conv1dBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish, length preserving."""
 
     def __init__(self, c_in: int, c_out: int, kernel: int, groups: int) -> None:
         super().__init__(
-            nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2),
+            SameConv1d(c_in, c_out, kernel),
             nn.GroupNorm(groups, c_out),
             nn.Mish(),
         )
@@ -52,11 +92,21 @@ class ResidualBlock(nn.Module):
         self.block1 = Conv1dBlock(c_in, c_out, kernel, groups)
         self.block2 = Conv1dBlock(c_out, c_out, kernel, groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
-        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.skip = SameConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
+        """The FiLM (scale, bias) for ``cond`` (B, cond_dim) -> (B, 2 C_out, 1); ``act`` is
+        mish(cond) when the caller already has it (every block applies Mish to the same cond)."""
+        mish, linear = self.film
+        return linear(mish(cond) if act is None else act).unsqueeze(-1)
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         # x: (B, C_in, T), cond: (B, cond_dim) -> (B, C_out, T)
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+        return self.run(x, self.condition(cond))
+
+    def run(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """forward() given ``film = self.condition(cond)``."""
+        scale, bias = film.chunk(2, dim=1)
         out = self.block1(x) * scale + bias
         return self.block2(out) + self.skip(x)
 
@@ -78,11 +128,24 @@ class GatedFiLM(nn.Module):
             nn.init.zeros_(lin.bias)
         nn.init.constant_(self.gate.bias, gate_bias)
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-        # x: (B, C, T), cond: (B, cond_dim)
+    def condition(
+        self, cond: torch.Tensor, act: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(alpha, beta, gamma) for ``cond`` (B, cond_dim), each (B, C, 1)."""
         alpha = self.alpha(cond).unsqueeze(-1)
         beta = self.beta(cond).unsqueeze(-1)
         gamma = torch.sigmoid(self.gate(cond)).unsqueeze(-1)
+        return alpha, beta, gamma
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        # x: (B, C, T), cond: (B, cond_dim)
+        return self.run(x, self.condition(cond), tokens)
+
+    def run(
+        self, x: torch.Tensor, proj: tuple[torch.Tensor, ...], tokens: torch.Tensor
+    ) -> torch.Tensor:
+        """forward() given ``proj = self.condition(cond)``."""
+        alpha, beta, gamma = proj
         modulated = (1 + alpha) * x + beta
         return x + gamma * (modulated - x)
 
@@ -102,7 +165,13 @@ class CrossAttention(nn.Module):
         nn.init.zeros_(self.attn.out_proj.weight)
         nn.init.zeros_(self.attn.out_proj.bias)
 
+    def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> None:
+        return None
+
     def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return self.run(x, None, tokens)
+
+    def run(self, x: torch.Tensor, proj: None, tokens: torch.Tensor) -> torch.Tensor:
         # x: (B, C, T), tokens: (B, S, token_dim)
         q = self.norm(x).transpose(1, 2)  # (B, T, C)
         out, _ = self.attn(q, tokens, tokens, need_weights=False)
@@ -110,7 +179,13 @@ class CrossAttention(nn.Module):
 
 
 class NoInjection(nn.Module):
+    def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> None:
+        return None
+
     def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return x
+
+    def run(self, x: torch.Tensor, proj: None, tokens: torch.Tensor) -> torch.Tensor:
         return x
 
 
@@ -166,34 +241,58 @@ class ConditionalUnet1D(nn.Module):
             self.up.append(level(2 * c_out, c_in, "up"))
             self.upsample.append(nn.ConvTranspose1d(c_in, c_in, 4, 2, 1))
         start = cfg.down_dims[0]
-        self.final = nn.Sequential(Conv1dBlock(start, start, k, g), nn.Conv1d(start, action_dim, 1))
+        self.final = nn.Sequential(
+            Conv1dBlock(start, start, k, g), SameConv1d(start, action_dim, 1)
+        )
+
+        # every module that reads the condition, in the order forward() uses them
+        self._conditioned = [m for lvl in (*self.down, self.mid, *self.up) for m in lvl]
+
+    def conditions(self, timestep: torch.Tensor, global_cond: torch.Tensor) -> list:
+        """Everything the network derives from (timestep, global_cond) alone: each block's
+        FiLM / gate projections of [step embedding; global condition]. Rows are independent, so
+        a sampler can compute them for all its denoising steps in one call and slice
+        (``slice_conditions``); ``forward`` computes them itself when not given.
+        """
+        cond = torch.cat([self.step_embed(timestep), global_cond], dim=-1)  # (B, cond_dim)
+        act = F.mish(cond)  # each FiLM's Mish(cond), the same for every block: computed once
+        return [m.condition(cond, act) for m in self._conditioned]
 
     @staticmethod
-    def _run(
-        blocks: nn.ModuleList, x: torch.Tensor, cond: torch.Tensor, tokens: torch.Tensor
-    ) -> torch.Tensor:
-        res1, inj1, res2, inj2 = blocks
-        x = inj1(res1(x, cond), cond, tokens)
-        return inj2(res2(x, cond), cond, tokens)
+    def slice_conditions(conditions: list, rows: slice) -> list:
+        return [
+            None if c is None else tuple(t[rows] for t in c) if isinstance(c, tuple) else c[rows]
+            for c in conditions
+        ]
 
     def forward(
         self,
         sample: torch.Tensor,
-        timestep: torch.Tensor,
-        global_cond: torch.Tensor,
+        timestep: torch.Tensor | None,
+        global_cond: torch.Tensor | None,
         tokens: torch.Tensor | None = None,
+        conditions: list | None = None,
     ) -> torch.Tensor:
-        # sample: (B, H, A), timestep: (B,), global_cond: (B, G), tokens: (B, S, token_dim)
-        cond = torch.cat([self.step_embed(timestep), global_cond], dim=-1)  # (B, cond_dim)
-        tok = tokens if tokens is not None else cond.new_zeros(cond.shape[0], 0, 0)
+        # sample: (B, H, A), timestep: (B,), global_cond: (B, G), tokens: (B, S, token_dim);
+        # conditions: self.conditions(timestep, global_cond), then timestep/global_cond unused
+        if conditions is None:
+            conditions = self.conditions(timestep, global_cond)
+        tok = tokens if tokens is not None else sample.new_zeros(sample.shape[0], 0, 0)
+        proj = iter(conditions)
+
+        def run(blocks: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
+            res1, inj1, res2, inj2 = blocks
+            x = inj1.run(res1.run(x, next(proj)), next(proj), tok)
+            return inj2.run(res2.run(x, next(proj)), next(proj), tok)
+
         x = sample.transpose(1, 2)  # (B, A, H)
         skips = []
         for blocks, down in zip(self.down, self.downsample, strict=True):
-            x = self._run(blocks, x, cond, tok)
+            x = run(blocks, x)
             skips.append(x)
             x = down(x)
-        x = self._run(self.mid, x, cond, tok)
+        x = run(self.mid, x)
         for blocks, up in zip(self.up, self.upsample, strict=True):
-            x = self._run(blocks, torch.cat([x, skips.pop()], dim=1), cond, tok)
+            x = run(blocks, torch.cat([x, skips.pop()], dim=1))
             x = up(x)
         return self.final(x).transpose(1, 2)  # (B, H, A)
