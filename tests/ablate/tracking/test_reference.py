@@ -19,7 +19,9 @@ from ablate.tracking.results import load_study_runs
 from tests.ablate._study_store import StudyWriter, store_uri
 from tests.ablate.report.test_report import cli_app
 
-ROBOTWIN_CSV = Path(__file__).resolve().parents[3] / "specs" / "references" / "robotwin_guidance.csv"
+ROBOTWIN_CSV = (
+    Path(__file__).resolve().parents[3] / "specs" / "references" / "robotwin_guidance.csv"
+)
 WIDE = """\
 category,task,DP3*,Ours*,RDT
 Grasp,reach,95,100,81
