@@ -88,7 +88,9 @@ def init_ray(address: str | None) -> bool:
         kwargs["runtime_env"] = {"py_modules": [str(root / "ablate"), str(root / "core_policy")]}
     try:
         with _native_stderr_filtered(NATIVE_NOISE):
-            ray.init(address=address, **kwargs)
+            # "local": always a fresh local instance, never a cluster some earlier `ray start`
+            # left recorded in /tmp/ray (a dead one makes ray.init wait for minutes).
+            ray.init(address=address or "local", **kwargs)
     except ConnectionError as e:
         raise RayUnavailableError(f"cannot connect to the Ray cluster at {address}: {e}") from None
     return True

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,8 +33,9 @@ def _free_port() -> int:
 
 
 def _node(*args: str, tmp: Path) -> subprocess.Popen:
-    """`ray start --block`: the node lives exactly as long as this process (its group)."""
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    """`ray start --block`: the node lives exactly as long as this process (its group). Its
+    temp dir is the test's own, so the address `ray start` records there dies with the test."""
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(tmp)}
     return subprocess.Popen(
         [RAY, "start", "--block", "--num-cpus", "1", "--disable-usage-stats", *args],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
@@ -61,7 +64,8 @@ def _wait_nodes(address: str, n: int, timeout: float = 120) -> None:
 
 
 @pytest.mark.slow
-def test_study_on_a_two_node_loopback_cluster(write_yaml, workdir, tmp_path: Path) -> None:
+def test_study_on_a_two_node_loopback_cluster(write_yaml, workdir) -> None:
+    tmp_path = Path(tempfile.mkdtemp(prefix="rc", dir="/tmp"))  # Ray's sockets need a short path
     port = _free_port()
     address = f"127.0.0.1:{port}"
     head = _node("--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
@@ -80,6 +84,7 @@ def test_study_on_a_two_node_loopback_cluster(write_yaml, workdir, tmp_path: Pat
     finally:
         for node in reversed(nodes):
             _stop(node)
+        shutil.rmtree(tmp_path, ignore_errors=True)
     client = MlflowClient(workdir.tracking_uri)
     exp = client.get_experiment_by_name("cluster")
     children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")

@@ -3,24 +3,37 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def test_first_ray_start_on_a_machine_prints_nothing_of_ray(tmp_path: Path) -> None:
-    """A fresh HOME has no ~/.ray/auth_token: Ray's C++ core generates one and announces it on
-    fd 2 before any log level applies. ablate filters that line and keeps every other one."""
+def test_local_ray_is_fresh_and_quiet(tmp_path: Path) -> None:
+    """Two things a user must never see:
+
+    - a fresh HOME has no ~/.ray/auth_token: Ray's C++ core generates one and announces it on
+      fd 2 before any log level applies; ablate filters that line and keeps every other one;
+    - a cluster an earlier `ray start` recorded in <tmp>/ray/ray_current_cluster, now dead:
+      a plain ray.init() would try to join it and wait for minutes; ablate starts its own.
+    """
+    short = Path(tempfile.mkdtemp(prefix="rt", dir="/tmp"))  # Ray's sockets need a short path
+    stale = short / "ray"
+    stale.mkdir()
+    (stale / "ray_current_cluster").write_text("127.0.0.1:1")
     code = (
         "import sys; from ablate.execution.ray_exec import init_ray; import ray\n"
         "init_ray(None); ray.shutdown(); print('done')\n"
     )
-    env = {**os.environ, "HOME": str(tmp_path), "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {**os.environ, "HOME": str(tmp_path), "RAY_USAGE_STATS_ENABLED": "0",
+           "RAY_TMPDIR": str(short)}  # fmt: skip
     out = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=90
     )
+    shutil.rmtree(short, ignore_errors=True)
     assert out.returncode == 0, out.stderr
     assert (tmp_path / ".ray" / "auth_token").exists()  # the line would have been printed
     assert "authentication token" not in out.stderr + out.stdout
