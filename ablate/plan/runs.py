@@ -18,6 +18,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
+from ablate.plan.param_cache import cached_param_count
 from ablate.spec.models import (
     BenchmarkInfo,
     BenchmarkSpec,
@@ -113,13 +114,11 @@ def identity(
 
 @lru_cache(maxsize=256)
 def _params(policy_json: str) -> int:
-    from core_policy.params import param_counts
-
-    return int(param_counts(PolicyConfig.model_validate_json(policy_json))["total"])
+    return cached_param_count(policy_json)
 
 
 def count_params(policy: PolicyConfig) -> int:
-    """Total trainable parameters (built on the meta device, so cheap even at paper scale)."""
+    """Total trainable parameters (built on the meta device; cached on disk per machine)."""
     return _params(policy.model_dump_json())
 
 

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Literal
-
-import pandas as pd
+from typing import TYPE_CHECKING, Literal
 
 from ablate.tracking import records as R
+
+if TYPE_CHECKING:  # pandas is imported by the selections below, not by spec validation
+    import pandas as pd
 
 RuleKind = Literal["last", "epoch", "best_k_mean"]
 DEFAULT_RULE = "last"
@@ -90,6 +91,8 @@ def candidate_evaluations(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.
     is final once evaluated, so it never needs the flag. Imported runs carry a single
     evaluation selected by their authors' rule, taken as is.
     """
+    import pandas as pd
+
     rule = CheckpointRule.parse(rule)
     if tidy.empty:
         return pd.DataFrame(columns=[*R.TIDY_COLUMNS, "interim"])
@@ -115,6 +118,8 @@ def select_checkpoints(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.Dat
     how many evaluations the run had on that task; ``interim`` marks unfinished runs (see
     candidate_evaluations).
     """
+    import pandas as pd
+
     rule = CheckpointRule.parse(rule)
     frame = candidate_evaluations(tidy, rule)
     if frame.empty:

@@ -17,10 +17,13 @@ cropped to the workspace box and reduced to a fixed number of points by farthest
 
 from __future__ import annotations
 
-import fpsample
-import mujoco
+from typing import TYPE_CHECKING
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+if TYPE_CHECKING:  # imported where a camera is built, so configs cost no MuJoCo import
+    import mujoco
 
 Vec3 = tuple[float, float, float]
 
@@ -114,6 +117,8 @@ def farthest_point_sample(points: np.ndarray, n_points: int, tree_height: int = 
     if m <= n_points:
         return points[np.arange(n_points) % m]
     h = max(1, min(tree_height, m.bit_length() - 1))  # fpsample needs 2**h <= number of points
+    import fpsample
+
     idx = fpsample.bucket_fps_kdline_sampling(points, n_points, h=h, start_idx=0)
     return points[np.sort(idx)]
 
@@ -138,6 +143,8 @@ class RayCastCamera:
 
         geom_group only affects visualisation and ray masks, never contacts: physics is unchanged.
         """
+        import mujoco
+
         names = [
             mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, i)
             for i in range(self.model.nbody)
@@ -148,6 +155,8 @@ class RayCastCamera:
 
     def raw_points(self, data: mujoco.MjData) -> np.ndarray:
         """All ray hits on kept bodies inside the crop box -> (M, 3) float64, M varies per frame."""
+        import mujoco
+
         mujoco.mj_multiRay(
             self.model,
             data,

@@ -28,20 +28,23 @@ import warnings
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import gymnasium
-import metaworld
-import mujoco
 import numpy as np
-from metaworld.policies import ENV_POLICY_MAP
 
 from core_policy.envs.base import Benchmark, DatasetRef
 from core_policy.envs.camera import PointCloudConfig, RayCastCamera
 from core_policy.envs.demos import GENERATOR_VERSION, collect_demos
-from core_policy.envs.metaworld_tasks import DIFFICULTY
+from core_policy.envs.metaworld_tasks import ALL_V3_TASKS, DIFFICULTY
 from core_policy.envs.replay_zarr import build_cached, digest_of
 from core_policy.evaluate import RAW_OBS_KEY, Evaluator, Frame
+
+if TYPE_CHECKING:
+    import gymnasium
+
+# gymnasium, metaworld and mujoco are imported where an environment or expert is built, so that
+# the benchmark's metadata (tasks, dimensions, dataset digests) costs no simulator import: that
+# is what `ablate plan` and spec validation ask for.
 
 STATE_DIM = 9
 ACTION_DIM = 4
@@ -52,14 +55,14 @@ EE_POSE_LAYOUT = "2 slots x [tcp_center xyz, gripper opening obs[3]] (single arm
 
 def all_tasks() -> list[str]:
     """The 50 MetaWorld v3 task names in MetaWorld's own (stable) order."""
-    return list(metaworld.ALL_V3_ENVIRONMENTS)
+    return list(ALL_V3_TASKS)
 
 
 class MetaWorldEnv:
     """EpisodeEnv for one task: one simulator, re-seeded per episode; frames with point clouds."""
 
     def __init__(self, task: str, point_cloud: PointCloudConfig) -> None:
-        if task not in metaworld.ALL_V3_ENVIRONMENTS:
+        if task not in ALL_V3_TASKS:
             raise ValueError(f"unknown MetaWorld task {task!r}; valid: {', '.join(all_tasks())}")
         self.task = task
         self.point_cloud = point_cloud
@@ -78,6 +81,9 @@ class MetaWorldEnv:
     def _build(self) -> gymnasium.Env:
         """The one gymnasium env of this slot (built on first use, ~0.8 s), task set once."""
         if self._env is None:
+            import gymnasium
+            import metaworld  # noqa: F401  (registers the Meta-World/* environments)
+
             env = gymnasium.make(
                 "Meta-World/MT1", env_name=self.task, seed=0, disable_env_checker=True
             )
@@ -122,7 +128,7 @@ class MetaWorldEnv:
     def _frame(self, obs: np.ndarray) -> Frame:
         assert self._env is not None and self._camera is not None
         sim = self._env.unwrapped
-        data: mujoco.MjData = sim.data
+        data = sim.data  # mujoco.MjData
         state = np.concatenate(
             [
                 data.body("hand").xpos,
@@ -150,6 +156,8 @@ class ExpertPolicy:
     n_obs = 1  # reactive: it only looks at the latest raw observation
 
     def __init__(self, task: str) -> None:
+        from metaworld.policies import ENV_POLICY_MAP
+
         if task not in ENV_POLICY_MAP:
             raise ValueError(f"no scripted expert for {task!r}; valid: {', '.join(all_tasks())}")
         self._expert = ENV_POLICY_MAP[task]()
@@ -227,7 +235,7 @@ class MetaWorldBenchmark(Benchmark):
             "max_demo_steps": self.max_demo_steps,
             "post_success_steps": self.post_success_steps,
             "metaworld": importlib.metadata.version("metaworld"),
-            "mujoco": mujoco.__version__,
+            "mujoco": importlib.metadata.version("mujoco"),
         }
 
     def dataset_digest(self, tasks: str | Sequence[str], n_demos: int, seed: int) -> str:

@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zarr
 
 DATA_KEYS = ("point_cloud", "state", "action", "ee_pose")
 META_KEYS = ("episode_ends", "episode_task")
@@ -74,6 +73,8 @@ def write_replay(
     }
     arrays["meta/episode_ends"] = np.cumsum([e.action.shape[0] for e in episodes], dtype=np.int64)
     arrays["meta/episode_task"] = np.array([e.task_index for e in episodes], dtype=np.int64)
+    import zarr  # here, not at import: dataset digests need no zarr
+
     root = zarr.open_group(str(path), mode="w")
     groups = {"data": root.create_group("data"), "meta": root.create_group("meta")}
     for name, arr in arrays.items():
@@ -92,6 +93,8 @@ def write_replay(
 
 def read_arrays(path: Path) -> dict[str, np.ndarray]:
     """All arrays of a DP3-layout zarr, keyed "data/<key>" and "meta/<key>" (present ones only)."""
+    import zarr
+
     root = zarr.open_group(str(path), mode="r")
     out: dict[str, np.ndarray] = {}
     for group, keys in (("data", DATA_KEYS), ("meta", META_KEYS)):
@@ -136,6 +139,8 @@ def invalid_reason(path: Path, digest: str) -> str | None:
     if not path.exists():
         return "missing"
     try:
+        import zarr
+
         root = zarr.open_group(str(path), mode="r")
         attrs = dict(root.attrs)
         if not attrs.get("complete"):

@@ -104,10 +104,10 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study) -> 
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = browser.new_page()
-            page.goto(url, wait_until="networkidle", timeout=60_000)
+            page.goto(url, wait_until="domcontentloaded", timeout=60_000)  # the UI keeps polling
             for name in expected:
-                page.get_by_text(name).first.wait_for(timeout=30_000)
-            page.get_by_text(R.METRIC_SUCCESS).first.wait_for(timeout=30_000)
+                page.get_by_text(name).first.wait_for(timeout=90_000)
+            page.get_by_text(R.METRIC_SUCCESS).first.wait_for(timeout=60_000)
             text = page.inner_text("body")
             browser.close()
         for name, success in expected.items():
