@@ -221,6 +221,7 @@ def build_report(
     posterior = Posterior(
         evidence, list(categories), best_k(rule), seed_variance, categories,
         resample_tasks=options.resample_tasks, reps=options.reps,
+        shared_seed_effect=any(r.task == R.MIXED for r in records if not r.imported),
     )  # fmt: skip
     intervals = _single_run_intervals(evidence, best_k(rule), options.reps)
     table = build_per_task_table(selected, list(columns), categories, options.digits, intervals)

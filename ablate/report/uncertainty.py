@@ -15,7 +15,9 @@ simulation*, draws ``reps`` replicates of the whole design:
 2. **Checkpoint rule.** The rule is re-applied to the drawn rates inside every replicate, so the
    optimism of a selecting rule (``best_k_mean:K``: mean of the K best evaluations) is part of
    the interval, not hidden under it.
-3. **Seeds.** The mean over a cell's S training seeds is shifted by N(0, sigma^2 / S). sigma^2,
+3. **Seeds.** The mean over a cell's S training seeds is shifted by N(0, sigma^2 / S) (with mixed
+   training, one policy per seed serves every task, so the shift is shared by a variant's tasks,
+   not averaged away over them, as in ``ablate plan --design``). sigma^2,
    the seed-to-seed variance of a run's true success, is estimated from the study itself: the
    within-cell variance of the runs' rates pooled over every cell with >= 2 seeds, less the part
    the episodes explain. Its own uncertainty is propagated (a scaled inverse chi-square draw per
@@ -169,6 +171,7 @@ class Posterior:
         seed_variance: SeedVariance,
         categories: Mapping[str, str] | None = None,
         resample_tasks: bool = False,
+        shared_seed_effect: bool = False,
         reps: int = 2000,
         seed: int = 0,
         confidence: float = 0.95,
@@ -176,6 +179,8 @@ class Posterior:
         self.evidence, self.tasks, self.best_k = evidence, list(tasks), best_k
         self.seed_variance, self.reps, self.seed = seed_variance, reps, seed
         self.confidence, self.resample_tasks = confidence, resample_tasks
+        self.shared_seed_effect = shared_seed_effect  # mixed training: one run serves all tasks
+        self._shared_z: dict[str, np.ndarray] = {}
         cats = categories or {}
         strata: dict[str, list[int]] = {}
         for i, t in enumerate(self.tasks):
@@ -186,7 +191,10 @@ class Posterior:
     @property
     def method(self) -> str:
         tasks = "tasks resampled within categories" if self.resample_tasks else "tasks fixed"
-        return f"{METHOD}; {tasks}; {self.seed_variance.describe()}"
+        shared = "; one seed effect per run across its tasks (mixed training)"
+        return f"{METHOD}; {tasks}; {self.seed_variance.describe()}" + (
+            shared if self.shared_seed_effect else ""
+        )
 
     # ------------------------------------------------------------------ replicate machinery
     def _rng(self, *names: str) -> np.random.Generator:
@@ -207,12 +215,22 @@ class Posterior:
     def _sigma2(self) -> np.ndarray:
         return self.seed_variance.draws(self.reps, self._rng("sigma"))
 
-    def _cell(self, draws: list[np.ndarray], rng, fixed: bool) -> np.ndarray:
-        """(reps, S) per-run scores of one cell, shifted together by the seed noise."""
+    def _cell(self, draws: list[np.ndarray], rng, fixed: bool, side: str) -> np.ndarray:
+        """(reps, S) per-run scores of one cell, shifted together by the seed noise.
+
+        Per-task training: every task's runs have seed effects of their own. Mixed training:
+        one run serves every task, so a side's seed effect is one draw shared by its tasks.
+        """
         runs = np.stack(draws, axis=1)
         if fixed:
             return runs
-        shift = rng.standard_normal(self.reps) * np.sqrt(self._sigma2 / runs.shape[1])
+        if self.shared_seed_effect:
+            z = self._shared_z.setdefault(
+                side, self._rng("seed effect", side).standard_normal(self.reps)
+            )
+        else:
+            z = rng.standard_normal(self.reps)
+        shift = z * np.sqrt(self._sigma2 / runs.shape[1])
         return np.clip(runs + shift[:, None], 0.0, 1.0)
 
     def _is_fixed(self, runs: Sequence[RunEvidence]) -> bool:
@@ -231,7 +249,7 @@ class Posterior:
                     cells.append(None)
                     continue
                 draws = [run_draws(r, self.best_k, self.reps, rng)[0] for r in runs]
-                cells.append(self._cell(draws, rng, self._is_fixed(runs)))
+                cells.append(self._cell(draws, rng, self._is_fixed(runs), f"single/{label}"))
             out[label] = cells
         return out
 
@@ -317,8 +335,8 @@ class Posterior:
                 used.add(run.seed)
             yd += [run_draws(r, self.best_k, self.reps, rng)[0] for r in ys if r.seed not in used]
             out[i] = (
-                self._cell(xd, rng, self._is_fixed(xs)),
-                self._cell(yd, rng, self._is_fixed(ys)),
+                self._cell(xd, rng, self._is_fixed(xs), f"pair/{x}/{y}/x"),
+                self._cell(yd, rng, self._is_fixed(ys), f"pair/{x}/{y}/y"),
             )
         return out
 

@@ -149,6 +149,20 @@ def test_task_resampling_is_wider_than_fixed_tasks():
     assert "tasks resampled" in resampled.method
 
 
+def test_mixed_training_shares_the_seed_effect_across_tasks():
+    """One mixed policy per seed serves all tasks: its seed effect does not average away over
+    tasks, so the overall interval is wider than with independent per-task policies."""
+    rng = np.random.default_rng(6)
+    ev = {"x": {f"t{m}": [run_of(0, rng.random(40) < 0.5)] for m in range(12)}}
+    tasks = sorted(ev["x"])
+    sv = estimate_seed_variance(ev, None)
+    per_task = Posterior(ev, tasks, None, sv).mean("x")
+    mixed = Posterior(ev, tasks, None, sv, shared_seed_effect=True)
+    shared = mixed.mean("x")
+    assert shared.high - shared.low > 1.3 * (per_task.high - per_task.low)
+    assert "mixed training" in mixed.method
+
+
 def synthetic_study(rng: np.random.Generator, tasks: int, seeds: int, episodes: int):
     """Two variants on the same episodes; truths are the per-task means over seeds."""
     mu_y = rng.uniform(0.2, 0.8, tasks)
