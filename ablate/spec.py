@@ -18,18 +18,42 @@ key path, the bad value and what was expected, so a typo never reaches a worker.
 from __future__ import annotations
 
 import difflib
+import inspect
+import itertools
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from ablate.checkpoints import CheckpointRule, CheckpointRuleError
 from ablate.search import SearchSpec
-from ablate.spec_io import Provenance, SpecError, SpecIssue, apply_overrides, load_yaml_chain
-from core_policy.config import EvalConfig, PolicyConfig, TrainConfig
+from ablate.spec_io import (
+    Provenance,
+    SpecError,
+    SpecIssue,
+    apply_overrides,
+    check_name,
+    load_yaml_chain,
+)
+from core_policy.config import (
+    MAX_EPOCHS,
+    MAX_SEED,
+    MAX_STEPS,
+    EvalConfig,
+    PolicyConfig,
+    TrainConfig,
+)
 from core_policy.variants import deep_merge  # lists replaced, mappings merged
 
 __all__ = [
@@ -48,7 +72,14 @@ __all__ = [
     "resolve_variants",
 ]
 
-_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
+# Sanity limits of the study-level counts (see core_policy.config for the model's own).
+MAX_SEEDS = 100  # training seeds, and evaluation seeds
+MAX_TASKS = 1_000
+MAX_VARIANTS = 1_000
+MAX_DEMOS = 10_000
+MAX_EPISODES = 10_000
+MAX_ENVS = 1_024
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
 # Fields the orchestrator sets per run; a spec that sets them would be silently overridden.
 _AUTO_TRAIN = {"seed": "set per run from `seeds`", "num_threads": "set from `resources.cpus`"}
 
@@ -67,8 +98,11 @@ class BenchmarkSpec(_Strict):
 class DataSpec(_Strict):
     """The demonstration request; part of the dataset digest and of every run key."""
 
-    demos: int = Field(10, ge=1, description="demonstrations per task")
-    seed: int = Field(0, description="seed of demo generation; the same for every run")
+    demos: int = Field(10, ge=1, le=MAX_DEMOS, description="demonstrations per task")
+    # demo env seeds are 1e9 + 1e5 * seed + attempt (core_policy.envs.demos.demo_seed)
+    seed: int = Field(
+        0, ge=0, lt=40_000, description="seed of demo generation; the same for every run"
+    )
 
 
 class EvalProtocol(_Strict):
@@ -80,11 +114,11 @@ class EvalProtocol(_Strict):
     logged evaluations and is therefore not part of a run's identity.
     """
 
-    every_epochs: int = Field(10, ge=1)
-    episodes: int = Field(10, ge=1)
-    seeds: tuple[int, ...] = (100_000,)
-    max_steps: int = Field(300, ge=1)
-    n_envs: int = Field(10, ge=1)
+    every_epochs: int = Field(10, ge=1, le=MAX_EPOCHS)
+    episodes: int = Field(10, ge=1, le=MAX_EPISODES)
+    seeds: tuple[Seed, ...] = Field((100_000,), max_length=MAX_SEEDS)
+    max_steps: int = Field(300, ge=1, le=MAX_STEPS)
+    n_envs: int = Field(10, ge=1, le=MAX_ENVS)
     checkpoint: str = "last"
 
     @field_validator("seeds")
@@ -95,6 +129,23 @@ class EvalProtocol(_Strict):
         if len(set(v)) != len(v):
             raise ValueError(f"eval seeds must be distinct, got {list(v)}")
         return v
+
+    @model_validator(mode="after")
+    def _disjoint_streams(self) -> EvalProtocol:
+        """Episode i of eval seed s uses env seed s + i: two streams must not share a state."""
+        ordered = sorted(self.seeds)
+        for a, b in itertools.pairwise(ordered):
+            if a + self.episodes > b:
+                raise ValueError(
+                    f"eval seeds {a} and {b} overlap: with episodes={self.episodes} they use env "
+                    f"seeds {a}..{a + self.episodes - 1} and {b}..{b + self.episodes - 1}; space "
+                    f"eval seeds at least `episodes` apart"
+                )
+        return self
+
+    def streams(self) -> list[tuple[int, int]]:
+        """(first, last) env seed of every evaluation seed's episodes."""
+        return [(s, s + self.episodes - 1) for s in self.seeds]
 
     @field_validator("checkpoint")
     @classmethod
@@ -124,8 +175,8 @@ class EvalProtocol(_Strict):
 class Resources(_Strict):
     """What one run asks the Ray scheduler for; torch uses ``int(cpus)`` threads."""
 
-    cpus: float = Field(1.0, gt=0)
-    gpus: float = Field(0.0, ge=0)
+    cpus: float = Field(1.0, gt=0, le=1024)
+    gpus: float = Field(0.0, ge=0, le=64)
 
 
 class VariantDiff(_Strict):
@@ -137,7 +188,9 @@ class VariantDiff(_Strict):
 
 
 class VariantSpec(_Strict):
-    name: str = Field(pattern=_NAME)
+    name: str
+
+    _name = field_validator("name")(lambda v: check_name(v, "variant"))
     axis: str = "main"
     description: str = ""
     diff: VariantDiff = VariantDiff()
@@ -146,21 +199,23 @@ class VariantSpec(_Strict):
 class StudySpec(_Strict):
     """A whole ablation study; see the module docstring and specs/*.yaml."""
 
-    name: str = Field(pattern=_NAME)
+    name: str
     description: str = ""
     benchmark: BenchmarkSpec = BenchmarkSpec()
-    tasks: tuple[str, ...]
+    tasks: tuple[str, ...] = Field(max_length=MAX_TASKS)
     training: Literal["per_task", "mixed"] = "per_task"
-    seeds: tuple[int, ...]
+    seeds: tuple[Seed, ...] = Field(max_length=MAX_SEEDS)
     policy: PolicyConfig = PolicyConfig()
     train: TrainConfig = TrainConfig()
     data: DataSpec = DataSpec()
     eval: EvalProtocol = EvalProtocol()
     resources: Resources = Resources()
-    variants: tuple[VariantSpec, ...]
+    variants: tuple[VariantSpec, ...] = Field(max_length=MAX_VARIANTS)
     baseline: str = "dp3"
     method: str = "ours"
     search: SearchSpec | None = None  # only `ablate tune` reads it
+
+    _name = field_validator("name")(lambda v: check_name(v, "study"))
 
     @field_validator("tasks", "seeds", "variants", mode="before")
     @classmethod
@@ -228,13 +283,19 @@ def resolve_variants(
     prov = prov or Provenance.unknown()
     issues = _structural_issues(spec, prov)
     if info is None:
+        bench_issues = _option_issues(spec.benchmark, prov)
+        if bench_issues:
+            raise SpecError(issues + bench_issues)
         try:
             info = benchmark_info(spec.benchmark)
+        except ValidationError as e:  # an option the adapter validates with its own model
+            raise SpecError(issues + _adapter_validation_issues(spec.benchmark, e, prov)) from None
         except Exception as e:  # an adapter's own message is the most useful thing to show
-            issues.append(
-                prov.issue("benchmark", f"cannot build benchmark: {e}", spec.benchmark.name)
-            )
-            raise SpecError(issues) from None
+            named = [k for k in spec.benchmark.options if re.search(rf"\b{re.escape(k)}\b", str(e))]
+            where = f"benchmark.options.{named[0]}" if named else "benchmark"
+            value = spec.benchmark.options[named[0]] if named else spec.benchmark.name
+            msg = f"benchmark {spec.benchmark.name!r} refused its options: {e}"
+            raise SpecError([*issues, prov.issue(where, msg, value)]) from None
     issues += _task_issues(spec, info, prov)
     out: dict[str, ResolvedVariant] = {}
     if not issues:
@@ -242,9 +303,85 @@ def resolve_variants(
             resolved = _resolve_one(spec, i, v, info, prov, issues)
             if resolved is not None:
                 out[v.name] = resolved
+    if not issues:
+        issues += _seed_issues(spec, out, prov)
     if issues:
         raise SpecError(issues)
     return out
+
+
+def _option_issues(bench: BenchmarkSpec, prov: Provenance) -> list[SpecIssue]:
+    """Unknown benchmark names and options the adapter does not take, before building it."""
+    from core_policy.envs import benchmark_names
+    from core_policy.envs.base import benchmark_factory
+
+    if bench.name not in benchmark_names():
+        msg = f"unknown benchmark; available: {', '.join(benchmark_names())}"
+        return [prov.issue("benchmark.name", msg, bench.name)]
+    try:
+        params = inspect.signature(benchmark_factory(bench.name)).parameters.values()
+    except (TypeError, ValueError):  # no introspectable signature: let the adapter judge
+        return []
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return []
+    takes = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    listed = ", ".join(takes) or "none"
+    named_in = prov.file_of(("benchmark", "name"))
+
+    def chosen(key: str | None = None) -> str:
+        elsewhere = named_in and named_in != prov.file_of(("benchmark", "options", key or ""))
+        return f"benchmark {bench.name!r}" + (f" (named in {named_in})" if elsewhere else "")
+
+    issues = [
+        prov.issue(
+            f"benchmark.options.{key}",
+            f"{chosen(key)} takes no option {key!r} (its options: {listed})",
+            value,
+        )
+        for key, value in bench.options.items()
+        if key not in takes
+    ]
+    for p in params:
+        if p.default is p.empty and p.name in takes and p.name not in bench.options:
+            msg = f"{chosen()} needs option {p.name!r}"
+            issues.append(prov.issue("benchmark.options", msg))
+    return issues
+
+
+def _adapter_validation_issues(
+    bench: BenchmarkSpec, error: ValidationError, prov: Provenance
+) -> list[SpecIssue]:
+    """An adapter's pydantic error, pointed at the option (or nested option) it came from."""
+    nested = [(k,) for k, v in bench.options.items() if isinstance(v, dict)]
+    issues = []
+    for err in error.errors():
+        loc = tuple(err["loc"])
+        base = next((p for p in [(), *nested] if _get(bench.options, ".".join(map(str, p + loc)))
+                     is not None), ())  # fmt: skip
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        value = err.get("input", None)
+        path = ("benchmark", "options", *base, *loc)
+        issues.append(prov.issue(path, f"in benchmark {bench.name!r}: {msg}", value))
+    return issues
+
+
+def _seed_issues(
+    spec: StudySpec, resolved: dict[str, ResolvedVariant], prov: Provenance
+) -> list[SpecIssue]:
+    """Evaluation episodes must never start from a state a demonstration was recorded from."""
+    from core_policy.envs.demos import demo_seed_block
+
+    issues = []
+    for data_seed in sorted({r.data.seed for r in resolved.values()}):
+        lo, hi = demo_seed_block(data_seed)
+        for first, last in spec.eval.streams():
+            if first <= hi and lo <= last:
+                msg = (
+                    f"eval seed {first} (env seeds {first}..{last}) overlaps the demo seeds "
+                    f"{lo}..{hi} of data.seed {data_seed}; evaluation would replay training states"
+                )
+                issues.append(prov.issue("eval.seeds", msg, list(spec.eval.seeds)))
+    return issues
 
 
 def _structural_issues(spec: StudySpec, prov: Provenance) -> list[SpecIssue]:

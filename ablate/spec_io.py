@@ -22,6 +22,21 @@ _MISSING: Any = object()
 _SEGMENT = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}")
+
+
+def check_name(name: str, what: str = "study") -> str:
+    """The one rule for study and variant names: they become folder names (reports/<study>/,
+    MLflow experiments), so letters, digits and ``_ . -``, starting with a letter or digit
+    (``..``, ``a/b`` and hidden names are refused); at most 128 characters."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise ValueError(
+            f"invalid {what} name: use letters, digits and _ . - (starting with a letter or "
+            f"digit, at most 128 characters)"
+        )
+    return name
+
+
 def parse_path(text: str | Path_) -> Path_:
     """'variants[1].diff.policy' -> ('variants', 1, 'diff', 'policy')."""
     if isinstance(text, tuple):
@@ -105,6 +120,22 @@ class SpecError(Exception):
             else:
                 path = ((root,) if root else ()) + loc
             msg = str(err["msg"]).removeprefix("Value error, ")
+            value = err.get("input", _MISSING)
+            if err["type"] == "value_error" and _fields_at(model, loc):
+                # A model-level check names no field: blame the key it mentions that was set
+                # last (the child spec or --set that broke a base which was valid on its own).
+                below: Path_ | None = None
+                if variant is not None and diff:
+                    key = _culprit([(*loc, *p) for p in _paths(_dig(diff, loc), ())[1:]], msg, loc)
+                    if key is not None:
+                        path, below = ("variants", variant[0], "diff", root, *key), key[len(loc) :]
+                else:
+                    key = prov.culprit(path, msg)
+                    if key is not None:
+                        path, below = key, key[len(path) :]
+                if below is not None:
+                    for part in below:
+                        value = _step(value, part)
             if err["type"] == "extra_forbidden":
                 allowed = _fields_at(model, loc[:-1])
                 msg = "unknown key" + (
@@ -112,7 +143,6 @@ class SpecError(Exception):
                 )
             if variant is not None:
                 msg = f"in variant {variant[1]!r}: {msg}"
-            value = err.get("input", _MISSING)
             if err["type"] == "missing" or (
                 isinstance(value, dict) and err["type"] != "extra_forbidden"
             ):
@@ -128,6 +158,23 @@ def _step(node: Any, part: str | int) -> Any:
     if isinstance(node, list) and isinstance(part, int) and part < len(node):
         return node[part]
     return _MISSING
+
+
+def _dig(d: Any, loc: Path_) -> Any:
+    for part in loc:
+        d = _step(d, part)
+    return d if isinstance(d, dict) else {}
+
+
+def _culprit(candidates: Sequence[Path_], message: str, prefix: Path_) -> Path_ | None:
+    """The last candidate key whose name (or dotted path below ``prefix``) the message uses."""
+    hits = []
+    for p in candidates:
+        rel = ".".join(str(x) for x in p[len(prefix) :])
+        name = str(p[-1])
+        if rel in message or re.search(rf"(?<![\w.]){re.escape(name)}\b", message):
+            hits.append(p)
+    return hits[-1] if hits else None
 
 
 def _has(d: Any, loc: Path_) -> bool:
@@ -190,6 +237,12 @@ class Provenance:
                 return self.origins[path[:n]]
         return self.default
 
+    def culprit(self, prefix: Path_, message: str) -> Path_ | None:
+        """For a check over the whole subtree at ``prefix``: the key below it that the message
+        names and that was set last (origins are kept in the order they were recorded)."""
+        below = [p for p in self.origins if len(p) > len(prefix) and p[: len(prefix)] == prefix]
+        return _culprit(below, message, prefix)
+
     def issue(self, path: str | Path_, message: str, value: Any = _MISSING) -> SpecIssue:
         p = parse_path(path)
         return SpecIssue(self.file_of(p), format_path(p), message, value)
@@ -218,10 +271,19 @@ _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
 
 def read_yaml(path: Path) -> dict[str, Any]:
     shown = _display(path)
+    if path.is_dir():
+        raise SpecError("is a directory, not a spec file", path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as e:
         raise SpecError(f"cannot read spec: {e.strerror}", path) from None
+    except UnicodeDecodeError as e:
+        line = e.object[: e.start].count(b"\n") + 1
+        raise SpecError(
+            f"not UTF-8 text: byte {e.object[e.start]:#04x} at line {line} "
+            f"(offset {e.start}); save the spec as UTF-8",
+            path,
+        ) from None
     try:
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
     except yaml.YAMLError as e:

@@ -6,9 +6,26 @@ unknown keys so that a typo in a spec fails loudly instead of silently training 
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+# Upper bounds. Every count and size has a sanity limit far above any real use, so that a typo
+# (``epochs: 99999999999999999999999``) is a validation error at once instead of a plan that
+# never finishes or an allocation that takes the machine down:
+#   widths (layers, embeddings) <= MAX_WIDTH, point counts <= MAX_POINTS, epochs <= MAX_EPOCHS,
+#   batch sizes <= MAX_BATCH, episode steps <= MAX_STEPS, diffusion steps <= MAX_DIFFUSION_STEPS,
+#   seeds in [0, MAX_SEED] (numpy and the simulators take 32-bit seeds).
+MAX_WIDTH = 16_384
+MAX_LAYERS = 16
+MAX_POINTS = 100_000
+MAX_EPOCHS = 100_000
+MAX_BATCH = 65_536
+MAX_STEPS = 100_000
+MAX_DIFFUSION_STEPS = 10_000
+MAX_SEED = 2**31 - 1
+
+Width = Annotated[int, Field(gt=0, le=MAX_WIDTH)]
 
 
 class _Strict(BaseModel):
@@ -18,10 +35,10 @@ class _Strict(BaseModel):
 class EncoderConfig(_Strict):
     """DP3 PointNet over xyz plus a state MLP (per observation frame)."""
 
-    point_hidden: tuple[int, ...] = (64, 128, 256)
-    point_out_dim: int = Field(64, gt=0)
-    state_hidden: int = Field(64, gt=0)
-    state_out_dim: int = Field(64, gt=0)
+    point_hidden: tuple[Width, ...] = Field((64, 128, 256), max_length=MAX_LAYERS)
+    point_out_dim: int = Field(64, gt=0, le=MAX_WIDTH)
+    state_hidden: int = Field(64, gt=0, le=MAX_WIDTH)
+    state_out_dim: int = Field(64, gt=0, le=MAX_WIDTH)
 
     @field_validator("point_hidden")
     @classmethod
@@ -34,10 +51,10 @@ class EncoderConfig(_Strict):
 class UNetConfig(_Strict):
     """ConditionalUnet1D (Diffusion Policy / DP3)."""
 
-    down_dims: tuple[int, ...] = (512, 1024, 2048)
-    kernel_size: int = Field(5, gt=0)
-    n_groups: int = Field(8, gt=0)
-    step_embed_dim: int = Field(128, gt=0)
+    down_dims: tuple[Width, ...] = Field((512, 1024, 2048), max_length=8)
+    kernel_size: int = Field(5, gt=0, le=63)
+    n_groups: int = Field(8, gt=0, le=MAX_WIDTH)
+    step_embed_dim: int = Field(128, gt=0, le=MAX_WIDTH)
 
     @model_validator(mode="after")
     def _groups_divide(self) -> UNetConfig:
@@ -58,16 +75,16 @@ class UNetConfig(_Strict):
 class HorizonConfig(_Strict):
     """Observation window N, prediction horizon H, executed actions n_a (from index N-1)."""
 
-    n_obs: int = Field(3, ge=1)
-    horizon: int = Field(8, ge=1)
-    n_action: int = Field(6, ge=1)
+    n_obs: int = Field(3, ge=1, le=256)
+    horizon: int = Field(8, ge=1, le=1024)
+    n_action: int = Field(6, ge=1, le=1024)
 
 
 class DiffusionConfig(_Strict):
     """Noise schedule; built with diffusers' DDPM (training) / DDIM (inference) schedulers."""
 
-    train_steps: int = Field(100, ge=1)
-    inference_steps: int = Field(10, ge=1)
+    train_steps: int = Field(100, ge=1, le=MAX_DIFFUSION_STEPS)
+    inference_steps: int = Field(10, ge=1, le=MAX_DIFFUSION_STEPS)
     beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear"] = "squaredcos_cap_v2"
     prediction_type: Literal["sample", "epsilon"] = "sample"
     clip_sample: bool = True
@@ -89,18 +106,18 @@ class TrendConfig(_Strict):
     """Movement Trend Guidance pathway (paper, Method section)."""
 
     enabled: bool = True
-    offsets: tuple[int, ...] = (5, 10, 15, 20)
+    offsets: tuple[Annotated[int, Field(le=MAX_STEPS)], ...] = Field((5, 10, 15, 20), max_length=64)
     lambda_future: float = Field(1.0, ge=0.0)
-    hidden_dim: int = Field(256, gt=0)
-    latent_dim: int = Field(256, gt=0)
-    psi_dim: int = Field(64, gt=0)
+    hidden_dim: int = Field(256, gt=0, le=MAX_WIDTH)
+    latent_dim: int = Field(256, gt=0, le=MAX_WIDTH)
+    psi_dim: int = Field(64, gt=0, le=MAX_WIDTH)
     predictor: Literal["mlp", "diffusion"] = "mlp"
-    predictor_diffusion_steps: int = Field(50, ge=2)
+    predictor_diffusion_steps: int = Field(50, ge=2, le=MAX_DIFFUSION_STEPS)
     input_norm: bool = True
     conditioning: Literal["latent", "explicit_points"] = "latent"
     injection: Injection = "bottleneck"
     gate_bias: float = -2.0
-    attn_heads: int = Field(8, ge=1)
+    attn_heads: int = Field(8, ge=1, le=1024)
 
     @field_validator("offsets")
     @classmethod
@@ -123,8 +140,8 @@ class TrendConfig(_Strict):
 class TaskEmbeddingConfig(_Strict):
     """Learned task embedding for mixed multi-task training (0 tasks disables it)."""
 
-    n_tasks: int = Field(0, ge=0)
-    dim: int = Field(64, gt=0)
+    n_tasks: int = Field(0, ge=0, le=10_000)
+    dim: int = Field(64, gt=0, le=MAX_WIDTH)
 
 
 class PolicyConfig(_Strict):
@@ -134,9 +151,9 @@ class PolicyConfig(_Strict):
     diffusion: DiffusionConfig = DiffusionConfig()
     trend: TrendConfig = TrendConfig()
     task_embedding: TaskEmbeddingConfig = TaskEmbeddingConfig()
-    n_points: int = Field(512, ge=1)
-    state_dim: int = Field(9, ge=1)
-    action_dim: int = Field(4, ge=1)
+    n_points: int = Field(512, ge=1, le=MAX_POINTS)
+    state_dim: int = Field(9, ge=1, le=MAX_WIDTH)
+    action_dim: int = Field(4, ge=1, le=MAX_WIDTH)
 
     @model_validator(mode="after")
     def _consistent(self) -> PolicyConfig:
@@ -174,26 +191,29 @@ class PolicyConfig(_Strict):
 
 
 class TrainConfig(_Strict):
-    epochs: int = Field(100, ge=1)
-    batch_size: int = Field(128, ge=1)
+    epochs: int = Field(100, ge=1, le=MAX_EPOCHS)
+    batch_size: int = Field(128, ge=1, le=MAX_BATCH)
     lr: float = Field(1e-4, gt=0)
     betas: tuple[float, float] = (0.95, 0.999)
     weight_decay: float = Field(1e-6, ge=0)
-    warmup_steps: int = Field(500, ge=0)
+    warmup_steps: int = Field(500, ge=0, le=100_000_000)
     ema_power: float = Field(0.75, gt=0)
     ema_max: float = Field(0.9999, gt=0, le=1)
     use_ema: bool = True
     grad_clip: float | None = Field(None, gt=0)
-    anchor_stride: int = Field(1, ge=1)
-    num_threads: int = Field(0, ge=0, description="torch threads; 0 = leave torch's default")
+    anchor_stride: int = Field(1, ge=1, le=MAX_STEPS)
+    num_threads: int = Field(
+        0, ge=0, le=1024, description="torch threads; 0 = leave torch's default"
+    )
     bf16: bool = False
-    seed: int = 0
-    val_fraction: float = Field(0.0, ge=0, lt=1)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
 
 
 class EvalConfig(_Strict):
-    every_epochs: int = Field(10, ge=1)
-    episodes: int = Field(10, ge=1)
-    seed: int = Field(100_000, description="first evaluation seed; episode i uses seed + i")
-    max_steps: int = Field(300, ge=1)
-    n_envs: int = Field(10, ge=1, description="environments stepped in lockstep per batch")
+    every_epochs: int = Field(10, ge=1, le=MAX_EPOCHS)
+    episodes: int = Field(10, ge=1, le=10_000)
+    seed: int = Field(
+        100_000, ge=0, le=MAX_SEED, description="first evaluation seed; episode i uses seed + i"
+    )
+    max_steps: int = Field(300, ge=1, le=MAX_STEPS)
+    n_envs: int = Field(10, ge=1, le=1024, description="environments stepped in lockstep per batch")

@@ -117,8 +117,8 @@ def benchmark_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def get_benchmark(name: str, **options: Any) -> Benchmark:
-    """Build the benchmark `name` with its options (e.g. camera settings, or a zarr path)."""
+def benchmark_factory(name: str) -> BenchmarkFactory:
+    """The class (or factory) registered as `name`; its signature lists the benchmark's options."""
     try:
         factory = _REGISTRY[name]
     except KeyError:
@@ -128,7 +128,12 @@ def get_benchmark(name: str, **options: Any) -> Benchmark:
     if isinstance(factory, str):
         module, attr = factory.split(":")
         factory = getattr(importlib.import_module(module), attr)
-    return factory(**options)
+    return factory
+
+
+def get_benchmark(name: str, **options: Any) -> Benchmark:
+    """Build the benchmark `name` with its options (e.g. camera settings, or a zarr path)."""
+    return benchmark_factory(name)(**options)
 
 
 def dataset_digest(

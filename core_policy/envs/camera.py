@@ -44,8 +44,8 @@ class PointCloudConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     # 128x128 rays like DP3's MetaWorld depth renders (~1000 hits in the crop box per frame).
-    width: int = Field(128, ge=8, description="rays per image row")
-    height: int = Field(128, ge=8, description="rays per image column")
+    width: int = Field(128, ge=8, le=2048, description="rays per image row")
+    height: int = Field(128, ge=8, le=2048, description="rays per image column")
     fovy_deg: float = Field(58.0, gt=1.0, lt=170.0, description="vertical field of view")
     # A close look-at camera in front of the table, right of the robot and above it, chosen by
     # counting hits over all 50 tasks: it sees the gripper in every frame and the objects of all
@@ -56,13 +56,15 @@ class PointCloudConfig(BaseModel):
     # Workspace box: the table top out to where pushed objects leave it, up to the lever's height.
     crop_min: Vec3 = (-0.6, 0.3, -0.02)
     crop_max: Vec3 = (0.7, 1.05, 0.5)
-    n_points: int = Field(512, ge=1)
+    n_points: int = Field(512, ge=1, le=100_000)
     max_distance: float = Field(3.0, gt=0.0, description="rays longer than this count as misses")
     exclude_bodies: tuple[str, ...] = Field(
         ("world", "tablelink", "RetainingWall", "mocap", *SAWYER_ARM_BODIES),
         description="bodies the camera does not see (rays pass through them); task walls stay",
     )
-    fps_tree_height: int = Field(5, ge=1, description="fpsample KD-tree height (bucket 2**h)")
+    fps_tree_height: int = Field(
+        5, ge=1, le=16, description="fpsample KD-tree height (bucket 2**h)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> PointCloudConfig:

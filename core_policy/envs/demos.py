@@ -40,6 +40,11 @@ def demo_seed(seed: int, attempt: int) -> int:
     return _SEED_BASE + _SEED_STRIDE * seed + attempt
 
 
+def demo_seed_block(seed: int) -> tuple[int, int]:
+    """(first, last) environment seed any demo attempt of dataset seed `seed` may use."""
+    return demo_seed(seed, 0), demo_seed(seed, _SEED_STRIDE - 1)
+
+
 def expert_episode(
     env: EpisodeEnv,
     expert: ExpertFn,

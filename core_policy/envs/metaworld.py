@@ -159,8 +159,10 @@ class MetaWorldBenchmark(Benchmark):
             cfg = PointCloudConfig.model_validate({**cfg.model_dump(), "n_points": n_points})
         if not 1 <= max_demo_steps <= MAX_EPISODE_STEPS:
             raise ValueError(f"max_demo_steps must be in [1, {MAX_EPISODE_STEPS}]")
-        if post_success_steps < 0 or max_attempts_factor < 1:
-            raise ValueError("post_success_steps must be >= 0 and max_attempts_factor >= 1")
+        if not 0 <= post_success_steps <= MAX_EPISODE_STEPS:
+            raise ValueError(f"post_success_steps must be in [0, {MAX_EPISODE_STEPS}]")
+        if not 1 <= max_attempts_factor <= 1000:
+            raise ValueError("max_attempts_factor must be in [1, 1000]")
         self.point_cloud = cfg
         self.max_demo_steps = max_demo_steps
         self.post_success_steps = post_success_steps

@@ -140,11 +140,11 @@ MALFORMED: list[tuple[str, Any, list[str]]] = [
         ["policy.task_embedding.n_tasks", "set automatically to 0", "training: per_task"],
     ),
     ("out of range", study(eval={"episodes": 0}), ["eval.episodes", "greater than or equal to 1"]),
-    ("bad name", study(name="my study"), ["name", "pattern", "'my study'"]),
+    ("bad name", study(name="my study"), ["name", "invalid study name", "'my study'"]),
     (
         "unknown benchmark",
         study(benchmark={"name": "nope"}),
-        ["benchmark", "cannot build", "'nope'"],
+        ["benchmark.name", "unknown benchmark", "'nope'"],
     ),
     ("not a mapping", "- a\n- b\n", ["a spec must be a mapping"]),
     ("duplicate YAML key", "name: a\nname: b\n", ["duplicate key 'name'", "line 2"]),
