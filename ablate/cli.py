@@ -20,7 +20,7 @@ from rich.markup import escape
 
 from ablate.cli_report import import_results, report
 from ablate.spec import SpecError, StudySpec, load_spec
-from ablate.workdir import Workdir
+from ablate.workdir import Workdir, WorkdirError
 
 # MLflow announces schema migrations at INFO on first use of a store; keep the output ours.
 logging.getLogger("mlflow").setLevel(logging.WARNING)
@@ -61,7 +61,7 @@ def _user_errors() -> Iterator[None]:
 
     try:
         yield
-    except (SpecError, StudyBusyError, RayUnavailableError) as e:
+    except (SpecError, StudyBusyError, RayUnavailableError, WorkdirError) as e:
         err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
         raise typer.Exit(2) from None
 
@@ -141,8 +141,8 @@ def status(
     from ablate.scheduler import PLAN_COLUMNS, plan_rows
     from ablate.tracking import Tracker
 
-    wd = Workdir.resolve(workdir)
     with _user_errors():
+        wd = Workdir.resolve(workdir, create=False)  # status only reads
         if spec is not None:
             study = _load(spec, set_)
             rows = plan_rows(study, make_plan(study), wd)
@@ -177,9 +177,9 @@ def tune(
     from ablate.tune import TuneError, best_variant_yaml
     from ablate.tune import tune as run_tune
 
-    wd = Workdir.resolve(workdir)
     with _user_errors():
         study = _load(spec, set_)
+        wd = Workdir.resolve(workdir, create=not best)
         try:
             if best:
                 typer.echo(best_variant_yaml(study, wd), nl=False)
@@ -215,7 +215,8 @@ def ui(
     port: Annotated[int, typer.Option(help="port to serve on")] = 5000,
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1."""
-    wd = Workdir.resolve(workdir)
+    with _user_errors():
+        wd = Workdir.resolve(workdir)
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", wd.tracking_uri]
     cmd += ["--host", "127.0.0.1", "--port", str(port)]
     if wd.tracking_uri_override is None:

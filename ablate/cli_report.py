@@ -12,10 +12,17 @@ from typing import Annotated
 import typer
 
 from ablate.checkpoints import CheckpointRuleError
-from ablate.reference import DEFAULT_AXIS, ReferenceImportError, import_reference
+from ablate.reference import (
+    DEFAULT_AXIS,
+    ReferenceImportError,
+    import_reference,
+    read_reference_csv,
+)
 from ablate.report import ReportError, ReportOptions, make_report, parse_formats
 from ablate.results import UnknownStudyError
-from ablate.workdir import Workdir
+from ablate.spec_io import check_name
+from ablate.tracking import Tracker
+from ablate.workdir import Workdir, WorkdirError
 
 WorkdirOption = Annotated[
     Path | None,
@@ -52,8 +59,10 @@ def report(
     method: Annotated[str | None, typer.Option("--method", help="full-method variant")] = None,
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
-    wd = Workdir.resolve(workdir)
     try:
+        wd = Workdir.resolve(workdir, create=False)  # a report only reads the store
+        if not Tracker.store_exists(wd):
+            raise ReportError(f"no tracking store in {wd.root}: run `ablate run SPEC` first")
         options = ReportOptions(
             formats=parse_formats(format),
             figure=figure,
@@ -64,7 +73,7 @@ def report(
             optuna_storage=wd.existing_optuna_storage,
         )
         result = make_report(study_or_spec, wd.tracking_uri, out, options)
-    except (ReportError, UnknownStudyError, CheckpointRuleError) as e:
+    except (ReportError, UnknownStudyError, CheckpointRuleError, WorkdirError) as e:
         raise _fail(str(e)) from None
     for path in result.paths:
         typer.echo(str(path))
@@ -83,13 +92,19 @@ def import_results(
     ] = DEFAULT_AXIS,
 ) -> None:
     """Import published per-task success rates (percent) as reference runs of a study."""
-    wd = Workdir.resolve(workdir)
-    # Same artifact layout as the tracker's experiments, should the import create the study.
-    location = None if wd.tracking_uri_override else (wd.artifact_root / study).as_uri()
     try:
+        check_name(study, "study")
+        check_name(axis, "axis")
+    except ValueError as e:
+        raise _fail(f"--study/--axis: {e} (got {study!r}, {axis!r})") from None
+    try:
+        read_reference_csv(file)  # every check before anything is written
+        wd = Workdir.resolve(workdir)
+        # Same artifact layout as the tracker's experiments, should the import create the study.
+        location = None if wd.tracking_uri_override else (wd.artifact_root / study).as_uri()
         run_ids = import_reference(
             wd.tracking_uri, study, file, axis=axis, artifact_location=location
         )
-    except ReferenceImportError as e:
+    except (ReferenceImportError, WorkdirError) as e:
         raise _fail(str(e)) from None
     typer.echo(f"imported {len(run_ids)} reference run(s) into study {study!r}")

@@ -21,7 +21,7 @@ from ablate.plan import RunSpec
 from ablate.progress import StudyProgress
 from ablate.tracking import Tracker
 from ablate.workdir import Workdir
-from ablate.worker import Fault, RunResult
+from ablate.worker import RunResult
 
 
 class RunMonitor(Protocol):
@@ -60,8 +60,11 @@ class _Item:
         return self.group[0]
 
 
-def init_ray(address: str | None) -> bool:
-    """Start a quiet local Ray, or join ``address``/$RAY_ADDRESS; True if this call started it."""
+def init_ray(address: str | None, runtime_env: dict[str, Any] | None = None) -> bool:
+    """Start a quiet local Ray, or join ``address``/$RAY_ADDRESS; True if this call started it.
+
+    ``runtime_env`` is merged into Ray's (tests use it to install their fault hooks).
+    """
     import ray
 
     if ray.is_initialized():
@@ -82,6 +85,8 @@ def init_ray(address: str | None) -> bool:
         # Cluster nodes run exactly the driver's code (run keys assume it): ship both packages.
         # Their third-party dependencies (torch, metaworld, ...) must be installed on the nodes.
         kwargs["runtime_env"] = {"py_modules": [str(root / "ablate"), str(root / "core_policy")]}
+    if runtime_env:
+        kwargs["runtime_env"] = {**kwargs.get("runtime_env", {}), **runtime_env}
     try:
         ray.init(address=address, **kwargs)
     except ConnectionError as e:
@@ -100,9 +105,7 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise RayUnavailableError(f"no Ray cluster at {address}: {e}") from None
 
 
-def _execute_remote(
-    run: RunSpec, run_dir: str, cache_dir: str, sink: Any, fault: Fault | None
-) -> RunResult:
+def _execute_remote(run: RunSpec, run_dir: str, cache_dir: str, sink: Any) -> RunResult:
     """Body of the Ray task: ``run_one`` with events forwarded to the driver's sink actor.
 
     Events are sent fire-and-forget: a blocking ``ray.get`` inside a task makes Ray lend the
@@ -119,7 +122,7 @@ def _execute_remote(
     try:
         return run_one(
             run, run_dir=Path(run_dir), cache_dir=Path(cache_dir), cpus=cpus, device=device,
-            emit=sink.put.remote, fault=fault,
+            emit=sink.put.remote,
         )  # fmt: skip
     finally:
         ray.get(sink.put.remote({"type": "flushed", "run_key": run.run_key}))
@@ -255,8 +258,7 @@ class RayExecutor:
         return self.task.options(
             num_cpus=run.resources.cpus, num_gpus=run.resources.gpus, name=run.name
         ).remote(
-            run, str(self.workdir.run_dir(run.run_key)), str(self.workdir.data_dir), self.sink,
-            Fault.from_env(run.variant),
+            run, str(self.workdir.run_dir(run.run_key)), str(self.workdir.data_dir), self.sink
         )  # fmt: skip
 
     def _ensure_run(self, item: _Item) -> str:

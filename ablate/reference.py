@@ -74,6 +74,17 @@ def read_reference_csv(path: str | Path) -> ReferenceTable:
     path = Path(path)
     if not path.is_file():
         raise ReferenceImportError(f"{path}: no such file")
+    try:
+        return _read_reference_csv(path)
+    except UnicodeDecodeError as e:
+        raise ReferenceImportError(f"{path}: not UTF-8 text (byte offset {e.start})") from None
+    except csv.Error as e:
+        raise ReferenceImportError(f"{path}: not a readable CSV: {e}") from None
+    except OSError as e:
+        raise ReferenceImportError(f"{path}: cannot read: {e.strerror}") from None
+
+
+def _read_reference_csv(path: Path) -> ReferenceTable:
     with path.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         header = [h.strip() for h in next(reader, [])]

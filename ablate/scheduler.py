@@ -20,7 +20,10 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+from filelock import FileLock, Timeout
 
 from ablate import records as R
 from ablate.plan import RunSpec
@@ -35,30 +38,47 @@ class StudyBusyError(RuntimeError):
     """Another ``ablate run`` holds this study in this work directory."""
 
 
+def _lock_path(workdir: Workdir, study: str) -> Path:
+    return workdir.root / "locks" / f"{study}.lock"
+
+
 @contextmanager
 def study_lock(workdir: Workdir, study: str) -> Iterator[None]:
-    path = workdir.root / "locks" / f"{study}.lock"
+    """Exclusive right to drive ``study``; the lock file names the holder's pid (informational)."""
+    path = _lock_path(workdir, study)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise StudyBusyError(
-                f"study {study!r} is being run by another ablate process in {workdir.root}"
-            ) from None
-        f.truncate(0)
-        f.write(str(os.getpid()))
-        f.flush()
+    lock = FileLock(path, timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise StudyBusyError(
+            f"study {study!r} is being run by another ablate process in {workdir.root}"
+        ) from None
+    try:
+        with path.open("w") as f:
+            f.write(str(os.getpid()))
         yield
+    finally:
+        lock.release()
 
 
 def study_locked(workdir: Workdir, study: str) -> bool:
-    """True while some driver runs ``study`` (its RUNNING runs are live, not stale)."""
+    """True while some driver runs ``study`` (its RUNNING runs are live, not stale).
+
+    Read-only: probes the lock with a shared, non-blocking flock on a read-only handle, so
+    ``ablate status`` never creates or rewrites the lock file of a running study.
+    """
     try:
-        with study_lock(workdir, study):
-            return False
-    except StudyBusyError:
-        return True
+        f = _lock_path(workdir, study).open("rb")
+    except FileNotFoundError:
+        return False
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f, fcntl.LOCK_UN)
+        return False
 
 
 PLAN_COLUMNS = ("variant", "axis", "task", "seed", "params", "run_key", "status")

@@ -63,6 +63,10 @@ def run_tags(run: RunSpec) -> dict[str, str]:
     }
 
 
+class TrackingError(RuntimeError):
+    """The store holds something the tracker cannot read; continuing would lose records."""
+
+
 class Tracker:
     """Reads and writes ablate's runs in one MLflow store (the work directory's by default)."""
 
@@ -297,21 +301,33 @@ class Tracker:
         for key in run.data.metrics:
             done.update((key, m.step) for m in self.client.get_metric_history(run_id, key))
         self._logged[run_id] = done
+        self._episodes[run_id] = self._logged_episodes(run_id)
+
+    def _logged_episodes(self, run_id: str) -> dict[tuple, list[Any]]:
+        """The run's episodes table as logged so far; {} only when it has none yet.
+
+        The next evaluation rewrites the whole table from this copy, so a table that exists
+        but cannot be read must stop the run (TrackingError) instead of being replaced by the
+        new rows alone.
+        """
         table: dict[tuple, list[Any]] = {}
+        listed = {a.path for a in self.client.list_artifacts(run_id)}
+        if R.ARTIFACT_EPISODES not in listed:
+            return table  # no evaluation logged yet
         with tempfile.TemporaryDirectory() as tmp:
             try:
-                data = json.loads(
-                    Path(
-                        self.client.download_artifacts(run_id, R.ARTIFACT_EPISODES, tmp)
-                    ).read_text()
-                )
+                local = self.client.download_artifacts(run_id, R.ARTIFACT_EPISODES, tmp)
+                data = json.loads(Path(local).read_text())
                 cols = data["columns"]
                 for values in data["data"]:
                     row = dict(zip(cols, values, strict=False))
                     table[(row["epoch"], row["task"], row["eval_seed"], row["seed"])] = values
-            except Exception:  # no episodes logged yet
-                pass
-        self._episodes[run_id] = table
+            except Exception as e:  # any failure: never let the next write shrink the record
+                raise TrackingError(
+                    f"run {run_id}: its {R.ARTIFACT_EPISODES} exists but cannot be read "
+                    f"({type(e).__name__}: {e}); refusing to overwrite it with a partial table"
+                ) from e
+        return table
 
     def _search(self, exp_ids: list[str], flt: str) -> list[Run]:
         runs: list[Run] = []

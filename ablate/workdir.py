@@ -9,6 +9,10 @@ from pathlib import Path
 DEFAULT_WORKDIR = Path(".ablate")
 
 
+class WorkdirError(ValueError):
+    """A --workdir (or $ABLATE_WORKDIR) that cannot be used; a user mistake (exit code 2)."""
+
+
 @dataclass(frozen=True)
 class Workdir:
     """Layout of a work directory (default ``./.ablate``, or ``$ABLATE_WORKDIR``).
@@ -24,10 +28,19 @@ class Workdir:
     tracking_uri_override: str | None = None
 
     @classmethod
-    def resolve(cls, path: str | Path | None = None, tracking_uri: str | None = None) -> Workdir:
+    def resolve(
+        cls, path: str | Path | None = None, tracking_uri: str | None = None, create: bool = True
+    ) -> Workdir:
+        """The work directory; created unless ``create`` is False (read-only commands)."""
         chosen = path or os.environ.get("ABLATE_WORKDIR") or DEFAULT_WORKDIR
         root = Path(chosen).expanduser().resolve()
-        root.mkdir(parents=True, exist_ok=True)
+        if root.exists() and not root.is_dir():
+            raise WorkdirError(f"work directory {root} exists and is not a directory")
+        if create:
+            try:
+                root.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise WorkdirError(f"cannot create work directory {root}: {e.strerror}") from None
         return cls(root, tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
 
     @property

@@ -10,7 +10,6 @@ the first value per (metric, step), ends up with exactly one complete history.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import socket
@@ -21,45 +20,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock, Timeout
+
 from ablate.plan import RunSpec
 
 Event = dict[str, Any]
 Emit = Callable[[Event], None]
-FAULT_ENV = "ABLATE_FAULT_INJECT"
+# Called as hook(run, epoch) at the end of every trained epoch, before its evaluation. Nothing in
+# ablate registers one: it is the seam through which tests inject faults (tests/ablate/faults.py
+# installs a hook into Ray worker processes with Ray's ``worker_process_setup_hook``).
+EpochHook = Callable[[RunSpec, int], None]
+EPOCH_HOOKS: list[EpochHook] = []
 
 
 class RunBusyError(RuntimeError):
     """Another process is training the same run key (e.g. a concurrent study)."""
-
-
-@dataclass(frozen=True)
-class Fault:
-    """TEST-ONLY fault injection, from ``ABLATE_FAULT_INJECT=variant[:epoch[:mode]]``.
-
-    mode ``raise`` (default) raises in the training loop at the end of ``epoch`` (default 1);
-    ``exit`` kills the worker process abruptly (a crashed/OOM-killed worker). The driver reads
-    the variable and passes the fault explicitly, so it also reaches workers on other machines.
-    """
-
-    epoch: int = 1
-    mode: str = "raise"
-
-    @classmethod
-    def from_env(cls, variant: str, environ: dict[str, str] | None = None) -> Fault | None:
-        text = (environ if environ is not None else os.environ).get(FAULT_ENV, "")
-        for item in filter(None, (t.strip() for t in text.split(","))):
-            name, *rest = item.split(":")
-            if name == variant:
-                epoch = int(rest[0]) if rest and rest[0] else 1
-                return cls(epoch, rest[1] if len(rest) > 1 else "raise")
-        return None
-
-    def trigger(self, epoch: int) -> None:
-        if epoch != self.epoch:
-            return
-        if self.mode == "exit":
-            os._exit(17)
-        raise RuntimeError(f"fault injected at epoch {epoch} ({FAULT_ENV})")
 
 
 @dataclass
@@ -110,19 +85,15 @@ def _run_lock(run_dir: Path, wait_s: float = 60.0) -> Iterator[None]:
     reaped, and a restarted driver must not fail the run because of that.
     """
     run_dir.mkdir(parents=True, exist_ok=True)
-    deadline = time.time() + wait_s
-    with (run_dir / ".lock").open("w") as f:
-        while True:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.time() > deadline:
-                    raise RunBusyError(
-                        f"run {run_dir.name} is being trained by another process"
-                    ) from None
-                time.sleep(0.5)
+    lock = FileLock(run_dir / ".lock", timeout=wait_s, poll_interval=0.5)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise RunBusyError(f"run {run_dir.name} is being trained by another process") from None
+    try:
         yield
+    finally:
+        lock.release()
 
 
 def run_one(
@@ -133,7 +104,6 @@ def run_one(
     emit: Emit | None = None,
     cpus: int = 1,
     device: str = "cpu",
-    fault: Fault | None = None,
 ) -> RunResult:
     """Train and evaluate ``run``; resume from ``run_dir/latest.ckpt`` when present."""
     import torch
@@ -173,8 +143,8 @@ def run_one(
             record({**event, "resumed_from": state["resumed"]})
 
         def on_epoch_end(epoch: int, policy: Any) -> dict[str, float] | None:
-            if fault is not None:
-                fault.trigger(epoch)
+            for hook in EPOCH_HOOKS:
+                hook(run, epoch)
             if epoch not in eval_epochs:
                 return None
             event = evaluator(epoch, policy)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import os
+import pickle
 import random
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -78,7 +79,24 @@ class _Checkpointer:
     def load(self) -> dict[str, Any] | None:
         if self.path is None or not self.path.exists():
             return None
-        return torch.load(self.path, map_location="cpu", weights_only=False)
+        return load_checkpoint_state(self.path)
+
+
+class UnsafeCheckpointError(ValueError):
+    """A checkpoint file that holds more than tensors, dicts, lists and numbers."""
+
+
+def load_checkpoint_state(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint with ``weights_only=True``: a work directory may be shared, and a full
+    unpickle would run whatever code a crafted file names. Ours hold only tensors, dicts, lists,
+    strings and numbers, so anything else is refused."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UnsafeCheckpointError(
+            f"{path}: refused to load a checkpoint that is not plain tensors and numbers ({reason})"
+        ) from None
 
 
 def train(
@@ -212,7 +230,7 @@ def _to_device(batch: dict[str, Any], device: str) -> dict[str, Any]:
 
 def load_policy(checkpoint: str | Path, use_ema: bool = True) -> MTGPolicy:
     """Rebuild the evaluation policy (EMA weights when saved) from a checkpoint file."""
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    state = load_checkpoint_state(checkpoint)
     policy = MTGPolicy(PolicyConfig.model_validate(state["policy_config"]))
     policy.load_state_dict(state["model"])
     if use_ema and state.get("ema") is not None:

@@ -77,7 +77,6 @@ def test_status_without_a_store_and_ui_command(tmp_path: Path, monkeypatch) -> N
 
 def _ablate(*args: str, **kwargs) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("ABLATE_FAULT_INJECT", None)
     return subprocess.Popen(
         [sys.executable, "-m", "ablate.cli", *args], cwd=ROOT, env=env, text=True,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, **kwargs,

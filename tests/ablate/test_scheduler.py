@@ -12,19 +12,29 @@ from ablate import records as R
 from ablate.plan import plan
 from ablate.scheduler import run_study
 from ablate.spec import load_spec
+from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
 
 @pytest.fixture(scope="module", autouse=True)
-def ray_session():
-    """One local Ray for the module (workers and their imports are reused across tests)."""
+def ray_session(tmp_path_factory: pytest.TempPathFactory):
+    """One local Ray for the module (workers and their imports are reused across tests), its
+    workers armed with the test-only fault hook (tests/ablate/faults.py)."""
     import ray
 
     from ablate.ray_exec import init_ray
 
-    init_ray(None)
-    yield
+    armory = faults.Armory(tmp_path_factory.mktemp("faults") / "faults.txt")
+    armory.disarm()
+    init_ray(None, runtime_env=faults.ray_runtime_env(armory.path))
+    yield armory
     ray.shutdown()
+
+
+@pytest.fixture
+def armory(ray_session):
+    yield ray_session
+    ray_session.disarm()
 
 
 def _children(client: MlflowClient, study: str) -> list:
@@ -95,9 +105,9 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         assert "eval/success/drawer-open-v3" in copy.data.metrics
 
 
-def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, monkeypatch) -> None:
+def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, armory) -> None:
     spec = load_spec(write_yaml("f.yaml", tiny_study(name="faulty", seeds=[0])))
-    monkeypatch.setenv("ABLATE_FAULT_INJECT", "dp3:1")
+    armory.arm("dp3:1")
     out = run_study(spec, plan(spec), workdir, retries=1)
     status = {o.run.variant: o.status for o in out.outcomes}
     assert status == {"dp3": "failed", "ours": "finished"} and not out.ok
@@ -111,7 +121,7 @@ def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, monkeypatch
     assert _parent(client, "faulty").info.status == "FAILED"
 
     # Fixed: the FAILED run is retried (same MLflow run), the finished one is not touched.
-    monkeypatch.delenv("ABLATE_FAULT_INJECT")
+    armory.disarm()
     out = run_study(spec, plan(spec), workdir)
     assert {o.run.variant: o.status for o in out.outcomes} == {"dp3": "finished", "ours": "cached"}
     after = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "faulty")}
@@ -120,9 +130,9 @@ def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, monkeypatch
     assert _parent(client, "faulty").info.status == "FINISHED"
 
 
-def test_a_crashed_worker_is_a_failed_run(write_yaml, workdir, monkeypatch) -> None:
+def test_a_crashed_worker_is_a_failed_run(write_yaml, workdir, armory) -> None:
     spec = load_spec(write_yaml("c.yaml", tiny_study(name="crash", seeds=[0])), ["train.epochs=2"])
-    monkeypatch.setenv("ABLATE_FAULT_INJECT", "ours:1:exit")
+    armory.arm("ours:1:exit")
     out = run_study(spec, plan(spec), workdir)
     status = {o.run.variant: (o.status, o.detail) for o in out.outcomes}
     assert status["dp3"][0] == "finished"

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import pytest
 
+from ablate import worker
 from ablate.plan import plan
 from ablate.spec import load_spec
-from ablate.worker import Fault, Journal, run_one
+from ablate.worker import Journal, run_one
+from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
 
@@ -36,14 +38,13 @@ def test_run_one_streams_train_and_eval_events(tiny_run, workdir) -> None:
     assert row["task"] == "drawer-open-v3" and row["eval_seed"] == 100_000 and row["steps"] <= 40
 
 
-def test_resume_replays_the_journal_up_to_the_checkpoint(tiny_run, workdir) -> None:
+def test_resume_replays_the_journal_up_to_the_checkpoint(tiny_run, workdir, monkeypatch) -> None:
     run_dir = workdir.run_dir(tiny_run.run_key)
     first: list[dict] = []
+    monkeypatch.setattr(worker, "EPOCH_HOOKS", [faults.hook(faults.Fault(epoch=3))])
     with pytest.raises(RuntimeError, match="fault injected at epoch 3"):
-        run_one(
-            tiny_run, run_dir=run_dir, cache_dir=workdir.data_dir, emit=first.append,
-            fault=Fault(epoch=3),
-        )  # fmt: skip
+        run_one(tiny_run, run_dir=run_dir, cache_dir=workdir.data_dir, emit=first.append)
+    monkeypatch.setattr(worker, "EPOCH_HOOKS", [])
     # Epoch 3 was trained and logged, but the checkpoint (every 2 epochs) is from epoch 2.
     assert [e["step"] for e in first if e["type"] == "train"] == [1, 2, 3]
     second: list[dict] = []
@@ -66,9 +67,17 @@ def test_resume_replays_the_journal_up_to_the_checkpoint(tiny_run, workdir) -> N
     ]
 
 
-def test_fault_spec_from_environment() -> None:
-    env = {"ABLATE_FAULT_INJECT": "dp3:3:exit, ours"}
-    assert Fault.from_env("dp3", env) == Fault(3, "exit")
-    assert Fault.from_env("ours", env) == Fault(1, "raise")
-    assert Fault.from_env("other", env) is None
-    assert Fault.from_env("dp3", {}) is None
+def test_fault_spec_of_the_test_hook() -> None:
+    text = "dp3:3:exit, ours"
+    assert faults.parse(text, "dp3") == faults.Fault(3, "exit")
+    assert faults.parse(text, "ours") == faults.Fault(1, "raise")
+    assert faults.parse(text, "other") is None
+    assert faults.parse("", "dp3") is None
+
+
+def test_production_code_honours_no_fault_variable(tiny_run, workdir, monkeypatch) -> None:
+    """The old ABLATE_FAULT_INJECT (or any environment) cannot kill a production run."""
+    monkeypatch.setenv("ABLATE_FAULT_INJECT", f"{tiny_run.variant}:1:exit")
+    assert worker.EPOCH_HOOKS == []
+    result = run_one(tiny_run, run_dir=workdir.run_dir("nofault"), cache_dir=workdir.data_dir)
+    assert result.epochs == tiny_run.train.epochs

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from core_policy.config import TrainConfig
-from core_policy.train import load_policy, train
+from core_policy.train import UnsafeCheckpointError, load_policy, train
 
 from .conftest import tiny_config
 
@@ -72,6 +72,30 @@ def test_hooks_and_checkpoint_reload(synthetic_zarr: Path, tmp_path: Path) -> No
     torch.testing.assert_close(
         reloaded.predict_action(obs, g()), result.policy.predict_action(obs, g())
     )
+
+
+class _Exploit:
+    """Unpickling this runs a shell command: what a crafted checkpoint in a shared dir does."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_crafted_pickle_checkpoint_is_refused(synthetic_zarr: Path, tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "ckpt"
+    bad.mkdir()
+    torch.save({"epoch": 1, "model": _Exploit(marker)}, bad / "latest.ckpt")
+    with pytest.raises(UnsafeCheckpointError, match="refused"):
+        load_policy(bad / "latest.ckpt")
+    with pytest.raises(UnsafeCheckpointError, match="refused"):  # resuming reads it too
+        train(tiny_config(), TC, synthetic_zarr, checkpoint_dir=bad)
+    assert not marker.exists()
 
 
 def test_non_finite_loss_raises(synthetic_zarr: Path) -> None:
