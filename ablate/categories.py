@@ -8,7 +8,10 @@ kept here as data, for imported RoboTwin numbers that come without a category co
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Mapping
+
+log = logging.getLogger(__name__)
 
 DEFAULT_CATEGORY = "All"
 
@@ -85,16 +88,26 @@ def benchmark_categories(benchmark: str | None) -> dict[str, str]:
     """Categories declared by an embedded benchmark adapter, or {} when it is not available.
 
     Building an adapter may need optional simulators; a report must still render without them,
-    so any failure here degrades to the other sources instead of failing the report.
+    so an adapter that cannot be built here degrades to the other sources with a warning.
     """
     if not benchmark:
         return {}
-    try:
-        from core_policy.envs import get_benchmark  # type: ignore[attr-defined]
+    from core_policy.envs import benchmark_names, get_benchmark
 
-        return dict(get_benchmark(benchmark).categories())
-    except Exception:
-        pass
+    if benchmark in benchmark_names():
+        try:
+            return dict(get_benchmark(benchmark).categories())
+        except (ImportError, OSError, TypeError, ValueError) as e:
+            # e.g. a simulator that is not installed here, or a dataset-only benchmark that
+            # needs its path: the report still renders, and says why the grouping is coarser.
+            log.warning(
+                "warning: benchmark %r cannot list its task categories here (%s: %s); "
+                "grouping by the other sources, else %r",
+                benchmark,
+                type(e).__name__,
+                e,
+                DEFAULT_CATEGORY,
+            )
     if benchmark.lower().replace("_", "").replace(".", "") in {
         "robotwin",
         "robotwin2",
@@ -124,6 +137,12 @@ def resolve_categories(
             if task not in known and category:
                 known[task] = (rank, pos, category)
     unknown = [t for t in tasks if t not in known]
+    if unknown and len(unknown) < len(tasks):
+        log.warning(
+            "warning: no source names a category for task(s) %s; they are grouped under %r",
+            ", ".join(unknown),
+            DEFAULT_CATEGORY,
+        )
     ordered = sorted((t for t in tasks if t in known), key=lambda t: known[t][:2])
     mapping = {t: known[t][2] for t in ordered} | {t: DEFAULT_CATEGORY for t in unknown}
     category_order = list(dict.fromkeys(mapping.values()))

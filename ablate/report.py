@@ -14,6 +14,7 @@ names the checkpoint rule, the seed count and the episode count, and lists missi
 
 from __future__ import annotations
 
+import logging
 import re
 from collections import Counter
 from collections.abc import Sequence
@@ -54,6 +55,9 @@ from ablate.results import (
     study_tasks,
     tidy_table,
 )
+from ablate.spec_io import check_name
+
+log = logging.getLogger(__name__)
 
 FORMATS = ("md", "csv", "tex")
 ARTIFACT_DIR = "report"
@@ -115,21 +119,30 @@ def read_spec_hints(path: Path) -> SpecHints:
     except (OSError, yaml.YAMLError) as e:
         raise ReportError(f"{path}: cannot read spec: {e}") from None
     name = raw.get("name") if isinstance(raw, dict) else None
-    try:
-        from ablate.spec import load_spec
+    from ablate.spec import SpecError, load_spec
 
+    try:
         spec = load_spec(path)
-        return SpecHints(
-            name or spec.name,
-            spec.eval.checkpoint,
-            spec.baseline,
-            spec.method,
-            tuple(v.name for v in spec.variants),
-        )
-    except Exception:
+    except SpecError as e:
         if not name:
             raise ReportError(f"{path}: spec has no 'name:' field") from None
+        # The study's runs still carry their settings; say that the spec's are not used.
+        problems = "; ".join(str(i) for i in e.issues[:3])
+        log.warning(
+            "warning: %s does not load (%s); reporting study %r with the checkpoint rule and "
+            "variant order recorded in the tracking store instead",
+            path,
+            problems,
+            name,
+        )
         return SpecHints(str(name))
+    return SpecHints(
+        name or spec.name,
+        spec.eval.checkpoint,
+        spec.baseline,
+        spec.method,
+        tuple(v.name for v in spec.variants),
+    )
 
 
 def resolve_study(study_or_spec: str | None, tracking_uri: str) -> tuple[str, SpecHints | None]:
@@ -349,6 +362,10 @@ def make_report(
     """Everything `ablate report` does; raises ReportError / UnknownStudyError on bad input."""
     options = options or ReportOptions()
     study, hints = resolve_study(study_or_spec, tracking_uri)
+    try:
+        check_name(study, "study")  # it names the output folder: no "..", no "/"
+    except ValueError as e:
+        raise ReportError(f"{e} (got {study!r})") from None
     report = build_report(tracking_uri, study, options, hints)
     out_dir = out or Path("reports") / re.sub(r"[^\w.-]+", "_", study)
     paths = write_report(report, out_dir, options)

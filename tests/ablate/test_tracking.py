@@ -157,3 +157,45 @@ def test_readers_see_what_the_writer_wrote(setup) -> None:
     assert [(p.epoch, p.task, p.success, p.episodes) for p in record.evals] == [
         (2, "reach-v3", 0.5, 2)
     ]
+
+
+def _episodes(tracker: Tracker, run_id: str, tmp: Path) -> list[list]:
+    local = tracker.client.download_artifacts(run_id, R.ARTIFACT_EPISODES, str(tmp))
+    return json.loads(Path(local).read_text())["data"]
+
+
+def _row(epoch: int, seed: int) -> dict:
+    return {"epoch": epoch, "task": "reach-v3", "eval_seed": 100_000, "seed": seed,
+            "success": True, "steps": 5, "first_success_step": 3}  # fmt: skip
+
+
+def test_a_reopened_run_keeps_its_episodes_and_failures_surface(setup, tmp_path: Path) -> None:
+    from ablate.tracking import TrackingError
+
+    _spec, runs, _tracker, exp_id, parent_id = setup
+    wd = Workdir.resolve(tmp_path / "wd")
+    fresh = Tracker(wd).start_run(exp_id, parent_id, runs[0], None, attempt=1)
+    again = Tracker(wd)  # a reopened run with no evaluation yet: "not there yet" is no error
+    again.start_run(exp_id, parent_id, runs[0], again.client.get_run(fresh), attempt=2)
+
+    first = Tracker(wd)
+    run_id = first.start_run(exp_id, parent_id, runs[1], None, attempt=1)
+    first.log_eval(
+        run_id, 1, {"reach-v3": 1.0}, {"reach-v3": 2}, [_row(1, 100_000), _row(1, 100_001)]
+    )
+    # A later driver re-opens the interrupted run: its table is extended, never replaced.
+    second = Tracker(wd)
+    second.start_run(exp_id, parent_id, runs[1], second.client.get_run(run_id), attempt=2)
+    second.log_eval(run_id, 2, {"reach-v3": 1.0}, {"reach-v3": 1}, [_row(2, 100_000)])
+    assert [r[0] for r in _episodes(second, run_id, tmp_path / "a")] == [1, 1, 2]
+
+    # The table exists but cannot be downloaded: reopening fails loudly, the record stays whole.
+    broken = Tracker(wd)
+
+    def fail(*args, **kwargs):
+        raise OSError("artifact store unreachable")
+
+    broken.client.download_artifacts = fail  # type: ignore[method-assign]
+    with pytest.raises(TrackingError, match=r"cannot be read.*artifact store unreachable"):
+        broken.start_run(exp_id, parent_id, runs[1], broken.client.get_run(run_id), attempt=3)
+    assert len(_episodes(Tracker(wd), run_id, tmp_path / "b")) == 3
