@@ -174,13 +174,14 @@ def tune(
 ) -> None:
     """Optuna search over the spec's `search:` space; resumable with the same command."""
     from ablate.progress import StudyProgress, print_rows
-    from ablate.tune import TuneError, best_variant_yaml
+    from ablate.tune import TuneError, best_variant_yaml, search_of
     from ablate.tune import tune as run_tune
 
     with _user_errors():
         study = _load(spec, set_)
-        wd = Workdir.resolve(workdir, create=not best)
         try:
+            search_of(study)  # a spec that cannot be tuned writes nothing
+            wd = Workdir.resolve(workdir, create=not best)
             if best:
                 typer.echo(best_variant_yaml(study, wd), nl=False)
                 return

@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from ablate.checkpoints import CheckpointRuleError
+from ablate.checkpoints import CheckpointRule, CheckpointRuleError
 from ablate.reference import (
     DEFAULT_AXIS,
     ReferenceImportError,
@@ -60,6 +60,11 @@ def report(
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
     try:
+        if checkpoint is not None:
+            try:
+                CheckpointRule.parse(checkpoint)
+            except CheckpointRuleError as e:
+                raise ReportError(f"--checkpoint: {e}") from None
         wd = Workdir.resolve(workdir, create=False)  # a report only reads the store
         if not Tracker.store_exists(wd):
             raise ReportError(f"no tracking store in {wd.root}: run `ablate run SPEC` first")

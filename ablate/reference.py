@@ -26,6 +26,7 @@ import csv
 import hashlib
 import json
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +40,7 @@ from ablate.results import PUBLISHED_SUFFIX, quote, search_runs
 
 REFERENCE_EPOCH = 0
 DEFAULT_AXIS = "published"
+_TASK_NAME = re.compile(r"[\w\-. :/]+")
 
 
 class ReferenceImportError(ValueError):
@@ -108,6 +110,11 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
             category = row[ci].strip() if ci is not None else ""
             if task == CATEGORY_AVG or category == OVERALL or not task:
                 continue
+            if not _TASK_NAME.fullmatch(task):
+                raise ReferenceImportError(
+                    f"{path}:{lineno}: task {task!r} may only contain letters, digits, spaces "
+                    f"and _ - . : / (it becomes an MLflow metric name)"
+                )
             if task in table.categories:
                 raise ReferenceImportError(f"{path}:{lineno}: task {task!r} appears twice")
             table.tasks.append(task)
