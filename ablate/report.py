@@ -116,7 +116,7 @@ def read_spec_hints(path: Path) -> SpecHints:
     """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order."""
     try:
         raw = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
         raise ReportError(f"{path}: cannot read spec: {e}") from None
     name = raw.get("name") if isinstance(raw, dict) else None
     from ablate.spec import SpecError, load_spec

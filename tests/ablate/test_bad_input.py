@@ -334,6 +334,13 @@ CASES: list[Case] = [
         store=True,
     ),
     Case(
+        "report from a non-UTF-8 spec",
+        {"bad.yaml": b"name: x\n\xff: 1\n"},
+        ["report", "bad.yaml", "--workdir", "{wd}"],
+        ["bad.yaml: cannot read spec", "utf-8"],
+        store=True,
+    ),
+    Case(
         "report --digits 9", {}, ["report", "x", "--workdir", "{wd}", "--digits", "9"], ["--digits"]
     ),
     Case(
