@@ -104,6 +104,7 @@ def run(
     from ablate.plan import plan as make_plan
     from ablate.progress import StudyProgress
     from ablate.scheduler import run_study
+    from ablate.tracking import TrackingError
 
     with _user_errors():
         study = _load(spec, set_)
@@ -120,6 +121,9 @@ def run(
         except KeyboardInterrupt:
             err.print("interrupted; run `ablate run` again to resume")
             raise typer.Exit(130) from None
+        except TrackingError as e:  # the store cannot be read safely: stop, lose nothing
+            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+            raise typer.Exit(1) from None
     display.line(
         f"done in {outcome.seconds:.1f}s: {outcome.count('finished')} trained, "
         f"{outcome.count('cached')} cached, {outcome.count('failed')} failed"
