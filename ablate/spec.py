@@ -18,7 +18,6 @@ key path, the bad value and what was expected, so a typo never reaches a worker.
 from __future__ import annotations
 
 import difflib
-import inspect
 import itertools
 import re
 from collections.abc import Sequence
@@ -38,6 +37,7 @@ from pydantic import (
 
 from ablate.checkpoints import CheckpointRule, CheckpointRuleError
 from ablate.search import SearchSpec
+from ablate.spec_checks import adapter_validation_issues, option_issues, seed_issues
 from ablate.spec_io import (
     Provenance,
     SpecError,
@@ -283,13 +283,13 @@ def resolve_variants(
     prov = prov or Provenance.unknown()
     issues = _structural_issues(spec, prov)
     if info is None:
-        bench_issues = _option_issues(spec.benchmark, prov)
+        bench_issues = option_issues(spec.benchmark, prov)
         if bench_issues:
             raise SpecError(issues + bench_issues)
         try:
             info = benchmark_info(spec.benchmark)
         except ValidationError as e:  # an option the adapter validates with its own model
-            raise SpecError(issues + _adapter_validation_issues(spec.benchmark, e, prov)) from None
+            raise SpecError(issues + adapter_validation_issues(spec.benchmark, e, prov)) from None
         except Exception as e:  # an adapter's own message is the most useful thing to show
             named = [k for k in spec.benchmark.options if re.search(rf"\b{re.escape(k)}\b", str(e))]
             where = f"benchmark.options.{named[0]}" if named else "benchmark"
@@ -304,84 +304,10 @@ def resolve_variants(
             if resolved is not None:
                 out[v.name] = resolved
     if not issues:
-        issues += _seed_issues(spec, out, prov)
+        issues += seed_issues(spec, out, prov)
     if issues:
         raise SpecError(issues)
     return out
-
-
-def _option_issues(bench: BenchmarkSpec, prov: Provenance) -> list[SpecIssue]:
-    """Unknown benchmark names and options the adapter does not take, before building it."""
-    from core_policy.envs import benchmark_names
-    from core_policy.envs.base import benchmark_factory
-
-    if bench.name not in benchmark_names():
-        msg = f"unknown benchmark; available: {', '.join(benchmark_names())}"
-        return [prov.issue("benchmark.name", msg, bench.name)]
-    try:
-        params = inspect.signature(benchmark_factory(bench.name)).parameters.values()
-    except (TypeError, ValueError):  # no introspectable signature: let the adapter judge
-        return []
-    if any(p.kind is p.VAR_KEYWORD for p in params):
-        return []
-    takes = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-    listed = ", ".join(takes) or "none"
-    named_in = prov.file_of(("benchmark", "name"))
-
-    def chosen(key: str | None = None) -> str:
-        elsewhere = named_in and named_in != prov.file_of(("benchmark", "options", key or ""))
-        return f"benchmark {bench.name!r}" + (f" (named in {named_in})" if elsewhere else "")
-
-    issues = [
-        prov.issue(
-            f"benchmark.options.{key}",
-            f"{chosen(key)} takes no option {key!r} (its options: {listed})",
-            value,
-        )
-        for key, value in bench.options.items()
-        if key not in takes
-    ]
-    for p in params:
-        if p.default is p.empty and p.name in takes and p.name not in bench.options:
-            msg = f"{chosen()} needs option {p.name!r}"
-            issues.append(prov.issue("benchmark.options", msg))
-    return issues
-
-
-def _adapter_validation_issues(
-    bench: BenchmarkSpec, error: ValidationError, prov: Provenance
-) -> list[SpecIssue]:
-    """An adapter's pydantic error, pointed at the option (or nested option) it came from."""
-    nested = [(k,) for k, v in bench.options.items() if isinstance(v, dict)]
-    issues = []
-    for err in error.errors():
-        loc = tuple(err["loc"])
-        base = next((p for p in [(), *nested] if _get(bench.options, ".".join(map(str, p + loc)))
-                     is not None), ())  # fmt: skip
-        msg = str(err["msg"]).removeprefix("Value error, ")
-        value = err.get("input", None)
-        path = ("benchmark", "options", *base, *loc)
-        issues.append(prov.issue(path, f"in benchmark {bench.name!r}: {msg}", value))
-    return issues
-
-
-def _seed_issues(
-    spec: StudySpec, resolved: dict[str, ResolvedVariant], prov: Provenance
-) -> list[SpecIssue]:
-    """Evaluation episodes must never start from a state a demonstration was recorded from."""
-    from core_policy.envs.demos import demo_seed_block
-
-    issues = []
-    for data_seed in sorted({r.data.seed for r in resolved.values()}):
-        lo, hi = demo_seed_block(data_seed)
-        for first, last in spec.eval.streams():
-            if first <= hi and lo <= last:
-                msg = (
-                    f"eval seed {first} (env seeds {first}..{last}) overlaps the demo seeds "
-                    f"{lo}..{hi} of data.seed {data_seed}; evaluation would replay training states"
-                )
-                issues.append(prov.issue("eval.seeds", msg, list(spec.eval.seeds)))
-    return issues
 
 
 def _structural_issues(spec: StudySpec, prov: Provenance) -> list[SpecIssue]:

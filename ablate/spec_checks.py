@@ -1,0 +1,101 @@
+"""Spec checks that need the benchmark adapter or the resolved variants (used by ablate.spec).
+
+- options: the adapter's signature says which ``benchmark.options`` it takes, so a switched
+  benchmark (``name: zarr`` over a MetaWorld base) names each option it refuses and the file
+  that set it, before anything is built;
+- adapter validation errors point at the (nested) option they came from;
+- evaluation seed streams must not reach into the demo seeds (demos.demo_seed_block).
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import TYPE_CHECKING, Any
+
+from pydantic import ValidationError
+
+from ablate.spec_io import Provenance, SpecIssue
+
+if TYPE_CHECKING:
+    from ablate.spec import BenchmarkSpec, ResolvedVariant, StudySpec
+
+
+def _has(d: Any, path: tuple[Any, ...]) -> bool:
+    for part in path:
+        if not isinstance(d, dict) or part not in d:
+            return False
+        d = d[part]
+    return True
+
+
+def option_issues(bench: BenchmarkSpec, prov: Provenance) -> list[SpecIssue]:
+    """Unknown benchmark names and options the adapter does not take, before building it."""
+    from core_policy.envs import benchmark_names
+    from core_policy.envs.base import benchmark_factory
+
+    if bench.name not in benchmark_names():
+        msg = f"unknown benchmark; available: {', '.join(benchmark_names())}"
+        return [prov.issue("benchmark.name", msg, bench.name)]
+    try:
+        params = inspect.signature(benchmark_factory(bench.name)).parameters.values()
+    except (TypeError, ValueError):  # no introspectable signature: let the adapter judge
+        return []
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return []
+    takes = [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    listed = ", ".join(takes) or "none"
+    named_in = prov.file_of(("benchmark", "name"))
+
+    def chosen(key: str | None = None) -> str:
+        elsewhere = named_in and named_in != prov.file_of(("benchmark", "options", key or ""))
+        return f"benchmark {bench.name!r}" + (f" (named in {named_in})" if elsewhere else "")
+
+    issues = [
+        prov.issue(
+            f"benchmark.options.{key}",
+            f"{chosen(key)} takes no option {key!r} (its options: {listed})",
+            value,
+        )
+        for key, value in bench.options.items()
+        if key not in takes
+    ]
+    for p in params:
+        if p.default is p.empty and p.name in takes and p.name not in bench.options:
+            msg = f"{chosen()} needs option {p.name!r}"
+            issues.append(prov.issue("benchmark.options", msg))
+    return issues
+
+
+def adapter_validation_issues(
+    bench: BenchmarkSpec, error: ValidationError, prov: Provenance
+) -> list[SpecIssue]:
+    """An adapter's pydantic error, pointed at the option (or nested option) it came from."""
+    nested = [(k,) for k, v in bench.options.items() if isinstance(v, dict)]
+    issues = []
+    for err in error.errors():
+        loc = tuple(err["loc"])
+        base = next((p for p in [(), *nested] if _has(bench.options, p + loc)), ())
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        value = err.get("input", None)
+        path = ("benchmark", "options", *base, *loc)
+        issues.append(prov.issue(path, f"in benchmark {bench.name!r}: {msg}", value))
+    return issues
+
+
+def seed_issues(
+    spec: StudySpec, resolved: dict[str, ResolvedVariant], prov: Provenance
+) -> list[SpecIssue]:
+    """Evaluation episodes must never start from a state a demonstration was recorded from."""
+    from core_policy.envs.demos import demo_seed_block
+
+    issues = []
+    for data_seed in sorted({r.data.seed for r in resolved.values()}):
+        lo, hi = demo_seed_block(data_seed)
+        for first, last in spec.eval.streams():
+            if first <= hi and lo <= last:
+                msg = (
+                    f"eval seed {first} (env seeds {first}..{last}) overlaps the demo seeds "
+                    f"{lo}..{hi} of data.seed {data_seed}; evaluation would replay training states"
+                )
+                issues.append(prov.issue("eval.seeds", msg, list(spec.eval.seeds)))
+    return issues
