@@ -96,7 +96,8 @@ def run(
     address: AddressOpt = None,
     max_parallel: MaxParallelOpt = None,
     retries: Annotated[
-        int, typer.Option("--retries", min=0, help="relaunches of a failed run (each resumes)")
+        int,
+        typer.Option("--retries", min=0, max=100, help="relaunches of a failed run (each resumes)"),
     ] = 0,
     progress: ProgressOpt = True,
 ) -> None:
@@ -167,7 +168,8 @@ def tune(
     workdir: WorkdirOpt = None,
     set_: SetOpt = None,
     trials: Annotated[
-        int | None, typer.Option("--trials", min=1, help="total trials (default: search.trials)")
+        int | None,
+        typer.Option("--trials", min=1, max=10_000, help="total trials (default: search.trials)"),
     ] = None,
     best: Annotated[
         bool, typer.Option("--best", help="print the best trial as a variant diff and exit")
@@ -217,7 +219,7 @@ def tune(
 @app.command()
 def ui(
     workdir: WorkdirOpt = None,
-    port: Annotated[int, typer.Option(help="port to serve on")] = 5000,
+    port: Annotated[int, typer.Option(min=1, max=65535, help="port to serve on")] = 5000,
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1."""
     with _user_errors():

@@ -64,7 +64,7 @@ class IntRange(_Strict):
 
 class Categorical(_Strict):
     type: Literal["categorical"]
-    choices: tuple[Any, ...] = Field(min_length=2)
+    choices: tuple[Any, ...] = Field(min_length=2, max_length=1000)
 
 
 Dimension = Annotated[FloatRange | IntRange | Categorical, Field(discriminator="type")]
@@ -73,26 +73,30 @@ Dimension = Annotated[FloatRange | IntRange | Categorical, Field(discriminator="
 class SamplerSpec(_Strict):
     name: Literal["tpe", "random"] = "tpe"
     seed: int = 0
-    n_startup_trials: int = Field(3, ge=0)
+    n_startup_trials: int = Field(3, ge=0, le=10_000)
 
 
 class PrunerSpec(_Strict):
     """Fed by the periodic evaluations (step = epoch)."""
 
     name: Literal["median", "none"] = "median"
-    warmup_evals: int = Field(1, ge=0, description="evaluations before pruning may happen")
-    startup_trials: int = Field(2, ge=0, description="completed trials before pruning starts")
+    warmup_evals: int = Field(
+        1, ge=0, le=10_000, description="evaluations before pruning may happen"
+    )
+    startup_trials: int = Field(
+        2, ge=0, le=10_000, description="completed trials before pruning starts"
+    )
 
 
 class SearchSpec(_Strict):
     base_variant: str = "ours"
-    trials: int = Field(8, ge=1)
+    trials: int = Field(8, ge=1, le=10_000)
     direction: Literal["maximize", "minimize"] = "maximize"
     objective: Literal["success", "metric"] = "success"
     metric: str | None = None
     sampler: SamplerSpec = SamplerSpec()
     pruner: PrunerSpec = PrunerSpec()
-    space: dict[str, Dimension] = Field(min_length=1)
+    space: dict[str, Dimension] = Field(min_length=1, max_length=100)
 
     @field_validator("space")
     @classmethod

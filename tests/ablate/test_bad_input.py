@@ -204,6 +204,18 @@ CASES: list[Case] = [
         "in variant 'ours'",
         "(got 7)",
     ),
+    spec_case(
+        "absurd search trials",
+        fake(
+            search={
+                "base_variant": "ours",
+                "trials": 10**12,
+                "space": {"policy.trend.lambda_future": {"type": "float", "low": 0.1, "high": 1}},
+            }
+        ),
+        "search.trials",
+        "less than or equal to 10000",
+    ),
     # ---------------------------------------------------------------- a child over a base
     Case(
         "child empties down_dims",
@@ -304,6 +316,19 @@ CASES: list[Case] = [
         ["run", "bad.yaml", "--workdir", "{wd}", "--max-parallel", "0"],
         ["--max-parallel"],
     ),
+    Case(
+        "run --retries 10**6",
+        {"bad.yaml": FAKE},
+        ["run", "bad.yaml", "--workdir", "{wd}", "--retries", "1000000"],
+        ["--retries"],
+    ),
+    Case(
+        "tune --trials 0",
+        {"bad.yaml": FAKE},
+        ["tune", "bad.yaml", "--workdir", "{wd}", "--trials", "0"],
+        ["--trials"],
+    ),
+    Case("ui --port 70000", {}, ["ui", "--workdir", "{wd}", "--port", "70000"], ["--port"]),
     Case("report without a store", {}, ["report", "x", "--workdir", "{wd}"], ["no tracking store"]),
     Case(
         "report unknown study",
@@ -477,4 +502,4 @@ def test_bad_input_exits_2_with_a_clear_message(
         assert part in text, f"{part!r} not in:\n{text}"
     assert _snapshot(tmp_path) == before, "something was written"
     assert not (tmp_path / "reports").exists()
-    assert elapsed < 5.0, f"took {elapsed:.1f}s"
+    assert elapsed < 2.0, f"took {elapsed:.1f}s"
