@@ -88,7 +88,9 @@ def init_ray(address: str | None, runtime_env: dict[str, Any] | None = None) -> 
     if runtime_env:
         kwargs["runtime_env"] = {**kwargs.get("runtime_env", {}), **runtime_env}
     try:
-        ray.init(address=address, **kwargs)
+        # "local" always starts a fresh local Ray: a plain ray.init() would attach to whatever
+        # cluster /tmp/ray/ray_current_cluster names (another user's `ray start`, or a dead one).
+        ray.init(address=address or "local", **kwargs)
     except ConnectionError as e:
         raise RayUnavailableError(f"cannot connect to the Ray cluster at {address}: {e}") from None
     return True
