@@ -20,7 +20,7 @@ from rich.markup import escape
 
 from ablate.cli.report import import_results, report
 from ablate.spec.models import SpecError, StudySpec, load_spec
-from ablate.workdir import Workdir
+from ablate.workdir import Workdir, WorkdirError
 
 # MLflow announces schema migrations at INFO on first use of a store; keep the output ours.
 logging.getLogger("mlflow").setLevel(logging.WARNING)
@@ -61,7 +61,7 @@ def _user_errors() -> Iterator[None]:
 
     try:
         yield
-    except (SpecError, StudyBusyError, RayUnavailableError) as e:
+    except (SpecError, StudyBusyError, RayUnavailableError, WorkdirError) as e:
         err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
         raise typer.Exit(2) from None
 
@@ -134,7 +134,8 @@ def run(
     address: AddressOpt = None,
     max_parallel: MaxParallelOpt = None,
     retries: Annotated[
-        int, typer.Option("--retries", min=0, help="relaunches of a failed run (each resumes)")
+        int,
+        typer.Option("--retries", min=0, max=100, help="relaunches of a failed run (each resumes)"),
     ] = 0,
     progress: ProgressOpt = True,
 ) -> None:
@@ -142,6 +143,7 @@ def run(
     from ablate.execution.progress import StudyProgress
     from ablate.execution.scheduler import run_study
     from ablate.plan.runs import plan as make_plan
+    from ablate.tracking.tracker import TrackingError
 
     with _user_errors():
         study = _load(spec, set_)
@@ -158,6 +160,9 @@ def run(
         except KeyboardInterrupt:
             err.print("interrupted; run `ablate run` again to resume")
             raise typer.Exit(130) from None
+        except TrackingError as e:  # the store cannot be read safely: stop, lose nothing
+            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+            raise typer.Exit(1) from None
     display.line(
         f"done in {outcome.seconds:.1f}s: {outcome.count('finished')} trained, "
         f"{outcome.count('cached')} cached, {outcome.count('failed')} failed"
@@ -179,8 +184,8 @@ def status(
     from ablate.plan.runs import plan as make_plan
     from ablate.tracking.tracker import Tracker
 
-    wd = Workdir.resolve(workdir)
     with _user_errors():
+        wd = Workdir.resolve(workdir, create=False)  # status only reads
         if spec is not None:
             study = _load(spec, set_)
             rows = plan_rows(study, make_plan(study), wd)
@@ -201,7 +206,8 @@ def tune(
     workdir: WorkdirOpt = None,
     set_: SetOpt = None,
     trials: Annotated[
-        int | None, typer.Option("--trials", min=1, help="total trials (default: search.trials)")
+        int | None,
+        typer.Option("--trials", min=1, max=10_000, help="total trials (default: search.trials)"),
     ] = None,
     best: Annotated[
         bool, typer.Option("--best", help="print the best trial as a variant diff and exit")
@@ -212,13 +218,14 @@ def tune(
 ) -> None:
     """Optuna search over the spec's `search:` space; resumable with the same command."""
     from ablate.execution.progress import StudyProgress, print_rows
-    from ablate.tune import TuneError, best_variant_yaml
+    from ablate.tune import TuneError, best_variant_yaml, search_of
     from ablate.tune import tune as run_tune
 
-    wd = Workdir.resolve(workdir)
     with _user_errors():
         study = _load(spec, set_)
         try:
+            search_of(study)  # a spec that cannot be tuned writes nothing
+            wd = Workdir.resolve(workdir, create=not best)
             if best:
                 typer.echo(best_variant_yaml(study, wd), nl=False)
                 return
@@ -253,10 +260,11 @@ def ui(
         str | None, typer.Argument(help="study name or spec: print its run-comparison page")
     ] = None,
     workdir: WorkdirOpt = None,
-    port: Annotated[int, typer.Option(help="port to serve on")] = 5000,
+    port: Annotated[int, typer.Option(min=1, max=65535, help="port to serve on")] = 5000,
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1."""
-    wd = Workdir.resolve(workdir)
+    with _user_errors():
+        wd = Workdir.resolve(workdir)
     base = f"http://127.0.0.1:{port}"
     page = base
     if study is not None:

@@ -27,6 +27,7 @@ import csv
 import hashlib
 import json
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ from ablate.tracking.results import PUBLISHED_SUFFIX, quote, search_runs
 
 REFERENCE_EPOCH = 0
 DEFAULT_AXIS = "published"
+_TASK_NAME = re.compile(r"[\w\-. :/]+")
 
 
 class ReferenceImportError(ValueError):
@@ -76,6 +78,17 @@ def read_reference_csv(path: str | Path) -> ReferenceTable:
     path = Path(path)
     if not path.is_file():
         raise ReferenceImportError(f"{path}: no such file")
+    try:
+        return _read_reference_csv(path)
+    except UnicodeDecodeError as e:
+        raise ReferenceImportError(f"{path}: not UTF-8 text (byte offset {e.start})") from None
+    except csv.Error as e:
+        raise ReferenceImportError(f"{path}: not a readable CSV: {e}") from None
+    except OSError as e:
+        raise ReferenceImportError(f"{path}: cannot read: {e.strerror}") from None
+
+
+def _read_reference_csv(path: Path) -> ReferenceTable:
     with path.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         header = [h.strip() for h in next(reader, [])]
@@ -100,6 +113,11 @@ def read_reference_csv(path: str | Path) -> ReferenceTable:
             category = row[ci].strip() if ci is not None else ""
             if task == CATEGORY_AVG or category == OVERALL or not task:
                 continue
+            if not _TASK_NAME.fullmatch(task):
+                raise ReferenceImportError(
+                    f"{path}:{lineno}: task {task!r} may only contain letters, digits, spaces "
+                    f"and _ - . : / (it becomes an MLflow metric name)"
+                )
             if task in table.categories:
                 raise ReferenceImportError(f"{path}:{lineno}: task {task!r} appears twice")
             table.tasks.append(task)
