@@ -458,9 +458,8 @@ def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
 @pytest.fixture(scope="module", autouse=True)
 def _warm(tmp_path_factory: pytest.TempPathFactory) -> None:
     """Plan a valid spec once, so the timing below measures the commands, not first imports."""
-    import ablate.scheduler
-
-    import ablate.report
+    import ablate.execution.scheduler
+    import ablate.report.build
     import ablate.tune  # noqa: F401
     from core_policy.envs import benchmark_names, get_benchmark, register_benchmark
     from tests.ablate.conftest import _FakeBenchmark
