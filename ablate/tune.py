@@ -28,11 +28,12 @@ from ablate.execution.progress import StudyProgress
 from ablate.execution.scheduler import run_study, study_lock
 from ablate.plan.runs import RunSpec, plan
 from ablate.report.checkpoints import select_checkpoints
-from ablate.spec.models import StudySpec, VariantSpec, deep_merge
+from ablate.spec.models import StudySpec, VariantSpec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff, suggest
 from ablate.tracking import records as R
 from ablate.tracking.results import load_study_runs, tidy_table
 from ablate.workdir import Workdir
+from core_policy.variants import deep_merge
 
 TRIAL_ATTR_VARIANT = "ablate_variant"
 DONE_STATES = (TrialState.COMPLETE, TrialState.PRUNED)

@@ -48,7 +48,7 @@ STUDY: dict[str, Any] = {
 
 
 def _spec(tmp: Path, name: str, epochs: int, seeds: list[int]):
-    from ablate.spec.models import load_spec
+    from ablate.spec.loading import load_spec
 
     raw = {**STUDY, "name": name, "seeds": seeds}
     raw["train"] = {**raw["train"], "epochs": epochs}
@@ -88,7 +88,7 @@ def main() -> None:
 
     import ray
 
-    from ablate.execution.ray_exec import init_ray
+    from ablate.execution.ray_init import init_ray
     from ablate.workdir import Workdir
 
     tmp = Path(tempfile.mkdtemp(prefix="ablate-bench-"))

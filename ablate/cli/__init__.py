@@ -19,7 +19,8 @@ from rich.console import Console
 from rich.markup import escape
 
 from ablate.cli.report import import_results, report
-from ablate.spec.models import SpecError, StudySpec, load_spec
+from ablate.spec.loading import load_spec
+from ablate.spec.models import SpecError, StudySpec
 from ablate.workdir import Workdir, WorkdirError
 
 # MLflow announces schema migrations at INFO on first use of a store; keep the output ours.
@@ -56,7 +57,7 @@ ProgressOpt = Annotated[bool, typer.Option(help="live progress lines")]
 @contextmanager
 def _user_errors() -> Iterator[None]:
     """User mistakes become a message and exit code 2, never a traceback."""
-    from ablate.execution.ray_exec import RayUnavailableError
+    from ablate.execution.ray_init import RayUnavailableError
     from ablate.execution.scheduler import StudyBusyError
 
     try:

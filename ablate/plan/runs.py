@@ -19,6 +19,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict
 
 from ablate.plan.param_cache import cached_param_count
+from ablate.spec.loading import resolve_variants
 from ablate.spec.models import (
     BenchmarkInfo,
     BenchmarkSpec,
@@ -26,7 +27,6 @@ from ablate.spec.models import (
     EvalProtocol,
     Resources,
     StudySpec,
-    resolve_variants,
 )
 from ablate.tracking.records import MIXED
 from core_policy.config import PolicyConfig, TrainConfig

@@ -132,7 +132,8 @@ def read_spec_hints(path: Path) -> SpecHints:
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
         raise ReportError(f"{path}: cannot read spec: {e}") from None
     name = raw.get("name") if isinstance(raw, dict) else None
-    from ablate.spec.models import SpecError, load_spec
+    from ablate.spec.loading import load_spec
+    from ablate.spec.models import SpecError
 
     try:
         spec = load_spec(path)

@@ -23,7 +23,8 @@ from mlflow.entities import Metric, Param, Run, RunTag
 from mlflow.tracking import MlflowClient
 
 from ablate.plan.runs import RunSpec
-from ablate.spec.models import StudySpec, dump_spec
+from ablate.spec.loading import dump_spec
+from ablate.spec.models import StudySpec
 from ablate.tracking import records as R
 from ablate.tracking import store as store
 from ablate.workdir import Workdir

@@ -14,7 +14,7 @@ from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from ablate.cli import app
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff
 from ablate.tracking import records as R
 from ablate.tune import best_variant_yaml, open_study, tune

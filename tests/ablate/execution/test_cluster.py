@@ -18,7 +18,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from ablate.plan.runs import plan
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from ablate.tracking import records as R
 from tests.ablate.cli.test_cli import _ablate
 from tests.ablate.conftest import tiny_study

@@ -25,7 +25,7 @@ def test_local_ray_is_fresh_and_quiet(tmp_path: Path) -> None:
     stale.mkdir()
     (stale / "ray_current_cluster").write_text("127.0.0.1:1")
     code = (
-        "import sys; from ablate.execution.ray_exec import init_ray; import ray\n"
+        "import sys; from ablate.execution.ray_init import init_ray; import ray\n"
         "init_ray(None); ray.shutdown(); print('done')\n"
     )
     env = {**os.environ, "HOME": str(tmp_path), "RAY_USAGE_STATS_ENABLED": "0",

@@ -10,7 +10,7 @@ from mlflow.tracking import MlflowClient
 
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from ablate.tracking import records as R
 from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
@@ -22,7 +22,7 @@ def ray_session(tmp_path_factory: pytest.TempPathFactory):
     workers armed with the test-only fault hook (tests/ablate/faults.py)."""
     import ray
 
-    from ablate.execution.ray_exec import init_ray
+    from ablate.execution.ray_init import init_ray
 
     armory = faults.Armory(tmp_path_factory.mktemp("faults") / "faults.txt")
     armory.disarm()

@@ -7,7 +7,7 @@ import pytest
 from ablate.execution import worker
 from ablate.execution.worker import Journal, run_one
 from ablate.plan.runs import plan
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 

@@ -9,7 +9,7 @@ import pytest
 
 import ablate.plan.runs as plan_mod
 from ablate.plan.runs import plan
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from ablate.tracking.records import MIXED
 
 SPEC: dict[str, Any] = {

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS, OFFSET_SETS
 
 SPECS = Path(__file__).resolve().parents[3] / "specs"

@@ -8,7 +8,8 @@ from typing import Any
 
 import pytest
 
-from ablate.spec.models import SpecError, load_spec, resolve_variants
+from ablate.spec.loading import load_spec, resolve_variants
+from ablate.spec.models import SpecError
 
 BASE: dict[str, Any] = {
     "benchmark": {"name": "fake"},

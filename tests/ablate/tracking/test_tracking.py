@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from ablate.plan.runs import plan
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from ablate.tracking import records as R
 from ablate.tracking.tracker import Tracker, flatten
 from ablate.workdir import Workdir

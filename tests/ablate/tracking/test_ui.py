@@ -22,7 +22,7 @@ from mlflow.tracking import MlflowClient
 
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
-from ablate.spec.models import load_spec
+from ablate.spec.loading import load_spec
 from ablate.tracking import records as R
 from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
 from tests.ablate.conftest import tiny_study
@@ -43,7 +43,7 @@ CHROMIUM_ARGS = [
 def finished_study(tmp_path_factory):
     import ray
 
-    from ablate.execution.ray_exec import init_ray
+    from ablate.execution.ray_init import init_ray
     from ablate.workdir import Workdir
 
     root = tmp_path_factory.mktemp("ui") / "wd"
