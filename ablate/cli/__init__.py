@@ -1,6 +1,8 @@
 """The ``ablate`` command line. Thin wrappers only: parse arguments, call, map errors to exits.
 
-Exit codes: 0 success, 1 some run failed, 2 a user mistake (bad spec, busy study), 130 Ctrl-C.
+Exit codes (one mapping, :mod:`ablate.cli.errors`): 0 success, 1 some run failed, 2 a user
+mistake (bad spec, busy study), 130 Ctrl-C. Everything heavy (torch, Ray, MLflow, simulators) is
+imported inside the command that needs it, so `ablate --help` imports none of it.
 """
 
 from __future__ import annotations
@@ -9,19 +11,18 @@ import json
 import logging
 import os
 import sys
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 
+from ablate.cli.errors import err, user_errors
 from ablate.cli.report import import_results, report
-from ablate.spec.loading import load_spec
-from ablate.spec.models import SpecError, StudySpec
-from ablate.workdir import Workdir, WorkdirError
+from ablate.workdir import Workdir
+
+if TYPE_CHECKING:
+    from ablate.spec.models import StudySpec
 
 # MLflow announces schema migrations at INFO on first use of a store; keep the output ours.
 logging.getLogger("mlflow").setLevel(logging.WARNING)
@@ -33,8 +34,6 @@ app = typer.Typer(
 )
 app.command("report")(report)
 app.command("import-results")(import_results)
-
-err = Console(stderr=True, soft_wrap=True)  # one greppable line per problem
 
 SpecArg = Annotated[Path, typer.Argument(help="study spec (YAML)", show_default=False)]
 WorkdirOpt = Annotated[
@@ -54,20 +53,9 @@ MaxParallelOpt = Annotated[
 ProgressOpt = Annotated[bool, typer.Option(help="live progress lines")]
 
 
-@contextmanager
-def _user_errors() -> Iterator[None]:
-    """User mistakes become a message and exit code 2, never a traceback."""
-    from ablate.execution.ray_init import RayUnavailableError
-    from ablate.execution.scheduler import StudyBusyError
-
-    try:
-        yield
-    except (SpecError, StudyBusyError, RayUnavailableError, WorkdirError) as e:
-        err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
-        raise typer.Exit(2) from None
-
-
 def _load(spec: Path, overrides: list[str] | None) -> StudySpec:
+    from ablate.spec.loading import load_spec
+
     return load_spec(spec, overrides or [])
 
 
@@ -98,7 +86,7 @@ def plan(
     from ablate.execution.scheduler import PLAN_COLUMNS, plan_rows
     from ablate.plan.runs import plan as make_plan
 
-    with _user_errors():
+    with user_errors():
         study = _load(spec, set_)
         if design:
             _print_design(study, Workdir.resolve(workdir), effect, json_)
@@ -144,26 +132,18 @@ def run(
     from ablate.execution.progress import StudyProgress
     from ablate.execution.scheduler import run_study
     from ablate.plan.runs import plan as make_plan
-    from ablate.tracking.tracker import TrackingError
 
-    with _user_errors():
+    with user_errors(resume_hint="run `ablate run` again to resume"):
         study = _load(spec, set_)
         runs = make_plan(study)
         wd = Workdir.resolve(workdir)
         display = StudyProgress(len(runs), enabled=progress and sys.stdout.isatty())
         display.line(f"study [bold]{study.name}[/bold]: {len(runs)} runs, workdir {wd.root}")
-        try:
-            with display:
-                outcome = run_study(
-                    study, runs, wd, address=address, max_parallel=max_parallel,
-                    retries=retries, progress=display,
-                )  # fmt: skip
-        except KeyboardInterrupt:
-            err.print("interrupted; run `ablate run` again to resume")
-            raise typer.Exit(130) from None
-        except TrackingError as e:  # the store cannot be read safely: stop, lose nothing
-            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
-            raise typer.Exit(1) from None
+        with display:
+            outcome = run_study(
+                study, runs, wd, address=address, max_parallel=max_parallel,
+                retries=retries, progress=display,
+            )  # fmt: skip
     display.line(
         f"done in {outcome.seconds:.1f}s: {outcome.count('finished')} trained, "
         f"{outcome.count('cached')} cached, {outcome.count('failed')} failed"
@@ -185,7 +165,7 @@ def status(
     from ablate.plan.runs import plan as make_plan
     from ablate.tracking.tracker import Tracker
 
-    with _user_errors():
+    with user_errors():
         wd = Workdir.resolve(workdir, create=False)  # status only reads
         if spec is not None:
             study = _load(spec, set_)
@@ -219,29 +199,22 @@ def tune(
 ) -> None:
     """Optuna search over the spec's `search:` space; resumable with the same command."""
     from ablate.execution.progress import StudyProgress, print_rows
-    from ablate.tune import TuneError, best_variant_yaml, search_of
+    from ablate.tune import best_variant_yaml, search_of
     from ablate.tune import tune as run_tune
 
-    with _user_errors():
+    with user_errors(resume_hint="run `ablate tune` again to resume"):
         study = _load(spec, set_)
-        try:
-            search_of(study)  # a spec that cannot be tuned writes nothing
-            wd = Workdir.resolve(workdir, create=not best)
-            if best:
-                typer.echo(best_variant_yaml(study, wd), nl=False)
-                return
-            display = StudyProgress(0, enabled=progress and sys.stdout.isatty())
-            with display:
-                outcome = run_tune(
-                    study, wd, trials=trials, address=address, max_parallel=max_parallel,
-                    progress=display,
-                )  # fmt: skip
-        except TuneError as e:
-            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
-            raise typer.Exit(2) from None
-        except KeyboardInterrupt:
-            err.print("interrupted; run `ablate tune` again to resume")
-            raise typer.Exit(130) from None
+        search_of(study)  # a spec that cannot be tuned writes nothing
+        wd = Workdir.resolve(workdir, create=not best)
+        if best:
+            typer.echo(best_variant_yaml(study, wd), nl=False)
+            return
+        display = StudyProgress(0, enabled=progress and sys.stdout.isatty())
+        with display:
+            outcome = run_tune(
+                study, wd, trials=trials, address=address, max_parallel=max_parallel,
+                progress=display,
+            )  # fmt: skip
     rows = [
         {"trial": t.number, "state": t.state, "value": t.value,
          **{k.rsplit(".", 1)[-1]: v for k, v in t.params.items()}}
@@ -264,20 +237,14 @@ def ui(
     port: Annotated[int, typer.Option(min=1, max=65535, help="port to serve on")] = 5000,
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1."""
-    with _user_errors():
-        wd = Workdir.resolve(workdir)
     base = f"http://127.0.0.1:{port}"
     page = base
-    if study is not None:
-        from ablate.report.build import ReportError
-        from ablate.tracking.results import UnknownStudyError
-        from ablate.tracking.ui import study_page
+    with user_errors():
+        wd = Workdir.resolve(workdir)
+        if study is not None:
+            from ablate.tracking.ui import study_page
 
-        try:
             page = study_page(wd, study, base)
-        except (ReportError, UnknownStudyError) as e:
-            err.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
-            raise typer.Exit(2) from None
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", wd.tracking_uri]
     cmd += ["--host", "127.0.0.1", "--port", str(port)]
     if wd.tracking_uri_override is None:

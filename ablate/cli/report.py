@@ -1,7 +1,8 @@
 """Typer commands `ablate report` and `ablate import-results` (registered in ablate/cli/__init__.py).
 
-Thin wrappers: argument parsing and error-to-exit-code mapping only; the work is in
-ablate.report and ablate.reference. Bad input exits with code 2 and a message on stderr.
+Thin wrappers: argument parsing only; the work is in ablate.report and ablate.tracking, errors
+map to exit codes in ablate.cli.errors (bad input: exit 2, a message on stderr). Imports happen
+inside the commands, so registering them costs the command line nothing.
 """
 
 from __future__ import annotations
@@ -11,29 +12,15 @@ from typing import Annotated
 
 import typer
 
-from ablate.report.build import ReportError, ReportOptions, make_report, parse_formats
-from ablate.report.checkpoints import CheckpointRule, CheckpointRuleError
-from ablate.report.uncertainty import DEFAULT_SEED_SD
-from ablate.spec.files import check_name
-from ablate.tracking.reference import (
-    DEFAULT_AXIS,
-    ReferenceImportError,
-    import_reference,
-    read_reference_csv,
-)
-from ablate.tracking.results import UnknownStudyError
-from ablate.tracking.tracker import Tracker
-from ablate.workdir import Workdir, WorkdirError
+from ablate.cli.errors import fail, user_errors
+from ablate.report.priors import DEFAULT_SEED_SD
+from ablate.tracking.records import DEFAULT_REFERENCE_AXIS
+from ablate.workdir import Workdir
 
 WorkdirOption = Annotated[
     Path | None,
     typer.Option("--workdir", help="work directory with the MLflow store (default ./.ablate)"),
 ]
-
-
-def _fail(message: str) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code=2)
 
 
 def report(
@@ -76,7 +63,11 @@ def report(
     ] = False,
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
-    try:
+    from ablate.report.build import ReportError, ReportOptions, make_report, parse_formats
+    from ablate.report.checkpoints import CheckpointRule, CheckpointRuleError
+    from ablate.tracking.tracker import Tracker
+
+    with user_errors():
         if checkpoint is not None:
             try:
                 CheckpointRule.parse(checkpoint)
@@ -97,8 +88,6 @@ def report(
             optuna_storage=wd.existing_optuna_storage,
         )
         result = make_report(study_or_spec, wd.tracking_uri, out, options)
-    except (ReportError, UnknownStudyError, CheckpointRuleError, WorkdirError) as e:
-        raise _fail(str(e)) from None
     for path in result.paths:
         typer.echo(str(path))
     for line in result.missing:
@@ -113,15 +102,18 @@ def import_results(
     workdir: WorkdirOption = None,
     axis: Annotated[
         str, typer.Option("--axis", help="axis the published columns are summarised under")
-    ] = DEFAULT_AXIS,
+    ] = DEFAULT_REFERENCE_AXIS,
 ) -> None:
     """Import published per-task success rates (percent) as reference runs of a study."""
+    from ablate.spec.files import check_name
+    from ablate.tracking.reference import import_reference, read_reference_csv
+
     try:
         check_name(study, "study")
         check_name(axis, "axis")
     except ValueError as e:
-        raise _fail(f"--study/--axis: {e} (got {study!r}, {axis!r})") from None
-    try:
+        raise fail(f"--study/--axis: {e} (got {study!r}, {axis!r})") from None
+    with user_errors():
         read_reference_csv(file)  # every check before anything is written
         wd = Workdir.resolve(workdir)
         # Same artifact layout as the tracker's experiments, should the import create the study.
@@ -129,6 +121,4 @@ def import_results(
         run_ids = import_reference(
             wd.tracking_uri, study, file, axis=axis, artifact_location=location
         )
-    except (ReferenceImportError, WorkdirError) as e:
-        raise _fail(str(e)) from None
     typer.echo(f"imported {len(run_ids)} reference run(s) into study {study!r}")

@@ -42,6 +42,7 @@ from functools import cached_property
 import numpy as np
 from scipy.stats import trim_mean
 
+from ablate.report.priors import DEFAULT_SEED_SD
 from ablate.report.run_draws import (
     Evaluation,
     Evidence,
@@ -51,9 +52,8 @@ from ablate.report.run_draws import (
 )
 from ablate.report.stats import Interval, iqm, mean_score, poi_per_task
 
-__all__ = ["Evaluation", "Evidence", "RunEvidence", "single_run_interval"]
+__all__ = ["DEFAULT_SEED_SD", "Evaluation", "Evidence", "RunEvidence", "single_run_interval"]
 
-DEFAULT_SEED_SD = 0.10  # seed-to-seed SD of a run's success when a design cannot measure it
 METHOD = "hierarchical posterior simulation (Jeffreys episodes, seed variance, rule re-applied)"
 
 

@@ -46,6 +46,7 @@ ARTIFACT_SPEC = "spec.yaml"  # on the study parent: the merged, validated spec
 EPISODE_COLUMNS = ("epoch", "task", "eval_seed", "seed", "success", "steps", "first_success_step")
 
 MIXED = "mixed"
+DEFAULT_REFERENCE_AXIS = "published"  # the axis imported reference columns are summarised under
 
 # Metrics. Evaluation metrics use step = epoch.
 METRIC_SUCCESS = "eval/success"  # mean over the evaluated tasks

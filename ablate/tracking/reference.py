@@ -41,7 +41,7 @@ from ablate.tracking import store as store
 from ablate.tracking.results import PUBLISHED_SUFFIX, quote, search_runs
 
 REFERENCE_EPOCH = 0
-DEFAULT_AXIS = "published"
+DEFAULT_AXIS = R.DEFAULT_REFERENCE_AXIS
 _TASK_NAME = re.compile(r"[\w\-. :/]+")
 
 

@@ -155,3 +155,19 @@ def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -
     final = _ablate(*args)
     output = final.communicate(timeout=120)[0]
     assert final.returncode == 0 and "0 trained, 2 cached, 0 failed" in output, output
+
+
+def test_help_imports_nothing_heavy() -> None:
+    """`ablate --help` (and registering every command) imports no ML or tracking stack: a
+    behaviour test of the lazy imports, in a fresh interpreter."""
+    code = (
+        "import sys\n"
+        "from typer.testing import CliRunner\n"
+        "from ablate.cli import app\n"
+        "assert CliRunner().invoke(app, ['--help']).exit_code == 0\n"
+        "heavy = ('torch', 'ray', 'mlflow', 'metaworld', 'mujoco', 'diffusers', 'pandas')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

@@ -1,0 +1,64 @@
+"""The one way the command line turns exceptions into messages and exit codes.
+
+0 success, 1 some run failed (or the store cannot be read safely: nothing is lost, the
+command stops), 2 a user mistake (bad spec, value, path, busy study), 130 Ctrl-C. A mistake is
+one line on stderr, ``error: <message>``, never a traceback.
+
+Each error class is named by its module, and checked only when that module has been imported:
+an exception cannot come from a module that never ran, and the command line never imports
+torch, Ray or MLflow just to be able to name their errors (`ablate --help` stays instant).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+err = Console(stderr=True, soft_wrap=True)  # one greppable line per problem
+
+USER_ERRORS = (  # exit 2
+    ("ablate.spec.files", "SpecError"),
+    ("ablate.workdir", "WorkdirError"),
+    ("ablate.execution.scheduler", "StudyBusyError"),
+    ("ablate.execution.ray_init", "RayUnavailableError"),
+    ("ablate.report.build", "ReportError"),
+    ("ablate.report.checkpoints", "CheckpointRuleError"),
+    ("ablate.tracking.results", "UnknownStudyError"),
+    ("ablate.tracking.reference", "ReferenceImportError"),
+    ("ablate.tune", "TuneError"),
+)
+STORE_ERRORS = (("ablate.tracking.tracker", "TrackingError"),)  # exit 1
+
+
+def _matches(error: BaseException, names: tuple[tuple[str, str], ...]) -> bool:
+    for module, name in names:
+        loaded = sys.modules.get(module)
+        if loaded is not None and isinstance(error, getattr(loaded, name)):
+            return True
+    return False
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    err.print(f"[red]error:[/red] {escape(message)}", highlight=False)
+    return typer.Exit(code)
+
+
+@contextmanager
+def user_errors(resume_hint: str | None = None) -> Iterator[None]:
+    """Map what a command raises to its message and exit code (see the module docstring)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        err.print(f"interrupted; {resume_hint}" if resume_hint else "interrupted")
+        raise typer.Exit(130) from None
+    except Exception as e:
+        if _matches(e, USER_ERRORS):
+            raise fail(str(e)) from None
+        if _matches(e, STORE_ERRORS):
+            raise fail(str(e), code=1) from None
+        raise
