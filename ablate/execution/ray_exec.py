@@ -279,6 +279,8 @@ class RayExecutor:
 
     def _finished(self, item: _Item, result: RunResult) -> list[Outcome]:
         run_id = self._ensure_run(item) if item.mlflow_run_id is None else item.mlflow_run_id
+        phases = {f"{R.METRIC_PHASE_PREFIX}{k}_s": v for k, v in result.phase_s.items()}
+        self.tracker.log_metrics(run_id, {**phases, R.METRIC_RUN_SECONDS: result.duration_s}, 0)
         self.tracker.finish_run(run_id, result.checkpoint, result.resumed_from_epoch, result.host)
         detail = f"{result.duration_s:.0f}s"
         if result.resumed_from_epoch:

@@ -46,6 +46,7 @@ class RunResult:
     resumed_from_epoch: int
     duration_s: float
     host: str = field(default_factory=socket.gethostname)
+    phase_s: dict[str, float] = field(default_factory=dict)  # seconds per phase (see Phases)
 
 
 class Journal:
@@ -118,64 +119,96 @@ def run_one(
     torch.set_num_threads(max(1, cpus))
     train_cfg = TrainConfig.model_validate({**run.train.model_dump(), "num_threads": max(1, cpus)})
     bench = get_benchmark(run.benchmark.name, **run.benchmark.options)
+    phases = Phases()
     with _run_lock(run_dir):
-        dataset = bench.make_dataset(
-            list(run.tasks), run.data.demos, run.data.seed, cache_dir, progress=False
-        )
-        journal = Journal(run_dir / "events.jsonl")
-        evaluator = _Evaluation(run, bench)
-        eval_epochs = set(run.eval.eval_epochs(train_cfg.epochs))
-        state: dict[str, Any] = {"resumed": None}
-
-        def record(event: Event) -> None:
-            journal.append(event)
-            send(event)
-
-        def replay(resumed: int) -> None:
-            state["resumed"] = resumed
-            for event in journal.keep_until(resumed):
-                send({**event, "replayed": True, "resumed_from": resumed})
-
-        def log(metrics: dict[str, float], step: int) -> None:
-            if state["resumed"] is None:
-                replay(step - 1)
-            event = {"type": "train", "run_key": run.run_key, "step": step, "metrics": metrics}
-            record({**event, "resumed_from": state["resumed"]})
-
-        def on_epoch_end(epoch: int, policy: Any) -> dict[str, float] | None:
-            for hook in EPOCH_HOOKS:
-                hook(run, epoch)
-            if epoch not in eval_epochs:
-                return None
-            event = evaluator(epoch, policy)
-            if event is None:
-                return None
-            record(event)
-            return {"success": event["mean"]}
-
+        with phases.timed("demos"):
+            dataset = bench.make_dataset(
+                list(run.tasks), run.data.demos, run.data.seed, cache_dir, progress=False
+            )
+        session = _Session(run, Journal(run_dir / "events.jsonl"), send, _Evaluation(run, bench))
+        session.eval_epochs = set(run.eval.eval_epochs(train_cfg.epochs))
+        session.phases = phases
         try:
             result = train(
-                run.policy,
-                train_cfg,
-                dataset.path,
-                checkpoint_dir=run_dir,
-                log=log,
-                on_epoch_end=on_epoch_end,
-                device=device,
+                run.policy, train_cfg, dataset.path, checkpoint_dir=run_dir, log=session.log,
+                on_epoch_end=session.on_epoch_end, device=device,
                 checkpoint_every=run.eval.every_epochs,
-            )
+            )  # fmt: skip
         finally:
-            evaluator.close()
-        if state["resumed"] is None:  # the checkpoint was already final: nothing left to train
-            replay(result.resumed_from_epoch)
+            session.evaluator.close()
+        session.finish(result.resumed_from_epoch)
+    duration = time.time() - started
+    phases.seconds["train"] = max(0.0, duration - sum(phases.seconds.values()))
     return RunResult(
         run_key=run.run_key,
         epochs=result.epochs,
         metrics=dict(result.metrics),
         checkpoint=None if result.checkpoint is None else str(result.checkpoint),
         resumed_from_epoch=result.resumed_from_epoch,
-        duration_s=time.time() - started,
+        duration_s=duration,
+        phase_s=dict(phases.seconds),
     )
+
+
+@dataclass
+class Phases:
+    """Seconds a run spent per phase: demos (cache or generation), eval, train (the rest:
+    data loading, optimisation, checkpoints). Reported with the result, logged as metrics."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def timed(self, phase: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - t0
+
+
+class _Session:
+    """One attempt's event stream: journal + send, and the replay of a resumed attempt.
+
+    The first training step tells where training starts: the epochs before it were done by an
+    earlier attempt, so their journal events are replayed (marked) before anything new.
+    """
+
+    def __init__(self, run: RunSpec, journal: Journal, send: Emit, evaluator: _Evaluation):
+        self.run, self.journal, self.send, self.evaluator = run, journal, send, evaluator
+        self.resumed: int | None = None
+        self.eval_epochs: set[int] = set()
+        self.phases = Phases()
+
+    def record(self, event: Event) -> None:
+        self.journal.append(event)
+        self.send(event)
+
+    def replay(self, resumed: int) -> None:
+        self.resumed = resumed
+        for event in self.journal.keep_until(resumed):
+            self.send({**event, "replayed": True, "resumed_from": resumed})
+
+    def log(self, metrics: dict[str, float], step: int) -> None:
+        if self.resumed is None:
+            self.replay(step - 1)
+        event = {"type": "train", "run_key": self.run.run_key, "step": step, "metrics": metrics}
+        self.record({**event, "resumed_from": self.resumed})
+
+    def on_epoch_end(self, epoch: int, policy: Any) -> dict[str, float] | None:
+        for hook in EPOCH_HOOKS:
+            hook(self.run, epoch)
+        if epoch not in self.eval_epochs:
+            return None
+        with self.phases.timed("eval"):
+            event = self.evaluator(epoch, policy)
+        if event is None:
+            return None
+        self.record(event)
+        return {"success": event["mean"]}
+
+    def finish(self, resumed_from_epoch: int) -> None:
+        if self.resumed is None:  # the checkpoint was already final: nothing left to train
+            self.replay(resumed_from_epoch)
 
 
 class _Evaluation:

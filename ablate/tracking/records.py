@@ -52,6 +52,8 @@ DEFAULT_REFERENCE_AXIS = "published"  # the axis imported reference columns are 
 METRIC_SUCCESS = "eval/success"  # mean over the evaluated tasks
 METRIC_TASK_SUCCESS = "eval/success/{task}"
 METRIC_TASK_EPISODES = "eval/episodes/{task}"
+METRIC_PHASE_PREFIX = "time/"  # time/demos_s, eval_s, train_s of the attempt that finished
+METRIC_RUN_SECONDS = "time/run_s"
 
 # Detail columns `ablate report` writes after the value columns of per_task.csv, named
 # "<column> <detail>"; the reference importer skips them, so that CSV imports again.

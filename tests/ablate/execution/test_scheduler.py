@@ -68,6 +68,8 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         run = by_key[tags[R.TAG_RUN_KEY]]
         assert child.info.status == "FINISHED"
         assert tags["mlflow.parentRunId"] == parent.info.run_id
+        phases = {k for k in child.data.metrics if k.startswith(R.METRIC_PHASE_PREFIX)}
+        assert {"time/demos_s", "time/train_s", "time/eval_s", R.METRIC_RUN_SECONDS} <= phases
         assert (tags[R.TAG_STUDY], tags[R.TAG_AXIS], tags[R.TAG_TASK]) == (
             "alpha",
             "guidance",
