@@ -7,8 +7,6 @@ datasets are small, and vectorised numpy gathers make batching nearly free next 
 
 from __future__ import annotations
 
-import shutil
-import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +16,14 @@ import numpy as np
 import torch
 import zarr
 
-from core_policy.envs.replay_zarr import DATA_KEYS, Episode, write_replay
+from core_policy.digest import sha256_of
+from core_policy.envs.replay_zarr import (
+    DATA_KEYS,
+    Episode,
+    array_checksum,
+    build_cached,
+    check_layout,
+)
 
 
 @dataclass
@@ -59,24 +64,14 @@ class ReplayBuffer:
         return buf
 
     def validate(self, where: str | Path = "<memory>") -> None:
-        """Raise ValueError naming the file and the inconsistent array."""
-        t = len(self.action)
-        for key in DATA_KEYS:
-            if len(getattr(self, key)) != t:
-                raise ValueError(
-                    f"{where}: data/{key} has {len(getattr(self, key))} frames, data/action has {t}"
-                )
-        if self.ee_pose.shape[1:] != (2, 4):
-            raise ValueError(f"{where}: data/ee_pose must be (T, 2, 4), got {self.ee_pose.shape}")
-        if self.point_cloud.ndim != 3 or self.point_cloud.shape[-1] != 3:
-            raise ValueError(
-                f"{where}: data/point_cloud must be (T, P, 3), got {self.point_cloud.shape}"
-            )
-        ends = self.episode_ends
-        if len(ends) == 0 or ends[-1] != t or np.any(np.diff(ends) <= 0) or ends[0] <= 0:
-            raise ValueError(f"{where}: meta/episode_ends must be increasing and end at {t}")
-        if len(self.episode_task) != len(ends):
-            raise ValueError(f"{where}: meta/episode_task must have one entry per episode")
+        """Raise ValueError naming the file and the inconsistent array (the one layout check,
+        replay_zarr.check_layout, that the dataset cache applies too)."""
+        arrays = {f"data/{k}": getattr(self, k) for k in DATA_KEYS}
+        arrays |= {"meta/episode_ends": self.episode_ends, "meta/episode_task": self.episode_task}
+        n_tasks = len(self.tasks) or int(self.episode_task.max(initial=-1)) + 1
+        reason = check_layout(arrays, n_tasks)
+        if reason is not None:
+            raise ValueError(f"{where}: {reason}")
 
 
 def write_replay_buffer(
@@ -91,18 +86,14 @@ def write_replay_buffer(
     The zarr itself is written by the benchmarks' writer (completion marker and checksums).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tasks = episode_task if episode_task is not None else [0] * len(episodes)
     eps = [Episode(**{k: np.asarray(ep[k]) for k in DATA_KEYS}, task_index=int(t))
            for ep, t in zip(episodes, tasks, strict=True)]  # fmt: skip
     meta = dict(attrs or {})
     names = meta.pop("tasks", [f"task-{i}" for i in range(max(tasks) + 1)])
-    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
-    write_replay(tmp, eps, names, meta)
-    if path.exists():
-        shutil.rmtree(path)
-    tmp.rename(path)
-    return path
+    content = [[array_checksum(getattr(e, k)) for k in DATA_KEYS] + [e.task_index] for e in eps]
+    digest = sha256_of({"episodes": content, "tasks": list(names), "attrs": meta})
+    return build_cached(path, digest, lambda: (eps, names, meta))
 
 
 class WindowSampler:

@@ -135,7 +135,7 @@ class RayExecutor:
                     opts = {"num_cpus": lead.resources.cpus, "num_gpus": 0}
                     ref = prepare.options(**opts).remote(lead, str(self.workdir.data_dir))
                     self.data_refs[lead.dataset_digest] = ref
-            return self._loop(deque(_Item(g) for g in todo), max_parallel, retries)
+            return self._loop(deque(_Item(g) for g in launch_order(todo)), max_parallel, retries)
         finally:
             if started:
                 ray.shutdown()
@@ -307,6 +307,18 @@ class RayExecutor:
             self.progress.note(follower, "failed", f"same config as {item.run.variant}")
             out.append(Outcome(follower, "failed", None, error))
         return out
+
+
+def expected_cost(run: RunSpec) -> float:
+    """A relative training cost: parameters x epochs x tasks (a proxy, only ever compared)."""
+    return float(max(run.params, 1)) * run.train.epochs * len(run.tasks)
+
+
+def launch_order(todo: list[list[RunSpec]]) -> list[list[RunSpec]]:
+    """Costliest runs first (stable otherwise): with runs of unequal length on a few slots,
+    longest-first leaves the short runs to fill the gaps at the end instead of a long run
+    starting last and running alone (measured: the quickstart's 4 runs on 2 slots)."""
+    return sorted(todo, key=lambda group: -expected_cost(group[0]))
 
 
 def slot_of(run: RunSpec) -> tuple[str, str, int, str]:

@@ -11,8 +11,6 @@ Excluded from the key on purpose: ``train.num_threads`` (set from resources; spe
 
 from __future__ import annotations
 
-import hashlib
-import json
 from functools import lru_cache
 from typing import Any
 
@@ -30,6 +28,7 @@ from ablate.spec.models import (
 )
 from ablate.tracking.records import MIXED
 from core_policy.config import PolicyConfig, TrainConfig
+from core_policy.digest import sha256_of
 
 # Bump by hand whenever training or evaluation semantics change, so old results are not reused.
 # -4: MetaWorld episode seeds re-seed one env (new initial states, demos GENERATOR_VERSION 2);
@@ -69,17 +68,6 @@ class RunSpec(BaseModel):
             self.benchmark, self.tasks, self.data, self.dataset_digest,
             self.policy, self.train, self.eval, self.seed,
         )  # fmt: skip
-
-
-def canonical_json(obj: Any) -> str:
-    """Stable JSON: sorted keys, no whitespace, so equal content gives equal bytes."""
-    return json.dumps(
-        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
-    )
-
-
-def sha256(obj: Any) -> str:
-    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()
 
 
 def dataset_digest(bench: BenchmarkSpec, tasks: tuple[str, ...], data: DataSpec) -> str:
@@ -152,7 +140,7 @@ def plan(spec: StudySpec, info: BenchmarkInfo | None = None) -> list[RunSpec]:
                         eval=spec.eval,
                         resources=spec.resources,
                         dataset_digest=digest,
-                        run_key=sha256(ident),
+                        run_key=sha256_of(ident),
                         params=params,
                     )
                 )

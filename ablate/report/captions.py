@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import pandas as pd
 
 from ablate.report.checkpoints import CheckpointRule
+from ablate.report.formatting import span
 from ablate.tracking import records as R
 from ablate.tracking.results import label_of
 
@@ -22,10 +23,7 @@ if TYPE_CHECKING:
 
 
 def _span(values: Sequence[int]) -> str:
-    values = sorted(set(values))
-    if not values:
-        return "n/a"
-    return str(values[0]) if len(values) == 1 else f"{values[0]}–{values[-1]}"
+    return span(values, empty="n/a")
 
 
 def _statuses(records, label: str, tasks) -> str:

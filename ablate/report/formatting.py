@@ -8,6 +8,7 @@ is half-even on the binary float and would print 48.2. Float noise from averagin
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from decimal import ROUND_HALF_EVEN, ROUND_HALF_UP, Decimal
 
 _NOISE = Decimal("1e-9")
@@ -92,3 +93,11 @@ def tex_escape(text: str) -> str:
 def md_escape(text: str) -> str:
     """Escape what breaks a Markdown table cell or turns 'DP3*' into emphasis."""
     return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("*", "\\*")
+
+
+def span(values: Sequence[int], empty: str) -> str:
+    """'20', or '10–20' for a range of counts (one en dash format everywhere); ``empty`` if none."""
+    distinct = sorted(set(values))
+    if not distinct:
+        return empty
+    return str(distinct[0]) if len(distinct) == 1 else f"{distinct[0]}–{distinct[-1]}"

@@ -23,6 +23,7 @@ from ablate.report.formatting import (
     fmt_signed,
     machine_number,
     md_escape,
+    span,
     tex_escape,
     tex_table_end,
 )
@@ -158,8 +159,7 @@ def build_summary(
 def _episodes(frame: pd.DataFrame | None) -> str:
     if frame is None or frame.empty or frame["imported"].astype(bool).all():
         return ""
-    values = sorted(set(frame["episodes"].astype(int)))
-    return str(values[0]) if len(values) == 1 else f"{values[0]}-{values[-1]}"
+    return span(frame["episodes"].astype(int).tolist(), empty="")
 
 
 def _poi_point(x: list[np.ndarray], y: list[np.ndarray]) -> float:

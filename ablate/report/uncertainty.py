@@ -276,20 +276,20 @@ class Posterior:
         return [i for i, c in enumerate(self._single.get(label, [])) if c is not None]
 
     def mean(self, label: str) -> Interval:
-        present = self.present(label)
-        if not present:
-            return self._interval(float("nan"), np.array([]))
-        point = mean_score(self._points(label, present))
-        values = self._gather(self._single[label], present, _mean_of_cells)
-        return self._interval(point, values)
+        """Unweighted mean over tasks of the per-task mean over runs."""
+        return self._aggregate(label, mean_score, _mean_of_cells)
 
     def iqm(self, label: str) -> Interval:
+        """Interquartile mean over all (run, task) scores."""
+        return self._aggregate(label, iqm, _iqm_of_cells)
+
+    def _aggregate(self, label: str, point_of, replicate_of) -> Interval:
+        """The observed statistic (rliable's) with the interval of its replicates."""
         present = self.present(label)
         if not present:
             return self._interval(float("nan"), np.array([]))
-        point = iqm(self._points(label, present))
-        values = self._gather(self._single[label], present, _iqm_of_cells)
-        return self._interval(point, values)
+        point = point_of(self._points(label, present))
+        return self._interval(point, self._gather(self._single[label], present, replicate_of))
 
     def task(self, label: str, task: str) -> Interval:
         """The task's mean over seeds with episodes and seeds as sources of uncertainty."""

@@ -379,3 +379,14 @@ def apply_overrides(
         node[last] = value
         prov.record(value, "--set", path)
     return raw
+
+
+def flatten_keys(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mapping -> {"policy.unet.down_dims": [64, 128], ...}: dotted key paths to leaves."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten_keys(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out

@@ -22,6 +22,7 @@ from ablate.spec.files import (
     SpecError,
     SpecIssue,
     apply_overrides,
+    flatten_keys,
     load_yaml_chain,
 )
 from ablate.spec.models import (
@@ -171,7 +172,7 @@ def _resolve_one(
     diff = v.diff.model_dump(mode="json")
     merged = {k: deep_merge(base[k], diff[k]) for k in base}
     before = len(issues)
-    for key, value in _flatten(_auto_policy(spec, info)).items():
+    for key, value in flatten_keys(_auto_policy(spec, info)).items():
         given = _get(merged["policy"], key)
         if given is not None and given != value:
             where = (
@@ -225,17 +226,6 @@ def _why(key: str, spec: StudySpec) -> str:
     if key.startswith("task_embedding"):
         return f"training: {spec.training} over {len(spec.tasks)} task(s)"
     return f"from benchmark {spec.benchmark.name!r}"
-
-
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
 
 
 def _get(d: dict[str, Any], dotted: str) -> Any:

@@ -24,7 +24,6 @@ their values as published, whatever checkpoint rule the report applies to measur
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import math
 import re
@@ -39,6 +38,7 @@ from ablate.report.tables import CATEGORY_AVG, OVERALL
 from ablate.tracking import records as R
 from ablate.tracking import store as store
 from ablate.tracking.results import PUBLISHED_SUFFIX, quote, search_runs
+from core_policy.digest import sha256_of
 
 REFERENCE_EPOCH = 0
 DEFAULT_AXIS = R.DEFAULT_REFERENCE_AXIS
@@ -160,7 +160,7 @@ def import_reference(
     run_ids = []
     for i, system in enumerate(table.systems):
         values = table.values[system]
-        digest = hashlib.sha256(json.dumps([system, values], sort_keys=True).encode()).hexdigest()
+        digest = sha256_of([system, values])
         tags = {
             R.TAG_KIND: R.KIND_REFERENCE,
             R.TAG_STUDY: study,

@@ -23,6 +23,7 @@ from mlflow.entities import Metric, Param, Run, RunTag
 from mlflow.tracking import MlflowClient
 
 from ablate.plan.runs import RunSpec
+from ablate.spec.files import flatten_keys
 from ablate.spec.loading import dump_spec
 from ablate.spec.models import StudySpec
 from ablate.tracking import records as R
@@ -37,15 +38,12 @@ def _now() -> int:
     return int(time.time() * 1000)
 
 
-def flatten(d: Any, prefix: str = "") -> dict[str, str]:
+def flatten(d: dict[str, Any]) -> dict[str, str]:
     """Nested config -> {"policy.unet.down_dims": "[64, 128]", ...} (MLflow params are text)."""
-    out: dict[str, str] = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(flatten(v, f"{prefix}{k}."))
-    else:
-        out[prefix[:-1]] = json.dumps(d) if isinstance(d, list | tuple) else str(d)
-    return out
+    return {
+        k: json.dumps(v) if isinstance(v, list | tuple) else str(v)
+        for k, v in flatten_keys(d).items()
+    }
 
 
 def run_tags(run: RunSpec) -> dict[str, str]:

@@ -13,7 +13,6 @@ written last; a dataset that lacks them, whose shapes disagree or whose bytes ch
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import uuid
@@ -23,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from core_policy.digest import sha256_of
 
 DATA_KEYS = ("point_cloud", "state", "action", "ee_pose")
 META_KEYS = ("episode_ends", "episode_task")
@@ -51,9 +52,8 @@ class Episode:
 
 
 def digest_of(spec: dict[str, Any]) -> str:
-    """sha256 hex of the canonical JSON of `spec` (sorted keys, no whitespace)."""
-    text = json.dumps(spec, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
+    """sha256 hex of the canonical JSON of `spec` (core_policy.digest)."""
+    return sha256_of(spec)
 
 
 def array_checksum(arr: np.ndarray) -> str:
@@ -165,7 +165,9 @@ def build_cached(
     digest: str,
     build: Callable[[], tuple[Iterable[Episode], Sequence[str], dict[str, Any]]],
 ) -> Path:
-    """Return `final` if it holds a valid dataset with `digest`, else build it atomically.
+    """Return `final` if it holds a valid dataset with `digest`, else build it atomically:
+    written next to `final` in a temporary directory, checked, then renamed into place, so a
+    reader never sees a half-written dataset. The one writer of DP3-layout zarrs.
 
     build() returns (episodes, tasks, attrs); attrs gets "digest" added.
     """

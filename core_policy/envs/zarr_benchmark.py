@@ -19,6 +19,7 @@ import zarr
 
 from core_policy.envs.base import Benchmark, DatasetRef
 from core_policy.envs.replay_zarr import (
+    DATA_KEYS,
     Episode,
     array_checksum,
     build_cached,
@@ -129,7 +130,7 @@ class ZarrBenchmark(Benchmark):
             starts = np.concatenate([[0], ends[:-1]])
             episodes = [
                 Episode(
-                    *(a[f"data/{k}"][starts[e] : ends[e]] for k in _DATA_ORDER),
+                    *(a[f"data/{k}"][starts[e] : ends[e]] for k in DATA_KEYS),
                     task_index=new_index,
                 )
                 for new_index, t in enumerate(names)
@@ -139,6 +140,3 @@ class ZarrBenchmark(Benchmark):
             return episodes, names, attrs
 
         return DatasetRef(path=build_cached(path, digest, build), digest=digest)
-
-
-_DATA_ORDER = ("point_cloud", "state", "action", "ee_pose")  # Episode's positional field order

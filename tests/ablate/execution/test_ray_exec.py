@@ -38,3 +38,16 @@ def test_local_ray_is_fresh_and_quiet(tmp_path: Path) -> None:
     assert (tmp_path / ".ray" / "auth_token").exists()  # the line would have been printed
     assert "authentication token" not in out.stderr + out.stdout
     assert out.stdout.strip() == "done"
+
+
+def test_launch_order_is_costliest_first_and_stable(write_yaml) -> None:
+    from ablate.execution.ray_exec import expected_cost, launch_order
+    from ablate.plan.runs import plan
+    from ablate.spec.loading import load_spec
+    from tests.ablate.conftest import tiny_study
+
+    runs = plan(load_spec(write_yaml("s.yaml", tiny_study())))  # dp3 s0, dp3 s1, ours s0, ours s1
+    ordered = [g[0] for g in launch_order([[r] for r in runs])]
+    assert [r.variant for r in ordered] == ["ours", "ours", "dp3", "dp3"]  # ours has more params
+    assert [r.seed for r in ordered] == [0, 1, 0, 1]  # ties keep plan order
+    assert expected_cost(ordered[0]) > expected_cost(ordered[-1])

@@ -11,6 +11,7 @@ import ablate.plan.runs as plan_mod
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.records import MIXED
+from core_policy.digest import canonical_json, sha256_of
 
 SPEC: dict[str, Any] = {
     "name": "keys",
@@ -131,5 +132,7 @@ def test_extends_and_inline_give_the_same_keys(fake_benchmark, write_yaml) -> No
 
 
 def test_identity_is_canonical_json() -> None:
-    assert plan_mod.canonical_json({"b": 1, "a": [1, 2.5]}) == '{"a":[1,2.5],"b":1}'
-    assert plan_mod.sha256({"a": 1, "b": 2}) == plan_mod.sha256({"b": 2, "a": 1})
+    assert canonical_json({"b": 1, "a": [1, 2.5]}) == '{"a":[1,2.5],"b":1}'
+    assert sha256_of({"a": 1, "b": 2}) == sha256_of({"b": 2, "a": 1})
+    with pytest.raises(ValueError):  # NaN has no canonical JSON: never a silent digest
+        sha256_of({"x": float("nan")})
