@@ -1,6 +1,7 @@
 """TEST-ONLY fault injection. Production code never imports this module nor reads its file.
 
-A fault is ``variant[:epoch[:mode]]``: mode ``raise`` (default) raises in the training loop at
+A fault is ``variant[:epoch[:mode]]``: mode ``once`` raises once (then disarms itself: a
+transient failure a retry gets past), ``raise`` (default) raises in the training loop at
 the end of ``epoch`` (default 1); ``exit`` kills the worker process abruptly (a crashed or
 OOM-killed worker). Faults reach code through ``ablate.execution.worker.EPOCH_HOOKS``:
 
@@ -62,6 +63,9 @@ def _from_file(run: Any, epoch: int) -> None:
     except FileNotFoundError:
         return
     fault = parse(text, run.variant)
+    if fault is not None and fault.epoch == epoch and fault.mode == "once":
+        Path(path).write_text("")  # a transient fault: the retry finds nothing armed
+        raise RuntimeError(f"transient fault injected at epoch {epoch} (tests/ablate/faults.py)")
     if fault is not None:
         fault.trigger(epoch)
 

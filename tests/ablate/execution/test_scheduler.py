@@ -132,6 +132,24 @@ def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, armory) -> 
     assert _parent(client, "faulty").info.status == "FINISHED"
 
 
+def test_retries_resume_from_the_last_checkpoint(write_yaml, workdir, armory) -> None:
+    """A transient failure after the epoch-2 checkpoint: `--retries 1` relaunches the run, which
+    resumes at epoch 2 (not from scratch) and ends with one complete history."""
+    raw = tiny_study(name="retried", seeds=[0])
+    raw["variants"], raw["method"] = raw["variants"][:1], "dp3"  # dp3 only
+    raw["train"]["epochs"] = 4  # evaluated (and checkpointed) every 2 epochs
+    spec = load_spec(write_yaml("r.yaml", raw))
+    armory.arm("dp3:3:once")
+    out = run_study(spec, plan(spec), workdir, retries=1)
+    assert out.ok and [o.status for o in out.outcomes] == ["finished"]
+    client = MlflowClient(workdir.tracking_uri)
+    (run,) = _children(client, "retried")
+    assert run.data.tags[R.TAG_ATTEMPTS] == "2"
+    assert run.data.tags[R.TAG_RESUMED_FROM] == "2"
+    loss = [m.step for m in client.get_metric_history(run.info.run_id, "loss")]
+    assert sorted(loss) == [1, 2, 3, 4]  # every epoch exactly once across both attempts
+
+
 def test_a_crashed_worker_is_a_failed_run(write_yaml, workdir, armory) -> None:
     spec = load_spec(write_yaml("c.yaml", tiny_study(name="crash", seeds=[0])), ["train.epochs=2"])
     armory.arm("ours:1:exit")
