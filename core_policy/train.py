@@ -123,58 +123,73 @@ def train(
     step = make_train_step(
         policy, train_cfg, total_steps=steps_per_epoch * train_cfg.epochs, device=device
     )
-    optimizer, lr_sched, ema = step.optimizer, step.lr_scheduler, step.ema
+    ema = step.ema
     ckpt = _Checkpointer(Path(checkpoint_dir) if checkpoint_dir else None)
-    start_epoch = 0
-    if (state := ckpt.load()) is not None:
-        policy.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        lr_sched.load_state_dict(state["lr_scheduler"])
-        if ema is not None and state.get("ema") is not None:
-            ema.load_state_dict(state["ema"])
-        torch.set_rng_state(state["torch_rng"])
-        start_epoch = int(state["epoch"])
+    start_epoch = _restore(ckpt.load(), policy, step)
 
     metrics: dict[str, float] = {}
     bar = Progress(disable=not progress, transient=True)
     task = bar.add_task("train", total=train_cfg.epochs, completed=start_epoch)
     with bar:
         for epoch in range(start_epoch + 1, train_cfg.epochs + 1):
-            policy.train()
-            # The data order depends only on (seed, epoch), so a resumed run sees the same batches.
-            rng = np.random.default_rng([train_cfg.seed, epoch])
-            sums: dict[str, float] = {}
-            n_batches = 0
-            for batch in sampler.iterate(train_cfg.batch_size, rng):
-                try:
-                    batch_metrics = step(_to_device(batch, device))
-                except FloatingPointError as err:
-                    raise FloatingPointError(f"{err} at epoch {epoch}") from None
-                for k, v in batch_metrics.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n_batches += 1
-            metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
-            metrics["lr"] = lr_sched.get_last_lr()[0]
+            metrics = _train_epoch(step, sampler, train_cfg, epoch, device)
             if log is not None:
                 log(metrics, epoch)
-            eval_policy = _eval_copy(policy, ema_policy, ema)
             if on_epoch_end is not None:
-                metrics.update(on_epoch_end(epoch, eval_policy) or {})
+                metrics.update(on_epoch_end(epoch, _eval_copy(policy, ema_policy, ema)) or {})
             if epoch % checkpoint_every == 0 or epoch == train_cfg.epochs:
-                ckpt.save(
-                    epoch,
-                    {
-                        "model": policy.state_dict(),
-                        "optimizer": optimizer.state_dict(),
-                        "lr_scheduler": lr_sched.state_dict(),
-                        "ema": ema.state_dict() if ema is not None else None,
-                        "policy_config": policy_cfg.model_dump(mode="json"),
-                    },
-                )
+                ckpt.save(epoch, _state(policy, step, policy_cfg))
             bar.update(task, advance=1, description=f"epoch {epoch} loss {metrics['loss']:.4f}")
 
     final = _eval_copy(policy, ema_policy, ema)
     return TrainResult(train_cfg.epochs, metrics, final, ckpt.path, start_epoch)
+
+
+def _restore(state: dict[str, Any] | None, policy: MTGPolicy, step: TrainStep) -> int:
+    """Load a checkpoint into the policy and the step's optimizer, schedule and EMA; the epoch
+    to continue after (0 without a checkpoint)."""
+    if state is None:
+        return 0
+    policy.load_state_dict(state["model"])
+    step.optimizer.load_state_dict(state["optimizer"])
+    step.lr_scheduler.load_state_dict(state["lr_scheduler"])
+    if step.ema is not None and state.get("ema") is not None:
+        step.ema.load_state_dict(state["ema"])
+    torch.set_rng_state(state["torch_rng"])
+    return int(state["epoch"])
+
+
+def _state(policy: MTGPolicy, step: TrainStep, policy_cfg: PolicyConfig) -> dict[str, Any]:
+    """Everything a checkpoint holds besides the epoch and the RNG (see _Checkpointer)."""
+    return {
+        "model": policy.state_dict(),
+        "optimizer": step.optimizer.state_dict(),
+        "lr_scheduler": step.lr_scheduler.state_dict(),
+        "ema": step.ema.state_dict() if step.ema is not None else None,
+        "policy_config": policy_cfg.model_dump(mode="json"),
+    }
+
+
+def _train_epoch(
+    step: TrainStep, sampler: WindowSampler, cfg: TrainConfig, epoch: int, device: str
+) -> dict[str, float]:
+    """One pass over the windows; the mean of each step metric, and the learning rate."""
+    step.policy.train()
+    # The data order depends only on (seed, epoch), so a resumed run sees the same batches.
+    rng = np.random.default_rng([cfg.seed, epoch])
+    sums: dict[str, float] = {}
+    n_batches = 0
+    for batch in sampler.iterate(cfg.batch_size, rng):
+        try:
+            batch_metrics = step(_to_device(batch, device))
+        except FloatingPointError as err:
+            raise FloatingPointError(f"{err} at epoch {epoch}") from None
+        for k, v in batch_metrics.items():
+            sums[k] = sums.get(k, 0.0) + v
+        n_batches += 1
+    metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
+    metrics["lr"] = step.lr_scheduler.get_last_lr()[0]
+    return metrics
 
 
 class TrainStep:
