@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -23,37 +24,16 @@ from typing import Any
 import torch
 from _checkout import load_core_policy
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.core_policy.test_train_step import plain_step as _plain
+
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("dp3", "ours")
 
 
 def plain_step(mods: dict[str, Any], policy: torch.nn.Module, tc: Any):
-    """What train() did per step before make_train_step existed."""
-    from diffusers.optimization import get_cosine_schedule_with_warmup
-    from diffusers.training_utils import EMAModel
-
-    opt = torch.optim.AdamW(
-        policy.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay
-    )
-    sched = get_cosine_schedule_with_warmup(opt, tc.warmup_steps, tc.epochs * 1000)
-    ema = EMAModel(
-        policy.parameters(),
-        decay=tc.ema_max,
-        min_decay=0.0,
-        use_ema_warmup=True,
-        inv_gamma=1.0,
-        power=tc.ema_power,
-    )
-
-    def step(batch: dict[str, Any]) -> None:
-        loss, _ = policy.compute_loss(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        ema.step(policy.parameters())
-
-    return step
+    """What train() did per step before make_train_step existed (the tests' plain path)."""
+    return _plain(policy, tc)[0]
 
 
 def setup(mods: dict[str, Any], variant: str, state: dict | None, batch: dict, obs: dict):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -45,29 +46,38 @@ def _batches(buffer_path: Path, cfg, n: int = 5) -> list[dict]:
     return [sampler.batch(rng.choice(len(sampler), 8, replace=False)) for _ in range(n)]
 
 
-def _plain_train(policy: MTGPolicy, batches: list[dict]) -> tuple[list[float], EMAModel]:
+def plain_step(policy: torch.nn.Module, tc: Any) -> tuple[Any, EMAModel]:
+    """The plain path the optimised step must match (what train() did per step before
+    make_train_step): per-parameter AdamW, cosine warmup, diffusers' EMAModel. Also the
+    'before' of bench/policy_before_after.py. step(batch) -> loss."""
     opt = torch.optim.AdamW(
-        policy.parameters(), lr=TC.lr, betas=TC.betas, weight_decay=TC.weight_decay
+        policy.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay
     )
-    sched = get_cosine_schedule_with_warmup(opt, TC.warmup_steps, TC.epochs * 1000)
+    sched = get_cosine_schedule_with_warmup(opt, tc.warmup_steps, tc.epochs * 1000)
     ema = EMAModel(
         policy.parameters(),
-        decay=TC.ema_max,
+        decay=tc.ema_max,
         min_decay=0.0,
         use_ema_warmup=True,
         inv_gamma=1.0,
-        power=TC.ema_power,
+        power=tc.ema_power,
     )
-    losses = []
-    for batch in batches:
+
+    def step(batch: dict[str, Any]) -> float:
         loss, _ = policy.compute_loss(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         ema.step(policy.parameters())
-        losses.append(float(loss.detach()))
-    return losses, ema
+        return float(loss.detach())
+
+    return step, ema
+
+
+def _plain_train(policy: MTGPolicy, batches: list[dict]) -> tuple[list[float], EMAModel]:
+    step, ema = plain_step(policy, TC)
+    return [step(batch) for batch in batches], ema
 
 
 @pytest.mark.parametrize("variant", ["dp3", "ours"])

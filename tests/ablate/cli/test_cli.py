@@ -83,6 +83,16 @@ def _ablate(*args: str, **kwargs) -> subprocess.Popen:
     )  # fmt: skip
 
 
+def wait_for_checkpoint(driver: subprocess.Popen, runs: Path, timeout: float = 180) -> set[str]:
+    """Until some run of the driver has written a checkpoint; the run keys that have one."""
+    deadline = time.time() + timeout
+    while not list(runs.glob("*/latest.ckpt")):
+        assert driver.poll() is None, driver.communicate()[0]
+        assert time.time() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+    return {p.parent.name for p in runs.glob("*/latest.ckpt")}
+
+
 def _wait_unlocked(run_dirs: list[Path], timeout: float = 60) -> None:
     """Until no old worker holds a run directory (Ray reaps them after the driver dies)."""
     deadline = time.time() + timeout
@@ -115,13 +125,8 @@ def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -
     ]
     driver = _ablate(*args)
     runs = workdir.root / "runs"
-    deadline = time.time() + 180
     try:
-        while not list(runs.glob("*/latest.ckpt")):
-            assert driver.poll() is None, driver.communicate()[0]
-            assert time.time() < deadline, "no checkpoint appeared"
-            time.sleep(0.05)
-        interrupted = {p.parent.name for p in runs.glob("*/latest.ckpt")}
+        interrupted = wait_for_checkpoint(driver, runs)
         os.kill(driver.pid, signal.SIGKILL)  # the driver only; Ray reaps its own workers
         driver.wait()
     finally:

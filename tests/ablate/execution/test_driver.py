@@ -5,13 +5,12 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import time
 
 import pytest
 from mlflow.tracking import MlflowClient
 
 from ablate.tracking import records as R
-from tests.ablate.cli.test_cli import _ablate
+from tests.ablate.cli.test_cli import _ablate, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
 
 
@@ -22,13 +21,8 @@ def test_second_driver_is_refused_and_ctrl_c_marks_runs_killed(write_yaml, workd
     spec = write_yaml("i.yaml", raw)
     args = ["run", str(spec), "--workdir", str(workdir.root), "--max-parallel", "2"]
     driver = _ablate(*args, "--no-progress")
-    runs = workdir.root / "runs"
-    deadline = time.time() + 180
     try:
-        while not list(runs.glob("*/latest.ckpt")):
-            assert driver.poll() is None, driver.communicate()[0]
-            assert time.time() < deadline, "no checkpoint appeared"
-            time.sleep(0.05)
+        wait_for_checkpoint(driver, workdir.root / "runs")
         # A second driver on the same study and work directory is a clean user error.
         second = _ablate(*args, "--no-progress")
         out = second.communicate(timeout=120)[0]
