@@ -114,6 +114,9 @@ class TrendConfig(_Strict):
     predictor: Literal["mlp", "diffusion"] = "mlp"
     predictor_diffusion_steps: int = Field(50, ge=2, le=MAX_DIFFUSION_STEPS)
     input_norm: bool = True
+    # Mixed training: the shared task embedding also enters F_phi, so one trend encoder can tell
+    # tasks' interaction semantics apart (paper). No effect without a task embedding (per task).
+    task_conditioned: bool = True
     conditioning: Literal["latent", "explicit_points"] = "latent"
     injection: Injection = "bottleneck"
     gate_bias: float = -2.0

@@ -79,16 +79,19 @@ class MTGPolicy(nn.Module):
         state = self.normalizer.normalize("state", raw_state)
         f_p, f_q = self.obs_encoder(pc, state)
         frames = torch.cat([f_p, f_q], dim=-1)  # (B, N, d)
+        task = self.task_embed(obs["task_id"].long()) if self.task_embed is not None else None
         z = None
         if self.trend is not None and self.fuse is not None:
             norm_in = self.trend.cfg.input_norm
-            z = self.trend.latent(pc if norm_in else raw_pc, state if norm_in else raw_state)
+            z = self.trend.latent(
+                pc if norm_in else raw_pc, state if norm_in else raw_state, task
+            )  # fmt: skip
             u = self.trend.guidance(z)  # (B, psi_dim), shared by every frame
             u = u.unsqueeze(1).expand(-1, frames.shape[1], -1)
             frames = self.fuse(torch.cat([frames, u], dim=-1))  # h_i, (B, N, d)
         parts = [frames.flatten(1)]
-        if self.task_embed is not None:
-            parts.append(self.task_embed(obs["task_id"].long()))
+        if task is not None:
+            parts.append(task)  # (B, te): the same embedding dp3 gets
         return torch.cat(parts, dim=-1), frames, z
 
     # --- training -----------------------------------------------------------------------------

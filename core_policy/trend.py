@@ -81,6 +81,9 @@ class TrendPathway(nn.Module):
         self.cfg = t
         self.encoder = FrameEncoder(cfg.encoder, cfg.state_dim)  # E_trend, separate weights
         in_dim = n * (self.encoder.out_dim + cfg.state_dim)
+        te = cfg.task_embedding
+        self.task_dim = te.dim if (te.n_tasks and t.task_conditioned) else 0
+        in_dim += self.task_dim  # the policy's shared task embedding, mixed training only
         self.f_phi = nn.Sequential(  # two hidden layers; z_t is the second
             nn.Linear(in_dim, t.hidden_dim),
             nn.ReLU(),
@@ -99,11 +102,17 @@ class TrendPathway(nn.Module):
             nn.Linear(psi_in, t.psi_dim), nn.Mish(), nn.Linear(t.psi_dim, t.psi_dim)
         )
 
-    def latent(self, point_cloud: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        # point_cloud: (B, N, P, 3), state: (B, N, D_s) -> z_t: (B, latent_dim)
+    def latent(
+        self, point_cloud: torch.Tensor, state: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        # point_cloud: (B, N, P, 3), state: (B, N, D_s), task: (B, te) or None -> z_t: (B, latent)
         f_p, f_q = self.encoder(point_cloud, state)
-        e = torch.cat([f_p, f_q, state], dim=-1)  # (B, N, e + D_s)
-        return self.f_phi(e.flatten(1))
+        e = torch.cat([f_p, f_q, state], dim=-1).flatten(1)  # (B, N * (e + D_s))
+        if self.task_dim:
+            if task is None:
+                raise ValueError("a task-conditioned trend pathway needs the task embedding")
+            e = torch.cat([e, task], dim=-1)  # (B, N * (e + D_s) + te)
+        return self.f_phi(e)
 
     def guidance(self, z: torch.Tensor) -> torch.Tensor:
         """u_t = psi(z_t) (B, psi_dim); explicit_points embeds the decoded targets instead."""

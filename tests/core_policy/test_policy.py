@@ -94,3 +94,32 @@ def test_paper_preset_overhead_is_small_and_from_trend_and_gate() -> None:
     modules = ours["modules"]
     assert modules["injection"] + modules["trend"] + modules["fuse"] == ours["overhead"]
     assert rows["bottleneck"]["params"] == ours["params"]
+
+
+def test_mixed_training_conditions_the_trend_latent_on_the_task(synthetic_zarr: Path) -> None:
+    """Mixed training: the shared task embedding enters F_phi, so z changes with the task id
+    (and dp3 gets the same embedding in its global condition); per-task training is unchanged."""
+    torch.manual_seed(0)
+    mixed = tiny_config({"task_embedding": {"n_tasks": 3, "dim": 8}})
+    policy = fit_policy(mixed, ReplayBuffer.load(synthetic_zarr)).eval()
+    obs = _batch(synthetic_zarr, mixed, 2)["obs"]
+    _, _, z0 = policy._condition({**obs, "task_id": torch.zeros(2, dtype=torch.long)})
+    _, _, z2 = policy._condition({**obs, "task_id": torch.full((2,), 2, dtype=torch.long)})
+    assert not torch.allclose(z0, z2)
+    off = tiny_config(
+        {"task_embedding": {"n_tasks": 3, "dim": 8}, "trend": {"task_conditioned": False}}
+    )
+    blind = fit_policy(off, ReplayBuffer.load(synthetic_zarr)).eval()
+    _, _, b0 = blind._condition({**obs, "task_id": torch.zeros(2, dtype=torch.long)})
+    _, _, b2 = blind._condition({**obs, "task_id": torch.full((2,), 2, dtype=torch.long)})
+    assert torch.equal(b0, b2)  # the ablation: a trend encoder that never sees the task
+    assert param_counts(mixed)["total"] - param_counts(off)["total"] == 8 * 32  # F_phi's input
+    # Per task (no embedding) the field changes nothing: same parameters, same latent.
+    per_task_on, per_task_off = tiny_config(), tiny_config({"trend": {"task_conditioned": False}})
+    assert param_counts(per_task_on) == param_counts(per_task_off)
+    torch.manual_seed(1)
+    a = fit_policy(per_task_on, ReplayBuffer.load(synthetic_zarr)).eval()
+    torch.manual_seed(1)
+    b = fit_policy(per_task_off, ReplayBuffer.load(synthetic_zarr)).eval()
+    plain = _batch(synthetic_zarr, per_task_on, 2)["obs"]
+    assert torch.equal(a._condition(plain)[2], b._condition(plain)[2])
