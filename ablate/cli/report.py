@@ -63,19 +63,10 @@ def report(
     ] = False,
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
-    from ablate.report.build import ReportError, ReportOptions, make_report, parse_formats
-    from ablate.report.checkpoints import CheckpointRule, CheckpointRuleError
-    from ablate.tracking.tracker import Tracker
+    from ablate.report.build import ReportOptions, make_report_in, parse_formats
 
     with user_errors():
-        if checkpoint is not None:
-            try:
-                CheckpointRule.parse(checkpoint)
-            except CheckpointRuleError as e:
-                raise ReportError(f"--checkpoint: {e}") from None
         wd = Workdir.resolve(workdir, create=False)  # a report only reads the store
-        if not Tracker.store_exists(wd):
-            raise ReportError(f"no tracking store in {wd.root}: run `ablate run SPEC` first")
         options = ReportOptions(
             formats=parse_formats(format),
             figure=figure,
@@ -87,7 +78,7 @@ def report(
             resample_tasks=resample_tasks,
             optuna_storage=wd.existing_optuna_storage,
         )
-        result = make_report(study_or_spec, wd.tracking_uri, out, options)
+        result = make_report_in(wd, study_or_spec, out, options)
     for path in result.paths:
         typer.echo(str(path))
     for line in result.missing:

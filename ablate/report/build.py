@@ -27,7 +27,12 @@ from mlflow.tracking import MlflowClient
 
 from ablate.report.captions import interim_notes, missing_lines, write_captions
 from ablate.report.categories import resolve_categories
-from ablate.report.checkpoints import CheckpointRule, candidate_evaluations, select_checkpoints
+from ablate.report.checkpoints import (
+    CheckpointRule,
+    CheckpointRuleError,
+    candidate_evaluations,
+    select_checkpoints,
+)
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.summary import (
@@ -66,6 +71,8 @@ from ablate.tracking.results import (
     study_tasks,
     tidy_table,
 )
+from ablate.tracking.tracker import Tracker
+from ablate.workdir import Workdir
 
 log = logging.getLogger(__name__)
 
@@ -315,6 +322,21 @@ class ReportResult:
     missing: list[str]
 
 
+def make_report_in(
+    workdir: Workdir, study_or_spec: str | None, out: Path | None, options: ReportOptions
+) -> ReportResult:
+    """`ablate report` over a work directory: the rule is checked before the store is read,
+    and a work directory without a tracking store is a clear error, not an empty report."""
+    if options.checkpoint is not None:
+        try:
+            CheckpointRule.parse(options.checkpoint)
+        except CheckpointRuleError as e:
+            raise ReportError(f"--checkpoint: {e}") from None
+    if not Tracker.store_exists(workdir):
+        raise ReportError(f"no tracking store in {workdir.root}: run `ablate run SPEC` first")
+    return make_report(study_or_spec, workdir.tracking_uri, out, options)
+
+
 def make_report(
     study_or_spec: str | None,
     tracking_uri: str,
@@ -347,6 +369,7 @@ __all__ = [
     "UnknownStudyError",
     "build_report",
     "make_report",
+    "make_report_in",
     "parse_formats",
     "write_report",
 ]

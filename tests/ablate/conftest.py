@@ -51,6 +51,29 @@ TINY_STUDY: dict[str, Any] = {
 }
 
 
+# The same tiny study on the "fake" benchmark (fixture fake_benchmark): validation and planning
+# only, nothing trains.
+FAKE_STUDY: dict[str, Any] = {
+    "benchmark": {"name": "fake"},
+    "tasks": ["reach-v3", "push-v3"],
+    "seeds": [0, 1],
+    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "train": {"epochs": 4, "batch_size": 8},
+    "data": {"demos": 2},
+    "eval": {"every_epochs": 2, "episodes": 1},
+    "variants": [
+        {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
+        {"name": "ours", "axis": "guidance"},
+    ],
+}
+
+
+def fake_study(**changes: Any) -> dict[str, Any]:
+    out = copy.deepcopy(FAKE_STUDY)
+    out.update(changes)
+    return out
+
+
 def tiny_study(**changes: Any) -> dict[str, Any]:
     out = copy.deepcopy(TINY_STUDY)
     out.update(changes)

@@ -80,6 +80,16 @@ def _plain_train(policy: MTGPolicy, batches: list[dict]) -> tuple[list[float], E
     return [step(batch) for batch in batches], ema
 
 
+def _assert_sampling_matches_plain(policy, obs: dict, noise: torch.Tensor, monkeypatch) -> None:
+    """The optimised sampler and the plain one (old PointNet, nn.Conv1d) give the same actions."""
+    fast = policy.predict_action(obs, noise=noise)
+    with monkeypatch.context() as m:
+        m.setattr(PointNetEncoder, "forward", _plain_pointnet)
+        m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)
+        plain = _plain_predict(policy, obs, noise)
+    torch.testing.assert_close(fast, plain, atol=ACTION_ATOL, rtol=0)
+
+
 @pytest.mark.parametrize("variant", ["dp3", "ours"])
 def test_train_step_matches_plain_path(
     variant: str, synthetic_zarr: Path, monkeypatch: pytest.MonkeyPatch
@@ -137,22 +147,12 @@ def test_predict_action_matches_plain_path(
     noise = torch.randn(
         3, cfg.horizon.horizon, cfg.action_dim, generator=torch.Generator().manual_seed(7)
     )
-    fast = policy.predict_action(obs, noise=noise)
-    with monkeypatch.context() as m:
-        m.setattr(PointNetEncoder, "forward", _plain_pointnet)
-        m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)
-        plain = _plain_predict(policy, obs, noise)
-    torch.testing.assert_close(fast, plain, atol=ACTION_ATOL, rtol=0)
+    _assert_sampling_matches_plain(policy, obs, noise, monkeypatch)
     # weights changed in place (optimizer step, EMA copy): the sampler's packed conv weights follow
     with torch.no_grad():
         for p in policy.parameters():
             p.mul_(0.9)
-    fast = policy.predict_action(obs, noise=noise)
-    with monkeypatch.context() as m:
-        m.setattr(PointNetEncoder, "forward", _plain_pointnet)
-        m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)
-        plain = _plain_predict(policy, obs, noise)
-    torch.testing.assert_close(fast, plain, atol=ACTION_ATOL, rtol=0)
+    _assert_sampling_matches_plain(policy, obs, noise, monkeypatch)
     # the same seed gives the same sample on the optimised path (batch 1, via generator)
     one = {k: v[:1] for k, v in obs.items()}
     a = policy.predict_action(one, generator=torch.Generator().manual_seed(3))

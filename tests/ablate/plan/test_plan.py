@@ -12,19 +12,13 @@ from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.records import MIXED
 from core_policy.digest import canonical_json, sha256_of
+from tests.ablate.conftest import FAKE_STUDY, fake_study
 
-SPEC: dict[str, Any] = {
-    "name": "keys",
-    "benchmark": {"name": "fake", "options": {"n_points": 64}},
-    "tasks": ["reach-v3", "push-v3"],
-    "seeds": [0, 1],
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
-    "train": {"epochs": 4, "batch_size": 8},
-    "data": {"demos": 2},
-    "eval": {"every_epochs": 2, "episodes": 1},
-    "variants": [
-        {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
-        {"name": "ours", "axis": "guidance"},
+SPEC: dict[str, Any] = fake_study(
+    name="keys",
+    benchmark={"name": "fake", "options": {"n_points": 64}},
+    variants=[
+        *FAKE_STUDY["variants"],
         # Same resolved config as "ours": must share its key (trained once).
         {
             "name": "bottleneck",
@@ -32,7 +26,7 @@ SPEC: dict[str, Any] = {
             "diff": {"policy": {"trend": {"injection": "bottleneck"}}},
         },
     ],
-}
+)
 
 
 @pytest.fixture

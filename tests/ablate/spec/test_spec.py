@@ -10,20 +10,11 @@ import pytest
 
 from ablate.spec.loading import load_spec, resolve_variants
 from ablate.spec.models import SpecError
+from tests.ablate.conftest import fake_study
 
-BASE: dict[str, Any] = {
-    "benchmark": {"name": "fake"},
-    "tasks": ["reach-v3", "push-v3"],
-    "seeds": [0, 1],
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}, "trend": {"offsets": [2, 4]}},
-    "train": {"epochs": 4, "batch_size": 8},
-    "data": {"demos": 2},
-    "eval": {"every_epochs": 2, "episodes": 1},
-    "variants": [
-        {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
-        {"name": "ours", "axis": "guidance"},
-    ],
-}
+BASE: dict[str, Any] = fake_study(
+    policy={"unet": {"down_dims": [16, 32], "n_groups": 4}, "trend": {"offsets": [2, 4]}}
+)
 
 
 def study(**changes: Any) -> dict[str, Any]:
