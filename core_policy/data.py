@@ -1,12 +1,14 @@
 """Demonstration data: a zarr replay buffer in DP3's layout and a padded window sampler.
 
 Layout (README.md, "Benchmarks"): data/{point_cloud,state,action,ee_pose}, meta/{episode_ends,
-episode_task}, root attrs {"tasks", ...}. The whole buffer is read into memory: embedded
-datasets are small, and vectorised numpy gathers make batching nearly free next to the model.
+episode_task}, root attrs {"tasks", ...}. The buffer is read into memory (embedded datasets are
+small, and vectorised numpy gathers make batching nearly free next to the model), except arrays
+too large to hold per run (paper-scale point clouds), which are memory-mapped (replay_mmap).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +19,7 @@ import torch
 import zarr
 
 from core_policy.digest import sha256_of
+from core_policy.envs.replay_mmap import MMAP_ABOVE_BYTES, mapped_array
 from core_policy.envs.replay_zarr import (
     DATA_KEYS,
     Episode,
@@ -49,9 +52,21 @@ class ReplayBuffer:
         return list(self.attrs.get("tasks", []))
 
     @classmethod
-    def load(cls, path: str | Path) -> ReplayBuffer:
+    def load(cls, path: str | Path, mmap_above_bytes: int | None = None) -> ReplayBuffer:
+        """Read the buffer at `path`; data arrays over `mmap_above_bytes` (default
+        MMAP_ABOVE_BYTES, or $CORE_POLICY_MMAP_ABOVE_BYTES) are memory-mapped instead of read
+        (replay_mmap says why), so only the windows a batch gathers are ever copied."""
+        if mmap_above_bytes is None:
+            mmap_above_bytes = int(os.environ.get("CORE_POLICY_MMAP_ABOVE_BYTES", MMAP_ABOVE_BYTES))
         root = zarr.open_group(str(path), mode="r")
-        data = {k: np.asarray(root["data"][k][:], dtype=np.float32) for k in DATA_KEYS}
+        attrs = dict(root.attrs)
+        data: dict[str, np.ndarray] = {}
+        for k in DATA_KEYS:
+            arr = root["data"][k]
+            if int(np.prod(arr.shape)) * 4 > mmap_above_bytes:
+                data[k] = mapped_array(path, f"data/{k}", arr, attrs)
+            else:
+                data[k] = np.asarray(arr[...], dtype=np.float32)
         ends = np.asarray(root["meta"]["episode_ends"][:], dtype=np.int64)
         meta = root["meta"]
         task = (
@@ -59,7 +74,7 @@ class ReplayBuffer:
             if "episode_task" in meta
             else np.zeros(len(ends), dtype=np.int64)
         )
-        buf = cls(**data, episode_ends=ends, episode_task=task, attrs=dict(root.attrs))
+        buf = cls(**data, episode_ends=ends, episode_task=task, attrs=attrs)
         buf.validate(path)
         return buf
 

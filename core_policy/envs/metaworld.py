@@ -37,7 +37,7 @@ from core_policy.envs.camera import PointCloudConfig, RayCastCamera
 from core_policy.envs.demos import GENERATOR_VERSION, collect_demos
 from core_policy.envs.metaworld_lengths import demo_lengths
 from core_policy.envs.metaworld_tasks import ALL_V3_TASKS, DIFFICULTY
-from core_policy.envs.replay_zarr import build_cached, digest_of, read_arrays
+from core_policy.envs.replay_zarr import build_cached, digest_of, open_arrays
 from core_policy.evaluate import RAW_OBS_KEY, Evaluator, Frame
 
 if TYPE_CHECKING:
@@ -256,7 +256,7 @@ class MetaWorldBenchmark(Benchmark):
         names = self.check_tasks(tasks)
         path = self._cache_path(names, n_demos, seed, cache_dir)
         if (path / "meta").exists():
-            ends = read_arrays(path)["meta/episode_ends"]
+            ends = open_arrays(path, groups=("meta",))["meta/episode_ends"]
             return np.diff(ends, prepend=0).astype(int).tolist(), "demo cache"
         lengths: list[int] = []
         for task in names:

@@ -16,7 +16,7 @@ import hashlib
 import os
 import shutil
 import uuid
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,9 +56,21 @@ def digest_of(spec: dict[str, Any]) -> str:
     return sha256_of(spec)
 
 
-def array_checksum(arr: np.ndarray) -> str:
-    """sha256 hex of an array's bytes (C order)."""
-    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()
+def frame_blocks(arr: Any, frames: int = _CHUNK_FRAMES * 10) -> Iterator[np.ndarray]:
+    """Consecutive blocks of `frames` leading-axis rows of an in-memory, memory-mapped or zarr
+    array, as numpy arrays: whole-array passes (checksums, normalizer limits) then hold one block
+    in memory instead of the array (gigabytes at paper scale)."""
+    for start in range(0, arr.shape[0], frames):
+        yield np.asarray(arr[start : start + frames])
+
+
+def array_checksum(arr: Any) -> str:
+    """sha256 hex of an array's bytes (C order), streamed block by block (same digest as hashing
+    the whole array at once)."""
+    h = hashlib.sha256()
+    for block in frame_blocks(arr):
+        h.update(np.ascontiguousarray(block).data)
+    return h.hexdigest()
 
 
 def write_replay(
@@ -91,18 +103,21 @@ def write_replay(
     )
 
 
-def read_arrays(path: Path) -> dict[str, np.ndarray]:
-    """All arrays of a DP3-layout zarr, keyed "data/<key>" and "meta/<key>" (present ones only)."""
-    import zarr
+def open_arrays(path: Path, groups: Sequence[str] = ("data", "meta")) -> dict[str, Any]:
+    """The arrays of a DP3-layout zarr, keyed "data/<key>" and "meta/<key>" (present ones only):
+    meta arrays read into memory (a few numbers per episode), data arrays as lazy zarr arrays
+    (shape, dtype, slicing) that are read only where sliced."""
+    import zarr  # here, not at import: dataset digests need no zarr
 
     root = zarr.open_group(str(path), mode="r")
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, Any] = {}
     for group, keys in (("data", DATA_KEYS), ("meta", META_KEYS)):
-        if group not in root:
+        if group not in groups or group not in root:
             continue
         for key in keys:
             if key in root[group]:
-                out[f"{group}/{key}"] = np.asarray(root[group][key][...])
+                arr = root[group][key]
+                out[f"{group}/{key}"] = np.asarray(arr[...]) if group == "meta" else arr
     return out
 
 
@@ -147,7 +162,7 @@ def invalid_reason(path: Path, digest: str) -> str | None:
             return "no completion marker"
         if attrs.get("digest") != digest:
             return f"digest {attrs.get('digest')} != {digest}"
-        arrays = read_arrays(path)
+        arrays = open_arrays(path)
     except Exception as exc:  # unreadable metadata or chunks: corrupted
         return f"unreadable ({type(exc).__name__}: {exc})"
     problem = check_layout(arrays, len(attrs.get("tasks", [])))
@@ -155,7 +170,11 @@ def invalid_reason(path: Path, digest: str) -> str | None:
         return problem
     sums = attrs.get("checksums", {})
     for name, arr in arrays.items():
-        if sums.get(name) != array_checksum(arr):
+        try:
+            ok = sums.get(name) == array_checksum(arr)
+        except Exception as exc:  # a chunk that cannot be read or decoded: corrupted
+            return f"unreadable {name} ({type(exc).__name__}: {exc})"
+        if not ok:
             return f"checksum mismatch in {name}"
     return None
 

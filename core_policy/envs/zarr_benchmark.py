@@ -25,7 +25,7 @@ from core_policy.envs.replay_zarr import (
     build_cached,
     check_layout,
     digest_of,
-    read_arrays,
+    open_arrays,
 )
 
 
@@ -73,8 +73,9 @@ class ZarrBenchmark(Benchmark):
         return self._action_dim
 
     @cached_property
-    def _arrays(self) -> dict[str, np.ndarray]:
-        arrays = read_arrays(self.path)
+    def _arrays(self) -> dict[str, Any]:
+        """Meta arrays in memory, data arrays lazy (a paper-scale file is never read whole)."""
+        arrays = open_arrays(self.path)
         problem = check_layout(arrays, len(self._tasks))
         if problem:
             raise ValueError(f"{self.path}: {problem}")
@@ -146,7 +147,7 @@ class ZarrBenchmark(Benchmark):
             starts = np.concatenate([[0], ends[:-1]])
             episodes = [
                 Episode(
-                    *(a[f"data/{k}"][starts[e] : ends[e]] for k in DATA_KEYS),
+                    *(np.asarray(a[f"data/{k}"][starts[e] : ends[e]]) for k in DATA_KEYS),
                     task_index=new_index,
                 )
                 for new_index, t in enumerate(names)
