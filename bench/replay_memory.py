@@ -11,7 +11,7 @@ what k runs on a node each pay) and RssFile (mapped file pages: the page cache a
 buffer is read through, shared by every run on the node and reclaimable). VmHWM is the kernel's
 peak of their sum.
 
-    python bench/replay_memory.py [--scale 0.1] [--before REF] [--json bench/replay_memory.json]
+    python bench/replay_memory.py [--scale 0.1] [--before REF] [--json bench/results/replay_memory.json]
 
 --before REF measures git commit REF too (a temporary worktree), in the same invocation, on the
 same file, and prints after/before ratios.
@@ -133,7 +133,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, default=200)
     ap.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()) / "replay-memory")
     ap.add_argument("--before", default=None, help="git commit to measure too, same run")
-    ap.add_argument("--json", type=Path, default=HERE / "bench" / "replay_memory.json")
+    ap.add_argument("--json", type=Path, default=HERE / "bench" / "results" / "replay_memory.json")
     ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--path", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -189,6 +189,7 @@ def main() -> None:
         "results": results,
         "extrapolated_gib": extrapolated,
     }  # fmt: skip
+    args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2))
     print(f"wrote {args.json}")
 
