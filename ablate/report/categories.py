@@ -92,12 +92,17 @@ def benchmark_categories(benchmark: str | None) -> dict[str, str]:
     """
     if not benchmark:
         return {}
-    from core_policy.envs import benchmark_names, get_benchmark
+    from core_policy.envs import BenchmarkPluginError, benchmark_names, get_benchmark
 
-    if benchmark in benchmark_names():
+    try:
+        known = benchmark in benchmark_names()
+    except BenchmarkPluginError as e:  # two installed plugins claim one name
+        log.warning("warning: %s; grouping by the other sources", e)
+        known = False
+    if known:
         try:
             return dict(get_benchmark(benchmark).categories())
-        except (ImportError, OSError, TypeError, ValueError) as e:
+        except (BenchmarkPluginError, ImportError, OSError, TypeError, ValueError) as e:
             # e.g. a simulator that is not installed here, or a dataset-only benchmark that
             # needs its path: the report still renders, and says why the grouping is coarser.
             log.warning(

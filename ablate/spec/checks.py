@@ -30,14 +30,19 @@ def _has(d: Any, path: tuple[Any, ...]) -> bool:
 
 def option_issues(bench: BenchmarkSpec, prov: Provenance) -> list[SpecIssue]:
     """Unknown benchmark names and options the adapter does not take, before building it."""
-    from core_policy.envs import benchmark_names
+    from core_policy.envs import BenchmarkPluginError, benchmark_names
     from core_policy.envs.base import benchmark_factory
 
-    if bench.name not in benchmark_names():
-        msg = f"unknown benchmark; available: {', '.join(benchmark_names())}"
-        return [prov.issue("benchmark.name", msg, bench.name)]
+    try:  # installed plugins (entry points) are names like the built-ins
+        names = benchmark_names()
+        if bench.name not in names:
+            msg = f"unknown benchmark; available: {', '.join(names)}"
+            return [prov.issue("benchmark.name", msg, bench.name)]
+        factory = benchmark_factory(bench.name)
+    except BenchmarkPluginError as e:  # a clash or a plugin that fails to import
+        return [prov.issue("benchmark.name", str(e), bench.name)]
     try:
-        params = inspect.signature(benchmark_factory(bench.name)).parameters.values()
+        params = inspect.signature(factory).parameters.values()
     except (TypeError, ValueError):  # no introspectable signature: let the adapter judge
         return []
     if any(p.kind is p.VAR_KEYWORD for p in params):

@@ -1,10 +1,14 @@
 """Benchmark adapters. `get_benchmark(name, **options)` is the only entry point the orchestrator
-needs; "metaworld" (embedded, simulated) and "zarr" (dataset-only) are registered."""
+needs; "metaworld" (embedded, simulated) and "zarr" (dataset-only) are built in, and any installed
+package adds its own through the "ablate.benchmarks" entry-point group (base.py)."""
 
 from core_policy.envs.base import (
+    ENTRY_POINT_GROUP,
     Benchmark,
+    BenchmarkPluginError,
     DatasetRef,
     benchmark_names,
+    benchmark_source,
     dataset_digest,
     get_benchmark,
     register_benchmark,
@@ -19,11 +23,14 @@ from core_policy.envs.metaworld_tasks import (
 __all__ = [
     "CATEGORY_ORDER",
     "DIFFICULTY",
+    "ENTRY_POINT_GROUP",
     "GOAL_NOT_IN_CLOUD",
     "QUICKSTART_TASKS",
     "Benchmark",
+    "BenchmarkPluginError",
     "DatasetRef",
     "benchmark_names",
+    "benchmark_source",
     "dataset_digest",
     "get_benchmark",
     "register_benchmark",

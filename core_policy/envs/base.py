@@ -4,11 +4,17 @@ The orchestrator never imports a simulator: it asks `get_benchmark(name, **optio
 that lists tasks, builds (or finds) the demonstration dataset, and optionally builds an evaluator.
 Dataset-only benchmarks (an existing DP3-layout zarr from RoboTwin, LIBERO, ...) implement the same
 interface and return no evaluator, so a study can train on them without any code change.
+
+Benchmarks are named by the "ablate.benchmarks" entry-point group: an installed package that
+declares ``my_sim = "my_lab.bench:MySimBenchmark"`` there is usable as ``benchmark: {name:
+my_sim}`` with no change here. Discovery reads metadata only; a plugin's module is imported when
+its benchmark is first used.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -104,38 +110,137 @@ class Benchmark(ABC):
 
 BenchmarkFactory = Callable[..., Benchmark]
 
-# name -> "module:attribute" (imported on first use, so that listing benchmarks or building the
-# dataset-only one never imports MuJoCo) or an already imported factory.
-_REGISTRY: dict[str, str | BenchmarkFactory] = {
+ENTRY_POINT_GROUP = "ablate.benchmarks"
+"""Entry-point group a lab's package declares its benchmarks in, ``name = "module:Class"``
+(a plain string: core_policy never imports the orchestrator that reads it)."""
+
+_OWN_DISTRIBUTION = "ablate"  # the distribution that ships core_policy and its two benchmarks
+
+# The two benchmarks of this repository, also declared as entry points in its pyproject.toml.
+# This table is the fallback for a source tree whose distribution metadata is absent or predates
+# those entry points (not installed, or not reinstalled since): the same names, the same targets.
+_BUILTIN: dict[str, str] = {
     "metaworld": "core_policy.envs.metaworld:MetaWorldBenchmark",
     "zarr": "core_policy.envs.zarr_benchmark:ZarrBenchmark",
 }
+_BUILTIN_SOURCE = "core_policy's built-in table"
+
+
+class BenchmarkPluginError(RuntimeError):
+    """A benchmark plugin that cannot be used: two sources declare one name, or its module fails
+    to import. The message names the plugin, its entry point and the cause, since the traceback
+    of an import inside the registry says nothing about which installed package is at fault."""
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """One registered benchmark: "module:attribute" (imported on first use, so that listing
+    benchmarks or building the dataset-only one never imports MuJoCo or a lab's simulator) or
+    an already imported factory, and where it was declared (for clash and import errors)."""
+
+    target: str | BenchmarkFactory
+    source: str
+
+
+_registry: dict[str, _Entry] | None = None  # filled on first use by _discover
+
+
+def _entry_point_source(ep: importlib.metadata.EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    where = (
+        f"distribution {dist.name} {dist.version}"
+        if dist is not None
+        else "an unknown distribution"
+    )
+    return f"entry point '{ep.name} = {ep.value}' of {where} (group {ENTRY_POINT_GROUP!r})"
+
+
+def _discover() -> dict[str, _Entry]:
+    """The registry: built-ins, then every installed ``ablate.benchmarks`` entry point.
+
+    Reads distribution metadata only; no plugin module is imported here. Cached: a package
+    installed after the first call is seen by the next process (Ray workers are new processes).
+    """
+    global _registry
+    if _registry is not None:
+        return _registry
+    found = {name: _Entry(target, _BUILTIN_SOURCE) for name, target in _BUILTIN.items()}
+    for ep in sorted(
+        importlib.metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name
+    ):
+        dist = getattr(ep, "dist", None)
+        source = _entry_point_source(ep)
+        own = dist is not None and dist.name == _OWN_DISTRIBUTION
+        if own and found.get(ep.name, _Entry("", "")).source == _BUILTIN_SOURCE:
+            found[ep.name] = _Entry(ep.value, f"{source}, built-in")  # installed form of one
+            continue
+        if ep.name in found:
+            if found[ep.name].source == source:
+                continue  # one distribution seen twice on sys.path (e.g. a checkout and a copy)
+            raise BenchmarkPluginError(
+                f"benchmark {ep.name!r} is declared twice: by {found[ep.name].source} and by "
+                f"{source}; uninstall one of them or rename its entry point"
+            )
+        found[ep.name] = _Entry(ep.value, source)
+    _registry = found
+    return found
 
 
 def register_benchmark(name: str, factory: str | BenchmarkFactory) -> None:
-    """Add a benchmark under `name` (a factory or a lazy "module:attribute" path)."""
-    if name in _REGISTRY:
-        raise ValueError(f"benchmark {name!r} is already registered")
-    _REGISTRY[name] = factory
+    """Add a benchmark under `name` in this process (a factory or a lazy "module:attribute").
+
+    Ray workers do not see it: a benchmark a study runs on belongs in an entry point.
+    """
+    registry = _discover()
+    if name in registry:
+        raise ValueError(f"benchmark {name!r} is already registered (by {registry[name].source})")
+    registry[name] = _Entry(factory, "register_benchmark()")
 
 
 def benchmark_names() -> list[str]:
-    """Names accepted by get_benchmark."""
-    return sorted(_REGISTRY)
+    """Names accepted by get_benchmark: built-ins, installed plugins, registered factories."""
+    return sorted(_discover())
+
+
+def benchmark_source(name: str) -> str:
+    """Where `name` was declared (a built-in, an entry point of some distribution, ...)."""
+    return _lookup(name).source
+
+
+def _lookup(name: str) -> _Entry:
+    registry = _discover()
+    try:
+        return registry[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown benchmark {name!r}; available: {', '.join(sorted(registry))}"
+        ) from None
 
 
 def benchmark_factory(name: str) -> BenchmarkFactory:
-    """The class (or factory) registered as `name`; its signature lists the benchmark's options."""
+    """The class (or factory) registered as `name`; its signature lists the benchmark's options.
+
+    The first call for a plugin imports its module; any failure there becomes one
+    BenchmarkPluginError naming the plugin, its entry point and the error.
+    """
+    entry = _lookup(name)
+    if not isinstance(entry.target, str):
+        return entry.target
+    module, _, attr = entry.target.partition(":")
     try:
-        factory = _REGISTRY[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown benchmark {name!r}; available: {', '.join(benchmark_names())}"
-        ) from None
-    if isinstance(factory, str):
-        module, attr = factory.split(":")
-        factory = getattr(importlib.import_module(module), attr)
-    return factory
+        factory = importlib.import_module(module)
+        for part in filter(None, attr.split(".")):
+            factory = getattr(factory, part)
+    except Exception as e:
+        raise BenchmarkPluginError(
+            f"benchmark {name!r} ({entry.source}) cannot be loaded: importing "
+            f"{entry.target!r} failed with {type(e).__name__}: {e}"
+        ) from e
+    if not callable(factory):
+        raise BenchmarkPluginError(
+            f"benchmark {name!r} ({entry.source}): {entry.target!r} is not a class or factory"
+        )
+    return factory  # type: ignore[return-value]
 
 
 def get_benchmark(name: str, **options: Any) -> Benchmark:
