@@ -106,6 +106,7 @@ def test_train_step_matches_plain_path(
     torch.manual_seed(0)
     with monkeypatch.context() as m:
         m.setattr(PointNetEncoder, "forward", _plain_pointnet)
+        m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)  # F.conv1d, not the GEMM
         plain_losses, plain_ema = _plain_train(plain, batches)
 
     np.testing.assert_allclose(fast_losses, plain_losses, rtol=LOSS_RTOL)

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from core_policy.config import UNetConfig
-from core_policy.unet import ConditionalUnet1D, GatedFiLM
+from core_policy.unet import ConditionalUnet1D, GatedFiLM, SameConv1d
 
 CFG = UNetConfig(down_dims=(16, 32, 64), step_embed_dim=16, n_groups=4)
 
@@ -37,3 +37,24 @@ def test_unet_keeps_horizon_and_action_shape() -> None:
     unet = ConditionalUnet1D(7, 10, CFG)
     out = unet(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 10))
     assert out.shape == (2, 16, 7)
+
+
+@pytest.mark.parametrize("kernel", [1, 3, 5])
+@pytest.mark.parametrize("length", [1, 2, 4, 8])
+@pytest.mark.parametrize("c_in", [4, 32])
+def test_same_conv_equals_conv1d_with_and_without_autograd(kernel: int, length: int, c_in: int):
+    """SameConv1d's GEMM paths (sampling; training where it is faster) are nn.Conv1d to within
+    fp32 summation order, in outputs and in every gradient."""
+    torch.manual_seed(0)
+    conv = SameConv1d(c_in, 24, kernel)
+    x = torch.randn(5, c_in, length, requires_grad=True)
+    out = conv(x)
+    ref = torch.nn.Conv1d.forward(conv, x)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
+    g = torch.randn_like(ref)
+    grads = torch.autograd.grad(out, (x, conv.weight, conv.bias), g)
+    ref_grads = torch.autograd.grad(ref, (x, conv.weight, conv.bias), g)
+    for a, b in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        torch.testing.assert_close(conv(x), ref, rtol=1e-5, atol=1e-5)
