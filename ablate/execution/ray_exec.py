@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.execution.ray_init import init_ray
 from ablate.execution.worker import RunResult
@@ -39,15 +40,6 @@ class RunMonitor(Protocol):
     def on_eval(self, run: RunSpec, epoch: int, success: float) -> None: ...
 
     def should_stop(self, run: RunSpec) -> bool: ...
-
-
-@dataclass
-class Outcome:
-    run: RunSpec
-    status: str  # finished | cached | failed | killed
-    mlflow_run_id: str | None = None
-    detail: str = ""
-    seconds: float = 0.0  # time inside run_one (trained runs only)
 
 
 @dataclass
@@ -346,11 +338,6 @@ def launch_order(todo: list[list[RunSpec]]) -> list[list[RunSpec]]:
     longest-first leaves the short runs to fill the gaps at the end instead of a long run
     starting last and running alone (measured: the quickstart's 4 runs on 2 slots)."""
     return sorted(todo, key=lambda group: -expected_cost(group[0]))
-
-
-def slot_of(run: RunSpec) -> tuple[str, str, int, str]:
-    """How a study identifies a child run: (variant, task, seed, run_key)."""
-    return (run.variant, run.task, run.seed, run.run_key)
 
 
 def describe(error: BaseException) -> str:

@@ -27,17 +27,20 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from filelock import FileLock, Timeout
 
+from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
-from ablate.execution.ray_exec import Outcome, RayExecutor, RunMonitor, slot_of
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import StudySpec
 from ablate.tracking import records as R
-from ablate.tracking.tracker import Tracker
+from ablate.tracking.snapshot import completed_study
 from ablate.workdir import Workdir
+
+if TYPE_CHECKING:
+    from ablate.execution.ray_exec import RunMonitor
 
 
 class StudyBusyError(RuntimeError):
@@ -92,6 +95,8 @@ PLAN_COLUMNS = ("variant", "axis", "task", "seed", "params", "run_key", "status"
 
 def plan_rows(spec: StudySpec, runs: list[RunSpec], workdir: Workdir) -> list[dict[str, Any]]:
     """The plan table: one row per run with its current status (never creates a store)."""
+    from ablate.tracking.tracker import Tracker
+
     if Tracker.store_exists(workdir):
         statuses = Tracker(workdir).statuses(spec.name, runs, study_locked(workdir, spec.name))
     else:
@@ -127,10 +132,25 @@ def run_study(
     progress: StudyProgress | None = None,
     monitor: RunMonitor | None = None,
 ) -> StudyOutcome:
-    """Bring every run of the plan to FINISHED (or FAILED), tracking everything in MLflow."""
+    """Bring every run of the plan to FINISHED (or FAILED), tracking everything in MLflow.
+
+    A study the store already shows complete returns at once, without importing MLflow or Ray
+    (ablate.tracking.snapshot: it only skips what the full path would skip too).
+    """
     t0 = time.time()
     progress = progress or StudyProgress(len(runs), enabled=False)
     with study_lock(workdir, spec.name):
+        done = completed_study(
+            workdir.tracking_uri, spec.name, [slot_of(r) for r in runs], R.spec_digest(spec)
+        )
+        if done is not None:
+            for run in runs:
+                progress.note(run, "cached")
+            outcomes = [Outcome(run, "cached", done[slot_of(run)]) for run in runs]
+            return StudyOutcome(outcomes, time.time() - t0)
+        from ablate.execution.ray_exec import RayExecutor  # Ray and MLflow: only with work to do
+        from ablate.tracking.tracker import Tracker
+
         tracker = Tracker(workdir)
         exp_id = tracker.experiment_id(spec.name, create=True)
         assert exp_id is not None

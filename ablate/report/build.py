@@ -160,7 +160,7 @@ def read_spec_hints(path: Path) -> SpecHints:
             name,
         )
         return SpecHints(str(name), path=str(path))
-    from ablate.tracking.tracker import spec_digest
+    from ablate.tracking.records import spec_digest
 
     return SpecHints(
         name or spec.name,

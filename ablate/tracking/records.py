@@ -7,6 +7,7 @@ name here so that writer and readers can never drift apart.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 # Tags on every ablate-made MLflow run.
 TAG_KIND = "ablate.kind"  # "study" (parent run) | "run" (trained RunSpec) | "reference" (imported)
@@ -98,3 +99,11 @@ class RunRecord:
     evals: list[EvalPoint] = field(default_factory=list)
     imported: bool = False
     mlflow_run_id: str | None = None
+
+
+def spec_digest(spec: Any) -> str:
+    """sha256 of the validated spec (a StudySpec): two studies with one digest declared the same
+    thing. Here, not in the tracker, so the MLflow-free completeness check can compute it."""
+    from core_policy.digest import sha256_of
+
+    return sha256_of(spec.model_dump(mode="json"))

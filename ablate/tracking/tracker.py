@@ -32,7 +32,6 @@ from ablate.storage import fetch
 from ablate.tracking import records as R
 from ablate.tracking import store as store
 from ablate.workdir import Workdir
-from core_policy.digest import sha256_of
 
 _BATCH = 900  # MLflow accepts at most 1000 entities per log_batch
 _STATUS = {"FINISHED": "finished", "RUNNING": "running", "FAILED": "failed", "KILLED": "killed"}
@@ -105,7 +104,7 @@ class Tracker:
             R.TAG_BENCHMARK: spec.benchmark.name,
             R.TAG_TRAINING: spec.training,
             R.TAG_VARIANTS: json.dumps([v.name for v in spec.variants]),
-            R.TAG_SPEC_DIGEST: spec_digest(spec),
+            R.TAG_SPEC_DIGEST: R.spec_digest(spec),
             R.TAG_COMMAND: command_line(),
         }
         if spec.description:
@@ -351,11 +350,6 @@ class Tracker:
 
 def _order(values: list[Any]) -> tuple:
     return tuple((v is None, v) for v in values[:4])
-
-
-def spec_digest(spec: StudySpec) -> str:
-    """sha256 of the validated spec: two studies with one digest declared the same thing."""
-    return sha256_of(spec.model_dump(mode="json"))
 
 
 def command_line() -> str:

@@ -163,10 +163,20 @@ def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -
         assert sorted(loss) == list(range(1, 21))
         success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
         assert sorted(m.step for m in success) == [5, 10, 15, 20]
-    # And a third invocation has nothing left to do.
-    final = _ablate(*args)
-    output = final.communicate(timeout=120)[0]
-    assert final.returncode == 0 and "0 trained, 2 cached, 0 failed" in output, output
+    # And a third invocation has nothing left to do: it says so without importing MLflow or
+    # Ray (the store's sqlite file answers, ablate.tracking.snapshot).
+    code = (
+        "import sys\n"
+        "from typer.testing import CliRunner\n"
+        "from ablate.cli import app\n"
+        f"result = CliRunner().invoke(app, {args!r})\n"
+        "print(result.exit_code, result.output)\n"
+        "print(sorted(m for m in ('ray', 'mlflow', 'sqlalchemy') if m in sys.modules))\n"
+    )
+    final = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert final.returncode == 0, final.stderr
+    assert final.stdout.startswith("0 ") and "0 trained, 2 cached, 0 failed" in final.stdout
+    assert final.stdout.strip().splitlines()[-1] == "[]", final.stdout
 
 
 def test_help_imports_nothing_heavy() -> None:

@@ -9,11 +9,13 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from ablate.execution.outcome import slot_of
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import CODE_VERSION, plan
 from ablate.report.build import make_report
 from ablate.spec.loading import load_spec
 from ablate.tracking import records as R
+from ablate.tracking.snapshot import completed_study
 from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
@@ -86,22 +88,34 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
         assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
 
-    # Second invocation: every key is FINISHED, nothing trains, no new MLflow runs.
+    # The store's sqlite file alone shows the study complete (what a second invocation reads
+    # without importing MLflow), run for run; a changed spec digest is not complete.
+    ids = {slot_of(r): c.info.run_id for c in children for r in runs
+           if r.run_key == c.data.tags[R.TAG_RUN_KEY]}  # fmt: skip
+    digest = R.spec_digest(spec)
+    assert completed_study(workdir.tracking_uri, "alpha", [slot_of(r) for r in runs], digest) == ids
+    assert completed_study(workdir.tracking_uri, "alpha", list(ids), "other digest") is None
+    assert completed_study(workdir.tracking_uri, "nope", list(ids), digest) is None
+    assert completed_study("http://127.0.0.1:1", "alpha", list(ids), digest) is None
+
+    # Second invocation: every key is FINISHED, nothing trains, no new MLflow runs, and the
+    # no-op adds no invocation to the study's record.
     t0 = time.time()
     again = run_study(spec, plan(spec), workdir, max_parallel=2)
     assert again.count("cached") == 4 and again.count("finished") == 0
+    assert {o.mlflow_run_id for o in again.outcomes} == set(ids.values())
     assert time.time() - t0 < 15
     assert len(_children(client, "alpha")) == 4
 
     # The report's provenance names what it stands on: the spec as run, the code, every run
-    # key, both invocations' wall time, the commands and the machine.
+    # key, the wall time of the invocation that did the work, the commands and the machine.
     spec_path = workdir.root.parent / "a.yaml"
     report = make_report(str(spec_path), workdir.tracking_uri, workdir.root / "report")
     prov = json.loads((report.out_dir / "provenance.json").read_text())
     assert prov["run_keys"] == sorted(r.run_key for r in runs)
     assert prov["spec"]["digest"] == prov["spec"]["digest_at_run"] and prov["spec"]["matches_run"]
     assert prov["code"]["code_version"] == CODE_VERSION
-    assert len(prov["wall_time"]["invocations_s"]) == 2
+    assert len(prov["wall_time"]["invocations_s"]) == 1
     assert prov["wall_time"]["study_s"] == pytest.approx(
         sum(prov["wall_time"]["invocations_s"]), abs=0.2
     )
@@ -124,6 +138,11 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         assert copy.info.status == "FINISHED" and copy.data.tags[R.TAG_SOURCE_STUDY] == "alpha"
         assert copy.data.tags[R.TAG_SOURCE_RUN] == source[copy.data.tags[R.TAG_RUN_KEY]]
         assert "eval/success/drawer-open-v3" in copy.data.metrics
+
+    # A run that is not FINISHED any more (here KILLED) sends the next invocation down the
+    # MLflow path again.
+    client.set_terminated(children[0].info.run_id, status="KILLED")
+    assert completed_study(workdir.tracking_uri, "alpha", list(ids), digest) is None
 
 
 def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, armory) -> None:
