@@ -1,9 +1,11 @@
-"""Training convolutions: F.conv1d vs SameConv1d's differentiable GEMM, forward + backward.
+"""Training convolutions: the torch kernels vs core_policy.conv1d's differentiable GEMMs,
+forward + backward.
 
 The shapes are the cpu_small UNet's (down_dims 64-128-256, horizon 8 -> lengths 8, 4, 2,
-kernel 5, batch 32, and its 1x1 skips); each is timed both ways, interleaved, with this
-process's CPU time (steady when the machine is shared). `SameConv1d.training_gemm` picks the
-GEMM where this table says it wins.
+kernel 5, batch 32, its 1x1 skips, its stride-2 downsampling and transposed upsampling); each
+is timed both ways, interleaved, with this process's CPU time (steady when the machine is
+shared). `SameConv1d.training_gemm` picks the GEMM where this table says it wins; Downsample1d
+and Upsample1d always train through theirs.
 
     python bench/conv_gemm.py [--threads 1] [--repeats 30] [--batch 32]
 Writes bench/results/conv_gemm.json.
@@ -21,7 +23,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from core_policy.unet import SameConv1d
+from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
 
 # (C_in, C_out, T, kernel): the cpu_small UNet's convolutions (action_dim 4), deduplicated
 SHAPES = [
@@ -71,6 +73,28 @@ def main() -> None:
                      "gemm_us": gemm_us, "used": used})  # fmt: skip
         print(f"{c_in:>5}{c_out:>6}{t:>3}{k:>3}{conv_us:>10.0f}{gemm_us:>10.0f}"
               f"{conv_us / gemm_us:>7.2f}  {used}")  # fmt: skip
+    for name, module, c, t in (("down", Downsample1d, 64, 8), ("down", Downsample1d, 128, 4),
+                               ("up", Upsample1d, 128, 2), ("up", Upsample1d, 64, 4)):  # fmt: skip
+        torch.manual_seed(0)
+        layer = module(c)
+        x = torch.randn(args.batch, c, t, requires_grad=True)
+        torch_forward = (
+            torch.nn.Conv1d.forward
+            if module is Downsample1d
+            else (torch.nn.ConvTranspose1d.forward)
+        )
+        ways = {"conv": lambda v, m=layer, f=torch_forward: f(m, v), "gemm": layer}
+        for fn in ways.values():
+            _time(fn, x, 5)
+        times = {n: [] for n in ways}
+        for _ in range(args.repeats):
+            for n, fn in ways.items():
+                times[n].append(_time(fn, x, 10))
+        conv_us, gemm_us = (1e6 * statistics.median(times[n]) for n in ("conv", "gemm"))
+        rows.append({"c_in": c, "c_out": c, "t": t, "kernel": name, "conv_us": conv_us,
+                     "gemm_us": gemm_us, "used": "gemm"})  # fmt: skip
+        print(f"{c:>5}{c:>6}{t:>3}{name:>5}{conv_us:>8.0f}{gemm_us:>10.0f}"
+              f"{conv_us / gemm_us:>7.2f}  gemm")  # fmt: skip
     total = {w: sum(r[f"{w}_us"] for r in rows) for w in ("conv", "gemm")}
     chosen = sum(r[f"{r['used']}_us"] for r in rows)
     print(f"sum: conv {total['conv']:.0f} us, gemm {total['gemm']:.0f} us, as used {chosen:.0f} us"

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from core_policy.config import Injection, UNetConfig
+from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -32,72 +33,6 @@ class SinusoidalPosEmb(nn.Module):
         freq = torch.exp(torch.arange(half, device=t.device) * (-math.log(10000.0) / (half - 1)))
         arg = t.float()[:, None] * freq[None, :]
         return torch.cat([arg.sin(), arg.cos()], dim=-1)
-
-
-class SameConv1d(nn.Conv1d):
-    """``nn.Conv1d(c_in, c_out, k, padding=k // 2)`` (odd k): the same parameters, state_dict
-    keys and function, computed as one GEMM over unfolded windows where that is faster.
-
-    At the UNet's short lengths (T = 8, 4, 2) a convolution is a small GEMM that THNN/oneDNN
-    wrap in per-call re-layouts. Taps that can only reach the zero padding (2T - 1 < k, the T = 2
-    bottleneck at k = 5) add exact zeros and are left out (k' = min(k, 2T - 1)).
-
-    - Without autograd (sampling) every call is the GEMM, with the weight kept as a ready
-      (C_in * k', C_out) matrix, rebuilt whenever the weight changes (its version counter moves
-      on every in-place update: optimizer steps, EMA copies, load_state_dict).
-    - With autograd (training) the GEMM, differentiated by autograd, runs where it measured
-      faster than F.conv1d's forward + backward (bench/conv_gemm.py: 1x1 convs, T <= 4, and
-      inputs under 16 channels); elsewhere (T = 8 with wide inputs) it is F.conv1d unchanged.
-    """
-
-    def __init__(self, c_in: int, c_out: int, kernel: int) -> None:
-        if kernel % 2 == 0:
-            raise ValueError(f"SameConv1d needs an odd kernel, got {kernel}")
-        super().__init__(c_in, c_out, kernel, padding=kernel // 2)
-        self._packed: dict[int, tuple[tuple[int, int], torch.Tensor]] = {}
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() != 3:
-            return super().forward(x)
-        t = x.shape[2]
-        if not torch.is_grad_enabled():
-            return self._gemm(x, self._packed_weight(t)).contiguous()
-        if self.training_gemm(x.shape[1], t):
-            return self._gemm(x, self._weight_matrix(t).t())
-        return super().forward(x)
-
-    def training_gemm(self, c_in: int, t: int) -> bool:
-        """Whether a differentiable GEMM beats F.conv1d at this input (measured on CPU)."""
-        return self.kernel_size[0] == 1 or t <= 4 or c_in < 16
-
-    def _taps(self, t: int) -> int:
-        """k' = min(k, 2T - 1): the taps that can reach a real frame at length T."""
-        return min(self.kernel_size[0], 2 * t - 1)
-
-    def _weight_matrix(self, t: int) -> torch.Tensor:
-        """The weight's live taps as a (C_out, C_in * k') matrix (differentiable)."""
-        k, keep = self.kernel_size[0], self._taps(t)
-        cut = (k - keep) // 2
-        return self.weight[:, :, cut : k - cut].reshape(self.out_channels, -1)
-
-    def _packed_weight(self, t: int) -> torch.Tensor:
-        """(C_in * k', C_out), contiguous, cached until the weight changes in place."""
-        w = self.weight
-        key = (w._version, w.data_ptr())
-        cached = self._packed.get(t)
-        if cached is None or cached[0] != key:
-            cached = (key, self._weight_matrix(t).detach().t().contiguous())
-            self._packed[t] = cached
-        return cached[1]
-
-    def _gemm(self, x: torch.Tensor, w_t: torch.Tensor) -> torch.Tensor:
-        """The convolution as unfold + (add)mm: x (B, C_in, T), w_t (C_in * k', C_out)."""
-        b, c, t = x.shape
-        keep = self._taps(t)
-        pad = keep // 2
-        cols = F.pad(x, (pad, pad)).unfold(2, keep, 1).transpose(1, 2).reshape(b * t, c * keep)
-        out = cols @ w_t if self.bias is None else torch.addmm(self.bias, cols, w_t)
-        return out.view(b, t, -1).transpose(1, 2)  # (B, C_out, T)
 
 
 class Conv1dBlock(nn.Sequential):
@@ -281,14 +216,14 @@ class ConditionalUnet1D(nn.Module):
         for i, (c_in, c_out) in enumerate(pairs):
             self.down.append(level(c_in, c_out, "down", cfg.blocks_per_level))
             last = i == len(pairs) - 1
-            self.downsample.append(nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, 2, 1))
+            self.downsample.append(nn.Identity() if last else Downsample1d(c_out))
         mid = cfg.down_dims[-1]
         self.mid = level(mid, mid, "mid", cfg.mid_blocks)
         self.up = nn.ModuleList()
         self.upsample = nn.ModuleList()
         for c_in, c_out in reversed(pairs[1:]):  # every up level upsamples (as in DP/DP3)
             self.up.append(level(2 * c_out, c_in, "up", cfg.blocks_per_level))
-            self.upsample.append(nn.ConvTranspose1d(c_in, c_in, 4, 2, 1))
+            self.upsample.append(Upsample1d(c_in))
         start = cfg.down_dims[0]
         self.final = nn.Sequential(
             Conv1dBlock(start, start, k, g), SameConv1d(start, action_dim, 1)

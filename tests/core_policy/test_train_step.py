@@ -20,11 +20,11 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 
 from core_policy.config import TrainConfig
+from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
 from core_policy.data import ReplayBuffer
 from core_policy.encoders import PointNetEncoder
 from core_policy.policy import MTGPolicy, _make_scheduler
 from core_policy.train import build_sampler, fit_policy, make_train_step
-from core_policy.unet import SameConv1d
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS
 
 from .conftest import tiny_config
@@ -107,6 +107,8 @@ def test_train_step_matches_plain_path(
     with monkeypatch.context() as m:
         m.setattr(PointNetEncoder, "forward", _plain_pointnet)
         m.setattr(SameConv1d, "forward", torch.nn.Conv1d.forward)  # F.conv1d, not the GEMM
+        m.setattr(Downsample1d, "forward", torch.nn.Conv1d.forward)
+        m.setattr(Upsample1d, "forward", torch.nn.ConvTranspose1d.forward)
         plain_losses, plain_ema = _plain_train(plain, batches)
 
     np.testing.assert_allclose(fast_losses, plain_losses, rtol=LOSS_RTOL)

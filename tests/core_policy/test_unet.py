@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from core_policy.config import UNetConfig
-from core_policy.unet import ConditionalUnet1D, GatedFiLM, SameConv1d
+from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
+from core_policy.unet import ConditionalUnet1D, GatedFiLM
 
 CFG = UNetConfig(down_dims=(16, 32, 64), step_embed_dim=16, n_groups=4)
 
@@ -58,3 +59,28 @@ def test_same_conv_equals_conv1d_with_and_without_autograd(kernel: int, length: 
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     with torch.no_grad():
         torch.testing.assert_close(conv(x), ref, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("module", [Downsample1d, Upsample1d])
+@pytest.mark.parametrize("length", [1, 2, 4, 8])
+def test_resampling_gemms_equal_the_torch_modules(module: type, length: int) -> None:
+    """Downsample1d / Upsample1d are nn.Conv1d(c, c, 3, 2, 1) / nn.ConvTranspose1d(c, c, 4, 2, 1)
+    with the same state_dict, in outputs and gradients (training GEMM) and without autograd."""
+    torch.manual_seed(0)
+    ours = module(12)
+    ref = (
+        torch.nn.Conv1d(12, 12, 3, 2, 1)
+        if module is Downsample1d
+        else torch.nn.ConvTranspose1d(12, 12, 4, 2, 1)
+    )
+    ref.load_state_dict(ours.state_dict())
+    x = torch.randn(3, 12, length, requires_grad=True)
+    out, expected = ours(x), ref(x)
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    g = torch.randn_like(expected)
+    grads = torch.autograd.grad(out, (x, ours.weight, ours.bias), g)
+    ref_grads = torch.autograd.grad(expected, (x, ref.weight, ref.bias), g)
+    for a, b in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        torch.testing.assert_close(ours(x), expected, rtol=1e-5, atol=1e-5)
