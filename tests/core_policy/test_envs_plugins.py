@@ -85,8 +85,8 @@ def test_same_seed_same_episode_and_the_expert_solves_it(sites, tmp_path: Path) 
         f"ref = bench.make_dataset(['reach-near', 'reach-far'], 2, 0, {str(tmp_path)!r}, False)\n"
         "assert ref.digest == bench.dataset_digest(['reach-near', 'reach-far'], 2, 0)\n"
         "assert ref.digest != bench.dataset_digest(['reach-near', 'reach-far'], 2, 1)\n"
-        "from core_policy.envs.replay_zarr import read_arrays\n"
-        "arr = read_arrays(ref.path)\n"
+        "from core_policy.envs.replay_zarr import open_arrays\n"
+        "arr = open_arrays(ref.path)\n"
         "print(arr['meta/episode_task'].tolist(), arr['data/point_cloud'].shape[1:])\n"
     )
     out = probe(code, sites["ok"])
