@@ -266,7 +266,12 @@ def ui(
             typer.echo(f"compare the runs of {study}: {page}")
         return
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", wd.tracking_uri]
-    cmd += ["--host", "127.0.0.1", "--port", str(port)]
+    # A local, single-user UI: one worker, and no server-side job runner (MLflow's GenAI jobs,
+    # which ablate never submits). MLflow's defaults start 4 workers plus a job runner, each
+    # importing MLflow: seconds of a laptop's CPU at every start, and a SIGTERM beside a study
+    # took 41 s to stop them.
+    cmd += ["--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
+    os.environ.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")
     if wd.tracking_uri_override is None:
         cmd += ["--default-artifact-root", wd.artifact_root.as_uri()]
     typer.echo(f"MLflow UI on {base} (store {wd.tracking_uri})")
