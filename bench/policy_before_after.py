@@ -36,9 +36,15 @@ def plain_step(mods: dict[str, Any], policy: torch.nn.Module, tc: Any):
     return _plain(policy, tc)[0]
 
 
-def setup(mods: dict[str, Any], variant: str, state: dict | None, batch: dict, obs: dict):
+def setup(
+    mods: dict[str, Any], variant: str, state: dict | None, batch: dict, obs: dict,
+    down_dims: list[int] | None = None,
+):  # fmt: skip
     v = mods["variants"]
-    cfg = v.preset("cpu_small", v.GUIDANCE_VARIANTS[variant])
+    diff = dict(v.GUIDANCE_VARIANTS[variant])
+    if down_dims:
+        diff["unet"] = {**diff.get("unet", {}), "down_dims": down_dims}
+    cfg = v.preset("cpu_small", diff)
     policy = mods["policy"].MTGPolicy(cfg)
     if state is not None:
         policy.load_state_dict(state)
@@ -64,6 +70,10 @@ def main() -> None:
     ap.add_argument("--before", type=Path, required=True, help="worktree of the older commit")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument(
+        "--down-dims", type=int, nargs="+", default=None,
+        help="UNet widths instead of cpu_small's (e.g. 32 64 128: the quickstart's)",
+    )  # fmt: skip
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     names = ("config", "policy", "variants", "train")
@@ -87,7 +97,7 @@ def main() -> None:
         obs = {k: x[:1].clone() for k, x in batch["obs"].items()}
         state = None
         for side, mods in sides.items():
-            policy, step, predict = setup(mods, variant, state, batch, obs)
+            policy, step, predict = setup(mods, variant, state, batch, obs, a.down_dims)
             state = policy.state_dict()  # the same initial weights on both sides
             impls[(side, variant)] = (step, predict)
     times = {k: ([], []) for k in impls}
@@ -127,7 +137,7 @@ def main() -> None:
             }
         )
     print(
-        f"cpu_small, {a.threads} threads, train batch 32, predict batch 1 x 10 DDIM, median of {a.repeats}"
+        f"cpu_small{' down_dims ' + str(a.down_dims) if a.down_dims else ''}, {a.threads} threads, train batch 32, predict batch 1 x 10 DDIM, median of {a.repeats}"
     )
     print(
         f"{'variant':<8}{'step before':>13}{'after':>8}{'speedup':>9}{'predict before':>16}{'after':>8}{'speedup':>9}"
