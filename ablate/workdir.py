@@ -70,6 +70,12 @@ class Workdir:
         return cls(root, uri, checked)
 
     @property
+    def store_exists(self) -> bool:
+        """False for a fresh work directory: read-only commands then need not create a store
+        (nor import MLflow)."""
+        return self.tracking_uri_override is not None or (self.root / "mlflow.db").exists()
+
+    @property
     def tracking_uri(self) -> str:
         return self.tracking_uri_override or f"sqlite:///{self.root / 'mlflow.db'}"
 

@@ -95,9 +95,9 @@ PLAN_COLUMNS = ("variant", "axis", "task", "seed", "params", "run_key", "status"
 
 def plan_rows(spec: StudySpec, runs: list[RunSpec], workdir: Workdir) -> list[dict[str, Any]]:
     """The plan table: one row per run with its current status (never creates a store)."""
-    from ablate.tracking.tracker import Tracker
+    if workdir.store_exists:
+        from ablate.tracking.tracker import Tracker  # MLflow: only when there is a store
 
-    if Tracker.store_exists(workdir):
         statuses = Tracker(workdir).statuses(spec.name, runs, study_locked(workdir, spec.name))
     else:
         statuses = ["pending"] * len(runs)

@@ -82,7 +82,7 @@ class Tracker:
     @staticmethod
     def store_exists(workdir: Workdir) -> bool:
         """False for a fresh work directory: read-only commands then need not create a store."""
-        return workdir.tracking_uri_override is not None or (workdir.root / "mlflow.db").exists()
+        return workdir.store_exists
 
     # ---------------------------------------------------------------- study level
     def experiment_id(self, study: str, create: bool = False) -> str | None:

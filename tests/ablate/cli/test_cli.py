@@ -193,3 +193,20 @@ def test_help_imports_nothing_heavy() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_plan_on_a_fresh_work_directory_imports_no_tracking_or_simulator(tmp_path: Path) -> None:
+    """`ablate plan` before anything ran needs no store: no MLflow, Ray or simulator import."""
+    args = ["plan", str(ROOT / "specs" / "quickstart.yaml"), "--workdir", str(tmp_path / "wd")]
+    code = (
+        "import sys\n"
+        "from typer.testing import CliRunner\n"
+        "from ablate.cli import app\n"
+        f"result = CliRunner().invoke(app, {args!r})\n"
+        "assert result.exit_code == 0, result.output\n"
+        "heavy = ('ray', 'mlflow', 'sqlalchemy', 'metaworld', 'mujoco')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
