@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import importlib
+import subprocess
 import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
@@ -29,3 +33,17 @@ def load_core_policy(root: Path, names: tuple[str, ...]) -> dict[str, ModuleType
         for k in _ours():
             del sys.modules[k]
         sys.modules.update(saved)
+
+
+@contextmanager
+def worktree(repo: Path, ref: str) -> Iterator[Path]:
+    """Commit `ref` of `repo` checked out in a temporary git worktree, removed afterwards."""
+    tree = Path(tempfile.mkdtemp(prefix="ablate-before-")) / "tree"
+    subprocess.run(
+        ["git", "-C", str(repo), "worktree", "add", "--detach", str(tree), ref],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    try:
+        yield tree
+    finally:
+        subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)])

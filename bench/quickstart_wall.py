@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _checkout import worktree
+
 
 def _run(spec: Path, workdir: Path, root: Path) -> tuple[float, str]:
     env = {**os.environ, "PYTHONPATH": str(root), "RAY_USAGE_STATS_ENABLED": "0"}
@@ -104,15 +106,8 @@ def main() -> None:
     here = Path(__file__).resolve().parents[1]
     results: dict = {"machine": platform.node(), "cpus": os.cpu_count(), "spec": str(args.spec)}
     if args.before:
-        tree = Path(tempfile.mkdtemp(prefix="ablate-before-")) / "tree"
-        subprocess.run(
-            ["git", "-C", str(here), "worktree", "add", "--detach", str(tree), args.before],
-            check=True, capture_output=True,
-        )  # fmt: skip
-        try:
+        with worktree(here, args.before) as tree:
             results["before"] = {"commit": args.before, **measure(args.spec, tree)}
-        finally:
-            subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(tree)])
     results["after"] = measure(args.spec, here)
     after = _rows(results["after"])
     before = _rows(results["before"]) if args.before else [(n, None) for n, _ in after]

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _checkout import worktree
 
 HERE = Path(__file__).resolve().parents[1]
 FULL = {"tasks": 50, "demos": 50, "points": 1024}
@@ -147,15 +148,8 @@ def main() -> None:
     print(f"dataset {path} ready in {time.perf_counter() - t0:.1f} s")
     results: dict[str, dict[str, float]] = {}
     if args.before:
-        tree = Path(tempfile.mkdtemp(prefix="ablate-before-")) / "tree"
-        subprocess.run(
-            ["git", "-C", str(HERE), "worktree", "add", "--detach", str(tree), args.before],
-            check=True, capture_output=True,
-        )  # fmt: skip
-        try:
+        with worktree(HERE, args.before) as tree:
             results["before"] = {"commit": args.before, **measure(tree, path, args.batches)}
-        finally:
-            subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(tree)])
     maps = path.parent / f"{path.name}.mmap"
     for stale in maps.glob("*.npy"):
         stale.unlink()

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
@@ -48,17 +50,24 @@ def test_same_conv_equals_conv1d_with_and_without_autograd(kernel: int, length: 
     fp32 summation order, in outputs and in every gradient."""
     torch.manual_seed(0)
     conv = SameConv1d(c_in, 24, kernel)
-    x = torch.randn(5, c_in, length, requires_grad=True)
-    out = conv(x)
-    ref = torch.nn.Conv1d.forward(conv, x)
-    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
-    g = torch.randn_like(ref)
-    grads = torch.autograd.grad(out, (x, conv.weight, conv.bias), g)
-    ref_grads = torch.autograd.grad(ref, (x, conv.weight, conv.bias), g)
+    ref = copy.deepcopy(conv)
+    ref.forward = lambda v: torch.nn.Conv1d.forward(ref, v)
+    _assert_same_function(conv, ref, torch.randn(5, c_in, length))
+
+
+def _assert_same_function(ours: torch.nn.Module, ref: torch.nn.Module, x: torch.Tensor) -> None:
+    """Equal outputs and input / weight / bias gradients (fp32 summation order), and equal
+    outputs without autograd; `ref` holds the same parameter values as `ours`."""
+    x = x.requires_grad_()
+    out, expected = ours(x), ref(x)
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    g = torch.randn_like(expected)
+    grads = torch.autograd.grad(out, (x, ours.weight, ours.bias), g)
+    ref_grads = torch.autograd.grad(expected, (x, ref.weight, ref.bias), g)
     for a, b in zip(grads, ref_grads, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     with torch.no_grad():
-        torch.testing.assert_close(conv(x), ref, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(ours(x), expected, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("module", [Downsample1d, Upsample1d])
@@ -74,13 +83,4 @@ def test_resampling_gemms_equal_the_torch_modules(module: type, length: int) -> 
         else torch.nn.ConvTranspose1d(12, 12, 4, 2, 1)
     )
     ref.load_state_dict(ours.state_dict())
-    x = torch.randn(3, 12, length, requires_grad=True)
-    out, expected = ours(x), ref(x)
-    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
-    g = torch.randn_like(expected)
-    grads = torch.autograd.grad(out, (x, ours.weight, ours.bias), g)
-    ref_grads = torch.autograd.grad(expected, (x, ref.weight, ref.bias), g)
-    for a, b in zip(grads, ref_grads, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-    with torch.no_grad():
-        torch.testing.assert_close(ours(x), expected, rtol=1e-5, atol=1e-5)
+    _assert_same_function(ours, ref, torch.randn(3, 12, length))
