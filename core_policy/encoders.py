@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from core_policy.config import EncoderConfig
+from core_policy.critical_points import mlp_max_pool, supports
 
 
 class PointNetEncoder(nn.Module):
@@ -19,16 +20,36 @@ class PointNetEncoder(nn.Module):
             in_dim = width
         self.mlp = nn.Sequential(*layers)
         self.project = nn.Sequential(nn.Linear(in_dim, out_dim), nn.LayerNorm(out_dim))
+        # False gives autograd's plain path (tests and bench/encoder_backward.py compare both).
+        self.critical_backward = supports(self.mlp[:-1])
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         # points: (B, P, 3) -> (B, out_dim). The same function as project(amax(mlp(points))),
         # computed faster: the per-point layers run on a 2-D (B*P, C) matrix (3-D Linear and
-        # LayerNorm backward copy their (B, P, C) gradients), and the last ReLU runs after the
-        # max-pool (ReLU is monotone, so relu(max(x)) == max(relu(x)) exactly, on P x fewer values).
+        # LayerNorm backward copy their (B, P, C) gradients), the last ReLU runs after the
+        # max-pool (ReLU is monotone, so relu(max(x)) == max(relu(x)) exactly, on P x fewer
+        # values), and CPU training takes the backward through the critical points only
+        # (core_policy.critical_points).
         b, p, c = points.shape
-        per_point = self.mlp[:-1](points.reshape(b * p, c))  # (B*P, hidden[-1]), before last ReLU
-        pooled = per_point.view(b, p, -1).max(dim=1).values
+        flat = points.reshape(b * p, c)
+        if self._critical_backward(flat):
+            pooled = mlp_max_pool(flat, self.mlp[:-1], p)  # (B, hidden[-1])
+        else:
+            per_point = self.mlp[:-1](flat)  # (B*P, hidden[-1]), before the last ReLU
+            pooled = per_point.view(b, p, -1).max(dim=1).values
         return self.project(self.mlp[-1](pooled))
+
+    def _critical_backward(self, flat: torch.Tensor) -> bool:
+        """Training on the CPU in fp32: elsewhere (inference, autocast, CUDA, where finding the
+        critical rows would stall the device) autograd's own path is used."""
+        return (
+            self.critical_backward
+            and torch.is_grad_enabled()
+            and flat.device.type == "cpu"
+            and flat.dtype == torch.float32
+            and not torch.is_autocast_enabled("cpu")
+            and any(q.requires_grad for q in self.mlp.parameters())
+        )
 
 
 class StateEncoder(nn.Module):
