@@ -29,6 +29,7 @@ from core_policy.checkpoint import (  # noqa: F401
 )
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.data import ReplayBuffer, WindowSampler
+from core_policy.ema import LerpEMAModel
 from core_policy.policy import MTGPolicy
 
 LogFn = Callable[[dict[str, float], int], None]
@@ -180,9 +181,9 @@ class TrainStep:
     learning-rate schedule, EMA update. Built by ``make_train_step``; ``step(batch) -> metrics``.
 
     Speed without changing the maths (see tests/core_policy/test_train_step.py): AdamW's fused
-    CPU/GPU kernel instead of the per-parameter loop, and diffusers' EMAModel with ``foreach``
-    (one multi-tensor update instead of one small op per parameter). Both compute the same
-    update as the plain versions, up to float rounding.
+    CPU/GPU kernel instead of the per-parameter loop, and diffusers' EMAModel with its update as
+    one in-place ``lerp_`` per parameter (core_policy.ema) instead of two ops and a temporary.
+    Both compute the same update as the plain versions, up to float rounding.
     """
 
     def __init__(
@@ -208,15 +209,16 @@ class TrainStep:
         self.lr_scheduler = get_cosine_schedule_with_warmup(
             self.optimizer, train_cfg.warmup_steps, total_steps
         )
+        ema_class = LerpEMAModel if foreach_ema else EMAModel
         self.ema = (
-            EMAModel(
+            ema_class(
                 self.params,
                 decay=train_cfg.ema_max,
                 min_decay=0.0,
                 use_ema_warmup=True,
                 inv_gamma=1.0,
                 power=train_cfg.ema_power,
-                foreach=foreach_ema,
+                foreach=False,
             )
             if train_cfg.use_ema
             else None
