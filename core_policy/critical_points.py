@@ -20,6 +20,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -36,6 +37,21 @@ def mlp_max_pool(points: torch.Tensor, layers: nn.Sequential, frame_points: int)
         params += [lin.weight, lin.bias, norm.weight, norm.bias]
     eps = [norm.eps for norm in norms]
     return _CriticalPointPool.apply(points, frame_points, eps, *params)
+
+
+def frame_max(per_point: torch.Tensor, frame_points: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(values, indices), each (B, C): the max over each frame's P consecutive rows of
+    ``per_point`` (B * P, C), and the row within the frame that holds it.
+
+    The same numbers as ``per_point.view(B, P, C).max(dim=1)``, from torch's channels-last
+    max-pool kernel: (B, P, C) is read as a channels-last (B, C, P, 1) image, so the kernel runs
+    along contiguous channels (about 4x faster forward, 2x forward + backward on the CPU than a
+    max over the strided point dimension; bench/encoder_backward.py's step times include it).
+    """
+    rows, c = per_point.shape
+    image = per_point.view(rows // frame_points, frame_points, 1, c).permute(0, 3, 1, 2)
+    values, where = F.adaptive_max_pool2d(image, 1, return_indices=True)  # (B, C, 1, 1) each
+    return values.view(-1, c), where.view(-1, c)
 
 
 def supports(layers: nn.Sequential) -> bool:
@@ -64,8 +80,7 @@ class _CriticalPointPool(torch.autograd.Function):
             pre.append(a)
             stats += [mean, rstd]  # (R, 1) each
             h = y.relu() if i < n_layers - 1 else y
-        rows, c = h.shape
-        pooled, where = h.view(rows // frame_points, frame_points, c).max(dim=1)  # (B, C) each
+        pooled, where = frame_max(h, frame_points)  # (B, C) each
         ctx.frame_points, ctx.n_layers = frame_points, n_layers
         ctx.save_for_backward(where, *inputs, *pre, *stats, *params)
         return pooled

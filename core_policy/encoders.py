@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from core_policy.config import EncoderConfig
-from core_policy.critical_points import mlp_max_pool, supports
+from core_policy.critical_points import frame_max, mlp_max_pool, supports
 
 
 class PointNetEncoder(nn.Module):
@@ -28,15 +28,15 @@ class PointNetEncoder(nn.Module):
         # computed faster: the per-point layers run on a 2-D (B*P, C) matrix (3-D Linear and
         # LayerNorm backward copy their (B, P, C) gradients), the last ReLU runs after the
         # max-pool (ReLU is monotone, so relu(max(x)) == max(relu(x)) exactly, on P x fewer
-        # values), and CPU training takes the backward through the critical points only
-        # (core_policy.critical_points).
+        # values), the max-pool is torch's channels-last kernel (frame_max), and CPU training
+        # takes the backward through the critical points only (core_policy.critical_points).
         b, p, c = points.shape
         flat = points.reshape(b * p, c)
         if self._critical_backward(flat):
             pooled = mlp_max_pool(flat, self.mlp[:-1], p)  # (B, hidden[-1])
         else:
             per_point = self.mlp[:-1](flat)  # (B*P, hidden[-1]), before the last ReLU
-            pooled = per_point.view(b, p, -1).max(dim=1).values
+            pooled = frame_max(per_point, p)[0]
         return self.project(self.mlp[-1](pooled))
 
     def _critical_backward(self, flat: torch.Tensor) -> bool:

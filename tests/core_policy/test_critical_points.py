@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import nn
 
-from core_policy.critical_points import mlp_max_pool, supports
+from core_policy.critical_points import frame_max, mlp_max_pool, supports
 from core_policy.encoders import PointNetEncoder
 
 
@@ -88,3 +88,15 @@ def _graph_nodes(out: torch.Tensor) -> set[str]:
         seen[id(node)] = type(node).__name__
         stack += [nxt for nxt, _ in node.next_functions]
     return set(seen.values())
+
+
+def test_frame_max_is_torch_max_over_each_frame() -> None:
+    torch.manual_seed(3)
+    per_point = torch.randn(5 * 33, 7)  # 5 frames of 33 points, 7 channels
+    values, where = frame_max(per_point, 33)
+    expected = per_point.view(5, 33, 7).max(dim=1)
+    assert torch.equal(values, expected.values) and torch.equal(where, expected.indices)
+    tied = per_point.view(5, 33, 7).repeat(1, 2, 1).reshape(-1, 7)  # every row twice
+    values, where = frame_max(tied, 66)
+    assert torch.equal(values, tied.view(5, 66, 7).amax(dim=1))
+    assert torch.equal(tied.view(5, 66, 7).gather(1, where.unsqueeze(1)).squeeze(1), values)
