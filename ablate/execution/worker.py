@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ablate.execution.evaluators import POOL, Key, close_evaluator, evaluator_key
 from ablate.execution.lease import RunBusyError
 from ablate.execution.run_state import node_cache, open_run_state
 from ablate.plan.runs import RunSpec
@@ -134,14 +135,16 @@ def run_one(
         session = _Session(run, Journal(state.journal_path), send, _Evaluation(run, bench))
         session.eval_epochs = set(run.eval.eval_epochs(train_cfg.epochs))
         session.phases = phases
+        succeeded = False
         try:
             result = train(
                 run.policy, train_cfg, dataset.path, checkpoint_dir=state.dir, log=session.log,
                 on_epoch_end=session.on_epoch_end, device=device,
                 checkpoint_every=run.eval.every_epochs, on_checkpoint=state.on_checkpoint,
             )  # fmt: skip
+            succeeded = True
         finally:
-            session.evaluator.close()
+            session.evaluator.close(succeeded)
         session.finish(result.resumed_from_epoch)
         checkpoint = state.checkpoint_url(result.checkpoint)
     duration = time.time() - started
@@ -219,12 +222,18 @@ class _Session:
 
 
 class _Evaluation:
-    """Per-task success of the EMA policy at one epoch, over every eval seed of the protocol."""
+    """Per-task success of the EMA policy at one epoch, over every eval seed of the protocol.
+
+    Its evaluators come from, and go back to, the process's EvaluatorPool (envs outlive a run).
+    """
 
     def __init__(self, run: RunSpec, bench: Any) -> None:
         self.run = run
         self.bench = bench
         self.evaluators: dict[str, Any] = {}
+
+    def _key(self, task: str) -> Key:
+        return evaluator_key(self.run.benchmark.name, dict(self.run.benchmark.options), task)
 
     def __call__(self, epoch: int, policy: Any) -> Event | None:
         success: dict[str, float] = {}
@@ -232,7 +241,8 @@ class _Evaluation:
         rows: list[dict[str, Any]] = []
         for task_id, task in enumerate(self.run.tasks):
             if task not in self.evaluators:
-                self.evaluators[task] = self.bench.make_evaluator(task)
+                build = lambda task=task: self.bench.make_evaluator(task)  # noqa: E731
+                self.evaluators[task] = POOL.take(self._key(task), build)
             env = self.evaluators[task]
             if env is None:  # dataset-only benchmark: train without success metrics
                 continue
@@ -259,11 +269,15 @@ class _Evaluation:
             "rows": rows,
         }
 
-    def close(self) -> None:
-        for env in self.evaluators.values():
-            close = getattr(env, "close", None)
-            if callable(close):
-                close()
+    def close(self, succeeded: bool) -> None:
+        """Pool the evaluators for the next run after a success; close them after a failure."""
+        held = {self._key(task): ev for task, ev in self.evaluators.items()}
+        if succeeded:
+            POOL.keep(held)
+            return
+        POOL.clear()
+        for evaluator in held.values():
+            close_evaluator(evaluator)
 
 
 def _row(epoch: int, task: str, eval_seed: int, record: Any) -> dict[str, Any]:

@@ -111,3 +111,40 @@ def test_mixed_training_end_to_end_through_the_worker(write_yaml, workdir) -> No
     state = load_checkpoint_state(result.checkpoint)
     assert state["epoch"] == 2 and state["policy_config"]["task_embedding"]["n_tasks"] == 2
     assert load_policy(result.checkpoint).cfg.trend.task_conditioned
+
+
+def test_a_worker_process_reuses_the_evaluators_of_its_last_run(tiny_run, workdir) -> None:
+    """The second run of a process gets the first run's evaluator (no env rebuilt) and the same
+    episodes as a run that builds its own; after a failed run nothing is kept."""
+    from ablate.execution.evaluators import POOL
+
+    def evals(run_dir: str) -> list[dict]:
+        events: list[dict] = []
+        run_one(tiny_run, run_dir=workdir.root / run_dir, cache_dir=workdir.data_dir,
+                emit=events.append)  # fmt: skip
+        return [e for e in events if e["type"] == "eval"]
+
+    POOL.clear()
+    first = evals("a")
+    (pooled,) = POOL.held().values()
+    envs = list(pooled._envs)
+    assert envs, "the evaluator keeps its envs"
+    second = evals("b")
+    assert POOL.held() and next(iter(POOL.held().values())) is pooled
+    assert pooled._envs == envs  # the same env objects: nothing rebuilt
+    assert [e["rows"] for e in second] == [e["rows"] for e in first]
+    POOL.clear()
+    assert [e["rows"] for e in evals("c")] == [e["rows"] for e in first]  # freshly built
+
+    def fail_after_an_evaluation(run, epoch: int) -> None:
+        if epoch == 3:  # the pooled evaluator was taken and used at epoch 2
+            raise RuntimeError("boom")
+
+    hooks = list(worker.EPOCH_HOOKS)
+    worker.EPOCH_HOOKS.append(fail_after_an_evaluation)
+    try:
+        with pytest.raises(RuntimeError, match="boom"):
+            evals("d")
+    finally:
+        worker.EPOCH_HOOKS[:] = hooks
+    assert POOL.held() == {}
