@@ -38,8 +38,8 @@ class SameConv1d(nn.Conv1d):
         self._packed: dict[int, tuple[tuple[int, int], torch.Tensor]] = {}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() != 3:
-            return super().forward(x)
+        if x.dim() != 3 or torch.compiler.is_compiling():
+            return super().forward(x)  # under torch.compile: the compiler's own convolution
         t = x.shape[2]
         if not torch.is_grad_enabled():
             return self._gemm(x, self._packed_weight(t)).contiguous()

@@ -6,9 +6,10 @@
 # with 100 train / 10 inference steps. Everything else is a documented CPU-scale choice:
 #
 # - policy.unet.down_dims [64,128,256] instead of [512,1024,2048] (~6M instead of ~262M
-#   parameters). At this size (batch 32, 128 points, 2 threads) a training step takes ~0.8x
-#   and predict_action ~0.55x the time of DP3's public code, side by side in one process
-#   (../shared/peer/side_by_side.py, 2026-12-14; absolute times drift 20-30% between runs).
+#   parameters). At this size (batch 32, 128 points, 2 threads) a training step takes ~0.68x
+#   and predict_action ~0.73-0.87x the time of DP3's public code, side by side in one process
+#   (../shared/peer/side_by_side.py, 2026-12-17: 1.46-1.48x and 1.15-1.38x faster; absolute
+#   times drift 20-30% between runs).
 # - 128 points from a 64x64-ray depth camera (DP3 uses 512-1024 points from 128x128 renders):
 #   the PointNet forward/backward dominates the step time and scales with the point count.
 # - warmup 100 steps instead of 500: CPU studies train for a few thousand steps, not 100k.

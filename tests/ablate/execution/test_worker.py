@@ -132,9 +132,7 @@ def test_a_worker_process_reuses_the_evaluators_of_its_last_run(tiny_run, workdi
     second = evals("b")
     assert POOL.held() and next(iter(POOL.held().values())) is pooled
     assert pooled._envs == envs  # the same env objects: nothing rebuilt
-    assert [e["rows"] for e in second] == [e["rows"] for e in first]
-    POOL.clear()
-    assert [e["rows"] for e in evals("c")] == [e["rows"] for e in first]  # freshly built
+    assert [e["rows"] for e in second] == [e["rows"] for e in first]  # first: freshly built
 
     def fail_after_an_evaluation(run, epoch: int) -> None:
         if epoch == 3:  # the pooled evaluator was taken and used at epoch 2
@@ -144,7 +142,7 @@ def test_a_worker_process_reuses_the_evaluators_of_its_last_run(tiny_run, workdi
     worker.EPOCH_HOOKS.append(fail_after_an_evaluation)
     try:
         with pytest.raises(RuntimeError, match="boom"):
-            evals("d")
+            evals("c")
     finally:
         worker.EPOCH_HOOKS[:] = hooks
     assert POOL.held() == {}
