@@ -139,6 +139,7 @@ class RayExecutor:
             # their data is ready, not given the ref as an argument: Ray then pipelines all
             # tasks that share it onto a single worker, one after the other.
             self.data_refs: dict[str, Any] = {}
+            self.data_cpus: dict[str, float] = {}
             self.data_state: dict[str, tuple[bool, str]] = {}
             for group in todo:
                 lead = group[0]
@@ -146,6 +147,7 @@ class RayExecutor:
                     opts = {"num_cpus": lead.resources.cpus, "num_gpus": 0}
                     ref = prepare.options(**opts).remote(lead, str(self.workdir.data_dir))
                     self.data_refs[lead.dataset_digest] = ref
+                    self.data_cpus[lead.dataset_digest] = float(lead.resources.cpus)
             return self._loop(deque(_Item(g) for g in launch_order(todo)), max_parallel, retries)
         finally:
             if started:
@@ -159,12 +161,15 @@ class RayExecutor:
         outcomes: list[Outcome] = []
         try:
             while pending or active:
+                capacity = _resources(ray.cluster_resources())
                 for item in list(pending):
                     if max_parallel and len(active) >= max_parallel:
                         break
                     data = self._data_ready(item.run.dataset_digest)
                     if data is None:
                         continue
+                    if data[0] and not fits(_needs(item.run), self._busy(active), capacity):
+                        continue  # queued here, not in Ray: the next free slot takes the costliest
                     pending.remove(item)
                     if data[0]:
                         active[self._launch(item)] = item
@@ -198,6 +203,12 @@ class RayExecutor:
                 self.progress.note(item.run, "killed")
             raise
         return outcomes
+
+    def _busy(self, active: dict[Any, _Item]) -> tuple[float, float]:
+        """(CPUs, GPUs) held by this study's running runs and dataset tasks."""
+        held = [_needs(item.run) for item in active.values()]
+        held += [(cpus, 0.0) for d, cpus in self.data_cpus.items() if d not in self.data_state]
+        return sum(c for c, _ in held), sum(g for _, g in held)
 
     def _data_ready(self, digest: str) -> tuple[bool, str] | None:
         """None while the dataset task runs; then (ok, path or error)."""
@@ -338,6 +349,30 @@ def launch_order(todo: list[list[RunSpec]]) -> list[list[RunSpec]]:
     longest-first leaves the short runs to fill the gaps at the end instead of a long run
     starting last and running alone (measured: the quickstart's 4 runs on 2 slots)."""
     return sorted(todo, key=lambda group: -expected_cost(group[0]))
+
+
+def _needs(run: RunSpec) -> tuple[float, float]:
+    return float(run.resources.cpus), float(run.resources.gpus)
+
+
+def _resources(cluster: dict[str, float]) -> tuple[float, float]:
+    return float(cluster.get("CPU", 0.0)), float(cluster.get("GPU", 0.0))
+
+
+def fits(
+    need: tuple[float, float], busy: tuple[float, float], capacity: tuple[float, float]
+) -> bool:
+    """Whether a run needing (CPUs, GPUs) can start now beside what the study already holds.
+
+    The driver hands Ray only runs that can start at once. Submitted early, they would wait in
+    Ray's queue, which starts them in its own order when a slot frees, not costliest first
+    (measured: the quickstart's longest run started last, behind a short one, and ran alone at
+    the end). With nothing held, a run is always handed over, so Ray's own handling of a run
+    larger than the cluster (waiting for an autoscaler) is unchanged.
+    """
+    if busy == (0.0, 0.0):
+        return True
+    return all(b + n <= c + 1e-9 for n, b, c in zip(need, busy, capacity, strict=True))
 
 
 def describe(error: BaseException) -> str:

@@ -53,6 +53,22 @@ def test_launch_order_is_costliest_first_and_stable(write_yaml) -> None:
     assert expected_cost(ordered[0]) > expected_cost(ordered[-1])
 
 
+def test_runs_are_handed_to_ray_only_when_they_can_start() -> None:
+    """The driver keeps runs until the study's slots have room, so the costliest waiting run
+    takes the next free slot (Ray's queue would start them in its own order)."""
+    from ablate.execution.ray_exec import fits
+
+    two_cpus = (2.0, 0.0)
+    assert fits((1.0, 0.0), (0.0, 0.0), two_cpus)
+    assert fits((1.0, 0.0), (1.0, 0.0), two_cpus)  # a run or a dataset task holds one CPU
+    assert not fits((1.0, 0.0), (2.0, 0.0), two_cpus)
+    assert not fits((2.0, 0.0), (1.0, 0.0), two_cpus)
+    assert fits((4.0, 0.0), (0.0, 0.0), two_cpus)  # nothing held: Ray decides (autoscaling)
+    one_gpu = (8.0, 1.0)
+    assert fits((1.0, 0.5), (1.0, 0.5), one_gpu)  # two half-GPU runs share the GPU
+    assert not fits((1.0, 0.5), (2.0, 1.0), one_gpu)
+
+
 def test_fractional_gpus_reach_the_ray_request(write_yaml, workdir) -> None:
     """`resources.gpus: 0.5` asks Ray for half a GPU per run, so two runs share one GPU; the
     options are the ones Ray itself accepts (validated by a real remote function, no Ray
