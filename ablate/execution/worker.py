@@ -10,6 +10,7 @@ the first value per (metric, step), ends up with exactly one complete history.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import socket
@@ -241,7 +242,7 @@ class _Evaluation:
         rows: list[dict[str, Any]] = []
         for task_id, task in enumerate(self.run.tasks):
             if task not in self.evaluators:
-                build = lambda task=task: self.bench.make_evaluator(task)  # noqa: E731
+                build = functools.partial(self.bench.make_evaluator, task)
                 self.evaluators[task] = POOL.take(self._key(task), build)
             env = self.evaluators[task]
             if env is None:  # dataset-only benchmark: train without success metrics
