@@ -27,6 +27,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
+from core_policy.critical_points import frame_max
 from core_policy.data import ReplayBuffer
 from core_policy.encoders import PointNetEncoder
 from core_policy.envs import get_benchmark
@@ -39,7 +40,7 @@ def _critical_share(policy: torch.nn.Module, clouds: torch.Tensor) -> float:
     b, n, p, c = clouds.shape
     pc = policy.normalizer.normalize("point_cloud", clouds).reshape(b * n * p, c)
     with torch.no_grad():
-        where = enc.mlp[:-1](pc).view(b * n, p, -1).max(dim=1).indices  # (frames, C)
+        where = frame_max(enc.mlp[:-1](pc), p)[1]  # (frames, C): each channel's arg max
     return float(np.mean([len(torch.unique(w)) / p for w in where]))
 
 

@@ -22,9 +22,9 @@ class LerpEMAModel(EMAModel):
         self.optimization_step += 1
         decay = self.get_decay(self.optimization_step)
         self.cur_decay_value = decay
-        trained = [(s, p) for s, p in zip(self.shadow_params, parameters, strict=True)]
-        frozen = [(s, p) for s, p in trained if not p.requires_grad]
-        trained = [(s, p) for s, p in trained if p.requires_grad]
+        pairs = list(zip(self.shadow_params, parameters, strict=True))
+        frozen = [(s, p) for s, p in pairs if not p.requires_grad]
+        trained = [(s, p) for s, p in pairs if p.requires_grad]
         if frozen:
             torch._foreach_copy_([s for s, _ in frozen], [p for _, p in frozen])
         if trained:

@@ -39,10 +39,15 @@ class EvaluatorPool:
         """The pooled evaluator of ``key`` (then no longer pooled), else ``build()``."""
         return self._held.pop(key) if key in self._held else build()
 
-    def keep(self, evaluators: dict[Key, Any]) -> None:
-        """Hold these (a finished run's) for the next run; close what was held before."""
+    def release(self, evaluators: dict[Key, Any], *, keep: bool) -> None:
+        """A run is done with ``evaluators``: hold them for the next run (``keep``, after a
+        success) or close them (after a failure); what was held before is closed either way."""
         self.clear()
-        self._held = {k: v for k, v in evaluators.items() if v is not None}
+        if keep:
+            self._held = {k: v for k, v in evaluators.items() if v is not None}
+        else:
+            for evaluator in evaluators.values():
+                close_evaluator(evaluator)
 
     def clear(self) -> None:
         for evaluator in self._held.values():

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ablate.execution.evaluators import POOL, Key, close_evaluator, evaluator_key
+from ablate.execution.evaluators import POOL, Key, evaluator_key
 from ablate.execution.lease import RunBusyError
 from ablate.execution.run_state import node_cache, open_run_state
 from ablate.plan.runs import RunSpec
@@ -272,13 +272,7 @@ class _Evaluation:
 
     def close(self, succeeded: bool) -> None:
         """Pool the evaluators for the next run after a success; close them after a failure."""
-        held = {self._key(task): ev for task, ev in self.evaluators.items()}
-        if succeeded:
-            POOL.keep(held)
-            return
-        POOL.clear()
-        for evaluator in held.values():
-            close_evaluator(evaluator)
+        POOL.release({self._key(task): ev for task, ev in self.evaluators.items()}, keep=succeeded)
 
 
 def _row(epoch: int, task: str, eval_seed: int, record: Any) -> dict[str, Any]:
