@@ -259,7 +259,9 @@ class RayExecutor:
     def _handle(self, item: _Item, event: dict[str, Any]) -> None:
         kind = event.get("type")
         if kind == "started":
-            self._ensure_run(item)
+            run_id = self._ensure_run(item)
+            env = event.get("environment") or {}
+            self.tracker.set_tags(run_id, {R.TAG_ENV_PREFIX + k: str(v) for k, v in env.items()})
             self.progress.started(item.run)
             return
         run_id = item.mlflow_run_id

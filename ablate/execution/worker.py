@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ablate.code_identity import run_environment
 from ablate.execution.evaluators import POOL, Key, evaluator_key
 from ablate.execution.lease import RunBusyError
 from ablate.execution.run_state import node_cache, open_run_state
@@ -122,7 +123,10 @@ def run_one(
 
     started = time.time()
     send = emit or (lambda event: None)
-    send({"type": "started", "run_key": run.run_key, "host": socket.gethostname(), "t": started})
+    send({
+        "type": "started", "run_key": run.run_key, "host": socket.gethostname(), "t": started,
+        "environment": run_environment(),
+    })  # fmt: skip
     torch.set_num_threads(max(1, cpus))
     train_cfg = TrainConfig.model_validate({**run.train.model_dump(), "num_threads": max(1, cpus)})
     bench = get_benchmark(run.benchmark.name, **run.benchmark.options)

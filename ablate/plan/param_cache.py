@@ -2,8 +2,8 @@
 
 Counting builds the policy on torch's meta device, which is cheap, but importing torch and
 diffusers costs seconds on every command. Counts are cached per machine (``$ABLATE_CACHE_DIR``,
-else ``$XDG_CACHE_HOME/ablate``, else ``~/.cache/ablate``), keyed by the policy config and a
-digest of the sources that define the architecture, so an edited model never reads a stale
+else ``$XDG_CACHE_HOME/ablate``, else ``~/.cache/ablate``), keyed by the policy config and the
+numerics digest of core_policy (every module, backbones included), so an edited model never reads a stale
 count. Writes are atomic (temp file + rename); an unreadable cache is rebuilt, never trusted.
 """
 
@@ -13,13 +13,9 @@ import hashlib
 import json
 import os
 import tempfile
-from functools import lru_cache
 from pathlib import Path
 
-import core_policy
-
-# The modules whose code decides how many parameters a config builds.
-ARCHITECTURE_SOURCES = ("config.py", "encoders.py", "trend.py", "unet.py", "policy.py", "params.py")
+from ablate.code_identity import numerics_digest
 
 
 def cache_dir() -> Path:
@@ -27,17 +23,8 @@ def cache_dir() -> Path:
     return Path(base) / "ablate" if base else Path.home() / ".cache" / "ablate"
 
 
-@lru_cache(maxsize=1)
-def architecture_digest() -> str:
-    root = Path(core_policy.__file__).parent
-    h = hashlib.sha256()
-    for name in ARCHITECTURE_SOURCES:
-        h.update(name.encode() + b"\0" + (root / name).read_bytes())
-    return h.hexdigest()[:16]
-
-
 def _path() -> Path:
-    return cache_dir() / f"params-{architecture_digest()}.json"
+    return cache_dir() / f"params-{numerics_digest()}.json"
 
 
 def _read() -> dict[str, int]:

@@ -16,6 +16,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
+from ablate.code_identity import CODE_VERSION
 from ablate.plan.param_cache import cached_param_count
 from ablate.spec.loading import resolve_variants
 from ablate.spec.models import (
@@ -30,12 +31,6 @@ from ablate.tracking.records import MIXED
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.digest import sha256_of
 
-# Bump by hand whenever training or evaluation semantics change, so old results are not reused.
-# -4: MetaWorld episode seeds re-seed one env (new initial states, demos GENERATOR_VERSION 2);
-# -3: fused AdamW, foreach EMA, reordered float sums in the policy (same maths, new rounding);
-# -2: per-episode diffusion noise in evaluation.
-CODE_VERSION = "2026.12-4"
-
 
 def component_versions(policy: PolicyConfig) -> dict[str, int]:
     """Versions of components whose code changed for some variants only: they enter the run
@@ -46,6 +41,9 @@ def component_versions(policy: PolicyConfig) -> dict[str, int]:
     """
     t = policy.trend
     return {"diffusion_predictor": 2} if t.enabled and t.predictor == "diffusion" else {}
+
+
+__all__ = ["CODE_VERSION", "RunSpec", "component_versions", "count_params", "identity", "plan"]
 
 
 class RunSpec(BaseModel):

@@ -14,13 +14,13 @@ import json
 import os
 import platform
 import socket
-import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mlflow.tracking import MlflowClient
 
+from ablate.code_identity import CODE_VERSION, LIBRARIES, git_state, numerics_digest
 from ablate.tracking import records as R
 
 if TYPE_CHECKING:
@@ -31,30 +31,34 @@ FILE_NAME = "provenance.json"
 ENV_KEYS = ("ABLATE_WORKDIR", "MLFLOW_TRACKING_URI", "RAY_ADDRESS")
 
 
-def _git(*args: str) -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(
-            ["git", *args], cwd=here, capture_output=True, text=True, timeout=10, check=True
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip()
-
-
 def code_info() -> dict[str, Any]:
-    from ablate.plan.runs import CODE_VERSION
-
-    # Published reports are written under reports/ by this very command: not a code change.
-    status = _git(
-        "status", "--porcelain", "--untracked-files=no", "--", ":(top)", ":(top,exclude)reports"
-    )
+    """The code writing this report (the runs' own code is in ``runs.code``)."""
+    commit, dirty = git_state()
     return {
         "code_version": CODE_VERSION,
-        "git_commit": _git("rev-parse", "HEAD"),
-        "git_dirty": None if status is None else bool(status),
+        "numerics_digest": numerics_digest(),
+        "git_commit": commit,
+        "git_dirty": dirty,
         "ablate": importlib.metadata.version("ablate"),
     }
+
+
+def runs_code(runs: list) -> dict[str, Any]:
+    """The distinct code the reported runs trained with, from their ``ablate.env.*`` tags.
+
+    Runs trained before those tags existed count as "unrecorded"; their code version is still
+    in their run key (config.yaml), which is what made them reusable.
+    """
+
+    def distinct(field: str) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for run in runs:
+            value = run.data.tags.get(R.TAG_ENV_PREFIX + field, "unrecorded")
+            counts[value] = counts.get(value, 0) + 1
+        return dict(sorted(counts.items()))
+
+    fields = ("code_version", "git_commit", "git_dirty", "numerics_digest", *LIBRARIES)
+    return {f: distinct(f) for f in fields}
 
 
 def machine_info() -> dict[str, Any]:
@@ -113,6 +117,7 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
                 for s, n in measured.groupby("run_id")["status"].first().value_counts().items()
             },
             "hosts": sorted({r.data.tags.get(R.TAG_HOST, "?") for r in runs}),
+            "code": runs_code(runs),
         },
         "design": {
             "checkpoint_rule": str(report.rule),

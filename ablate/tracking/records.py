@@ -42,6 +42,11 @@ TAG_SPEC_DIGEST = (
 )
 TAG_COMMAND = "ablate.command"  # the latest `ablate run` command line, on the study parent
 TAG_PRUNED = "ablate.pruned"  # "true" on a run stopped because its tuning trial was pruned
+# What a run trained with (ablate.code_identity.run_environment, from the worker that ran it):
+# ablate.env.code_version, .numerics_digest, .git_commit, .git_dirty, .torch, .numpy, ...
+TAG_ENV_PREFIX = "ablate.env."
+TAG_GIT_COMMIT = TAG_ENV_PREFIX + "git_commit"
+TAG_GIT_DIRTY = TAG_ENV_PREFIX + "git_dirty"
 
 # Artifacts of a child run.
 ARTIFACT_EPISODES = "episodes.json"  # MLflow table format {"columns": [...], "data": [[...]]}

@@ -260,9 +260,11 @@ class Tracker:
                 except Exception:  # the source may predate the artifact; metrics are what count
                     continue
                 self.client.log_artifact(run_id, local)
-        for tag in (R.TAG_RESUMED_FROM, R.TAG_HOST):
-            if tag in source.data.tags:
-                self._tags(run_id, {tag: source.data.tags[tag]})
+        carried = (R.TAG_RESUMED_FROM, R.TAG_HOST)
+        self._tags(run_id, {
+            tag: value for tag, value in source.data.tags.items()
+            if tag in carried or tag.startswith(R.TAG_ENV_PREFIX)
+        })  # fmt: skip
         self.client.set_terminated(run_id, status="FINISHED")
         return run_id
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from ablate.code_identity import run_environment
 from ablate.execution.outcome import slot_of
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import CODE_VERSION, plan
@@ -87,6 +88,9 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         assert sorted(m.step for m in success) == [2, 4]
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
         assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
+        # What it trained with, from the worker: code, numerics digest, commit, libraries.
+        assert {k.removeprefix(R.TAG_ENV_PREFIX): v for k, v in tags.items()
+                if k.startswith(R.TAG_ENV_PREFIX)} == run_environment()  # fmt: skip
 
     # The store's sqlite file alone shows the study complete (what a second invocation reads
     # without importing MLflow), run for run; a changed spec digest is not complete.
@@ -115,6 +119,8 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
     assert prov["run_keys"] == sorted(r.run_key for r in runs)
     assert prov["spec"]["digest"] == prov["spec"]["digest_at_run"] and prov["spec"]["matches_run"]
     assert prov["code"]["code_version"] == CODE_VERSION
+    assert prov["runs"]["code"]["git_commit"] == {run_environment()["git_commit"]: 4}
+    assert prov["runs"]["code"]["code_version"] == {CODE_VERSION: 4}
     assert len(prov["wall_time"]["invocations_s"]) == 1
     assert prov["wall_time"]["study_s"] == pytest.approx(
         sum(prov["wall_time"]["invocations_s"]), abs=0.2
@@ -138,6 +144,7 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         assert copy.info.status == "FINISHED" and copy.data.tags[R.TAG_SOURCE_STUDY] == "alpha"
         assert copy.data.tags[R.TAG_SOURCE_RUN] == source[copy.data.tags[R.TAG_RUN_KEY]]
         assert "eval/success/drawer-open-v3" in copy.data.metrics
+        assert copy.data.tags[R.TAG_GIT_COMMIT] == run_environment()["git_commit"]
 
     # A run that is not FINISHED any more (here KILLED) sends the next invocation down the
     # MLflow path again.
