@@ -89,3 +89,42 @@ def test_act_spec_matches_the_catalogue() -> None:
     for name, diff in _policy_diffs("act.yaml").items():
         spelled = deep_merge({"backbone": shared["backbone"]}, diff)
         assert spelled == ARCHITECTURE_VARIANTS[name]
+
+
+def test_ablations_spec_plans_every_run_of_the_three_axis_studies(tmp_path: Path) -> None:
+    """specs/ablations.yaml holds every variant of guidance, offsets and injection under the same
+    run keys (so each of those studies is then answered from the cache), with 15 distinct
+    configs and each config under one name only."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from ablate.cli import app
+
+    def keys(name: str) -> dict[str, set[str]]:
+        out = CliRunner().invoke(
+            app, ["plan", str(SPECS / name), "--json", "--workdir", str(tmp_path / "wd")]
+        )
+        assert out.exit_code == 0, out.output
+        by_variant: dict[str, set[str]] = {}
+        for row in json.loads(out.stdout):
+            by_variant.setdefault(row["variant"], set()).add(row["run_key"])
+        return by_variant
+
+    combined = keys("ablations.yaml")
+    planned = set().union(*combined.values())
+    for name in ("guidance.yaml", "offsets.yaml", "injection.yaml"):
+        for variant, wanted in keys(name).items():
+            assert wanted <= planned, f"{name}: {variant} is not planned by ablations.yaml"
+    spec = load_spec(SPECS / "ablations.yaml")
+    assert (spec.baseline, spec.method, spec.seeds) == ("dp3", "ours", (0, 1, 2))
+    assert len(combined) == 15 and len(planned) == 15 * 3  # no config under two names
+    assert spec.eval.episodes * len(spec.eval.seeds) == 20 and spec.eval.checkpoint == "last"
+    diffs = _policy_diffs("ablations.yaml")  # the catalogue's own diffs, nothing else
+    offsets = {n: {"trend": {"offsets": o}} for n, o in OFFSET_SETS.items() if n != "default"}
+    injection = {n: d for n, d in INJECTION_VARIANTS.items() if n != "bottleneck"}
+    assert diffs == {**GUIDANCE_VARIANTS, **offsets, **injection}
+    axes = {v.name: v.axis for v in spec.variants}
+    assert {axes[n] for n in GUIDANCE_VARIANTS} == {"guidance"}
+    assert {axes[n] for n in INJECTION_VARIANTS if n != "bottleneck"} == {"injection"}
+    assert {axes[n] for n in OFFSET_SETS if n != "default"} == {"offsets"}
