@@ -30,6 +30,7 @@ from ablate.plan.runs import RunSpec, plan
 from ablate.report.checkpoints import select_checkpoints
 from ablate.spec.models import StudySpec, VariantSpec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff, suggest
+from ablate.spec.tuning import tuning_spec
 from ablate.tracking import records as R
 from ablate.tracking.results import load_study_runs, tidy_table
 from ablate.workdir import Workdir
@@ -96,11 +97,9 @@ def trial_variant(spec: StudySpec, number: int, point: dict[str, Any]) -> Varian
 
 
 def trial_spec(spec: StudySpec, variants: list[VariantSpec]) -> StudySpec:
-    """The tuning study as a plain study whose variants are the trials (first = baseline)."""
-    data = spec.model_dump(mode="json", exclude_unset=True, exclude={"variants", "search"})
-    data["variants"] = [v.model_dump(mode="json") for v in variants]
-    data["baseline"] = data["method"] = variants[0].name
-    return StudySpec.model_validate(data)
+    """The tuning study as a plain study whose variants are the trials (first = baseline),
+    evaluated on the tuning eval seeds, never on the episodes the study reports on."""
+    return tuning_spec(spec, variants)
 
 
 class _Pruning:

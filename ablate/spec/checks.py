@@ -4,7 +4,8 @@
   benchmark (``name: zarr`` over a MetaWorld base) names each option it refuses and the file
   that set it, before anything is built;
 - adapter validation errors point at the (nested) option they came from;
-- evaluation seed streams must not reach into the demo seeds (demos.demo_seed_block).
+- evaluation seed streams, the report's and the tuning trials' (ablate.spec.tuning), must not
+  reach into the demo seeds (demos.demo_seed_block).
 """
 
 from __future__ import annotations
@@ -91,16 +92,22 @@ def seed_issues(
     spec: StudySpec, resolved: dict[str, ResolvedVariant], prov: Provenance
 ) -> list[SpecIssue]:
     """Evaluation episodes must never start from a state a demonstration was recorded from."""
+    from ablate.spec.tuning import KEY, tuning_seeds, tuning_streams
     from core_policy.envs.demos import demo_seed_block
 
+    checked = [("eval.seeds", list(spec.eval.seeds), spec.eval.streams())]
+    if spec.search is not None:
+        checked.append((KEY, list(tuning_seeds(spec)), tuning_streams(spec)))
     issues = []
     for data_seed in sorted({r.data.seed for r in resolved.values()}):
         lo, hi = demo_seed_block(data_seed)
-        for first, last in spec.eval.streams():
-            if first <= hi and lo <= last:
-                msg = (
-                    f"eval seed {first} (env seeds {first}..{last}) overlaps the demo seeds "
-                    f"{lo}..{hi} of data.seed {data_seed}; evaluation would replay training states"
-                )
-                issues.append(prov.issue("eval.seeds", msg, list(spec.eval.seeds)))
+        for key, seeds, streams in checked:
+            for first, last in streams:
+                if first <= hi and lo <= last:
+                    msg = (
+                        f"eval seed {first} (env seeds {first}..{last}) overlaps the demo seeds "
+                        f"{lo}..{hi} of data.seed {data_seed}; evaluation would replay training "
+                        f"states"
+                    )
+                    issues.append(prov.issue(key, msg, seeds))
     return issues

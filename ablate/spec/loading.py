@@ -34,6 +34,7 @@ from ablate.spec.models import (
     StudySpec,
     VariantSpec,
 )
+from ablate.spec.tuning import tuning_seed_issues
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.variants import deep_merge  # lists replaced, mappings merged
 
@@ -123,6 +124,7 @@ def _structural_issues(spec: StudySpec, prov: Provenance) -> list[SpecIssue]:
             issues.append(
                 prov.issue(f"train.{field}", f"must not be set: {why}", getattr(spec.train, field))
             )
+    issues += tuning_seed_issues(spec, prov)  # trials never scored on the report's episodes
     return issues
 
 

@@ -9,6 +9,7 @@ Example::
       objective: success          # aggregated success under eval.checkpoint, or `metric: NAME`
       sampler: {name: tpe, seed: 0}
       pruner: {name: median, warmup_evals: 1}
+      eval_seeds: [110000]        # optional; trials are scored on these, never on eval.seeds
       space:
         policy.trend.lambda_future: {type: float, low: 0.1, high: 10.0, log: true}
         policy.trend.latent_dim: {type: int, low: 64, high: 256, step: 64}
@@ -17,6 +18,14 @@ Example::
 
 Key paths start with ``policy.``, ``train.`` or ``data.``, exactly like a variant's diff.
 Categorical choices may be any YAML value (lists included); Optuna stores a JSON label for them.
+
+Trials are evaluated on ``eval_seeds``, an evaluation-seed block disjoint from the study's
+``eval.seeds`` (same ``episodes``, ``max_steps`` and so on): a config picked as best on the
+episodes a report is computed on would carry that selection into the reported number. Left
+out, the block is derived (ablate.spec.tuning.default_tuning_seeds): one seed per entry of
+``eval.seeds``, starting at the first multiple of 10,000 at or after the last env seed the
+report's episodes use, spaced ``eval.episodes`` apart. Set explicitly, its streams (episode i of
+seed s is env seed s + i) must not overlap the report's: loading the spec says so otherwise.
 """
 
 from __future__ import annotations
@@ -26,6 +35,11 @@ from typing import Annotated, Any, Literal
 
 import optuna
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from core_policy.config import MAX_SEED
+
+# As many tuning eval seeds as a study may have eval seeds (ablate.spec.models.MAX_SEEDS).
+MAX_TUNING_SEEDS = 100
 
 
 class _Strict(BaseModel):
@@ -97,6 +111,17 @@ class SearchSpec(_Strict):
     sampler: SamplerSpec = SamplerSpec()
     pruner: PrunerSpec = PrunerSpec()
     space: dict[str, Dimension] = Field(min_length=1, max_length=100)
+    # None: derived from eval.seeds (see the module docstring); never the report's episodes.
+    eval_seeds: tuple[Annotated[int, Field(ge=0, le=MAX_SEED)], ...] | None = Field(
+        None, min_length=1, max_length=MAX_TUNING_SEEDS
+    )
+
+    @field_validator("eval_seeds")
+    @classmethod
+    def _distinct(cls, v: tuple[int, ...] | None) -> tuple[int, ...] | None:
+        if v is not None and len(set(v)) != len(v):
+            raise ValueError(f"tuning eval seeds must be distinct, got {list(v)}")
+        return v
 
     @field_validator("space")
     @classmethod
