@@ -63,8 +63,20 @@ def report(
             help="also resample tasks within categories (claims about the task distribution)",
         ),
     ] = False,
+    all_configs: Annotated[
+        bool,
+        typer.Option(
+            "--all-configs",
+            help="every configuration of the study (one run per variant, task and seed, "
+            "whatever its run key) instead of exactly the spec's planned runs",
+        ),
+    ] = False,
 ) -> None:
-    """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure."""
+    """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure.
+
+    The report stands on exactly the run keys its spec plans (SPEC, else the spec the study's
+    latest `ablate run` recorded); runs of another configuration are left out and counted.
+    """
     from ablate.report.build import ReportOptions, make_report_in, parse_formats
 
     with user_errors():
@@ -79,6 +91,7 @@ def report(
             seed_sd=seed_sd / 100,
             resample_tasks=resample_tasks,
             optuna_storage=wd.existing_optuna_storage,
+            all_configs=all_configs,
         )
         result = make_report_in(wd, study_or_spec, out, options)
     for path in result.paths:

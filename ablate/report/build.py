@@ -20,6 +20,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 import yaml
@@ -36,6 +37,7 @@ from ablate.report.checkpoints import (
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.provenance import write_provenance
+from ablate.report.scope import Scope, resolve_scope
 from ablate.report.summary import (
     ColumnInfo,
     Summary,
@@ -75,6 +77,9 @@ from ablate.tracking.results import (
 from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
 
+if TYPE_CHECKING:
+    from ablate.spec.models import StudySpec
+
 log = logging.getLogger(__name__)
 
 FORMATS = ("md", "csv", "tex")
@@ -97,6 +102,7 @@ class ReportOptions:
     seed_sd: float = DEFAULT_SEED_SD  # prior seed-to-seed SD (fraction) when one seed per cell
     resample_tasks: bool = False  # also resample tasks within categories (claims about tasks)
     optuna_storage: str | None = None  # with figure: add the tuning figures of a tuned study
+    all_configs: bool = False  # every configuration of the study, not only the spec's run keys
 
 
 @dataclass
@@ -112,6 +118,7 @@ class StudyReport:
     summary: Summary
     posterior: Posterior
     missing: list[str] = field(default_factory=list)
+    scope: Scope | None = None  # the plan the runs were restricted to (ablate.report.scope)
 
 
 def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
@@ -133,6 +140,7 @@ class SpecHints:
     variants: tuple[str, ...] = ()
     path: str | None = None
     digest: str | None = None  # of the validated spec, as `ablate run` tags the study with it
+    spec: StudySpec | None = None  # the validated spec: the report plans its run keys
 
 
 def read_spec_hints(path: Path) -> SpecHints:
@@ -170,6 +178,7 @@ def read_spec_hints(path: Path) -> SpecHints:
         tuple(v.name for v in spec.variants),
         str(path),
         spec_digest(spec),
+        spec,
     )
 
 
@@ -225,13 +234,14 @@ def build_report(
     tracking_uri: str, study: str, options: ReportOptions, hints: SpecHints | None = None
 ) -> StudyReport:
     info = load_study_info(tracking_uri, study)
-    records = load_study_runs(tracking_uri, study)
+    scope = resolve_scope(tracking_uri, study, info, hints, options.all_configs)
+    records = scope.apply(load_study_runs(tracking_uri, study, all_attempts=True))
     # An explicit spec wins over the parent run's tags: the rule is not part of run identity,
     # so editing it in the spec and re-reporting must take effect.
     rule = CheckpointRule.parse(
         options.checkpoint or (hints and hints.checkpoint) or info.checkpoint_rule or None
     )
-    tasks = study_tasks(records)
+    tasks = list(dict.fromkeys([*scope.tasks, *study_tasks(records)]))  # planned ones first
     categories = resolve_categories(tasks, info.benchmark, info.reference_categories)
     tidy = tidy_table(records, categories)
     selected = select_checkpoints(tidy, rule)
@@ -239,6 +249,11 @@ def build_report(
     baseline = options.baseline or (hints and hints.baseline) or info.baseline or None
     method = options.method or (hints and hints.method) or info.method or None
     columns = _columns(records, order, baseline, method)
+    if not columns and scope.left_out:
+        raise ReportError(
+            f"study {study!r} has no runs of this configuration yet "
+            f"({scope.caption().removeprefix('Configuration: ').rstrip('.')})"
+        )
     if not columns:
         raise ReportError(f"study {study!r} has no runs yet (only its parent run)")
     base_label = _resolve_label(baseline, columns) or next(iter(columns))
@@ -257,10 +272,11 @@ def build_report(
         selected, columns, categories, base_label, method_label, posterior, options.digits
     )
     summary.checkpoint = str(rule)
-    missing = missing_lines(records, selected, columns, list(categories), rule)
+    missing = missing_lines(records, selected, columns, list(categories), rule, scope.absent)
     report = StudyReport(
-        study, info, rule, tidy, selected, columns, categories, table, summary, posterior, missing
-    )
+        study, info, rule, tidy, selected, columns, categories, table, summary, posterior,
+        missing, scope,
+    )  # fmt: skip
     write_captions(report, base_label, interim_notes(candidates), options.reps)
     return report
 

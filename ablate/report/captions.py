@@ -20,6 +20,7 @@ from ablate.tracking.results import label_of
 
 if TYPE_CHECKING:
     from ablate.report.build import StudyReport
+    from ablate.report.scope import PlannedRun
 
 
 def _span(values: Sequence[int]) -> str:
@@ -34,8 +35,12 @@ def _statuses(records, label: str, tasks) -> str:
     return ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "no runs"
 
 
-def missing_lines(records, selected, columns, tasks, rule: CheckpointRule) -> list[str]:
-    """One line per column with missing cells or seeds, with the statuses of the runs behind."""
+def missing_lines(
+    records, selected, columns, tasks, rule: CheckpointRule, never_run: Sequence[PlannedRun] = ()
+) -> list[str]:
+    """One line per column with missing cells or seeds, with the statuses of the runs behind;
+    then one per variant with planned runs the store has no run of at all (``never_run``, from
+    ablate.report.scope), which no column can show: a variant never started has none."""
     seeds = selected.groupby(["label", "task"])["seed"].nunique().to_dict() if len(selected) else {}
     extra = "" if rule.needs_finished_run else f"; a cell needs an evaluation at epoch {rule.value}"
     lines = []
@@ -54,6 +59,11 @@ def missing_lines(records, selected, columns, tasks, rule: CheckpointRule) -> li
         for t in short:
             why = _statuses(records, lab, [t])
             lines.append(f"{lab} × {t}: {seeds[(lab, t)]} of {most} seeds; runs: {why}{extra}")
+    never: dict[str, list[str]] = {}
+    for run in never_run:
+        never.setdefault(run.variant, []).append(run.describe())
+    for variant, runs in never.items():
+        lines.append(f"{variant}: {len(runs)} planned run(s) not started: {', '.join(runs)}")
     return lines
 
 
@@ -84,18 +94,20 @@ def write_captions(report: StudyReport, base_label: str, interim: list[str], rep
     )
     if interim:
         protocol += f"; includes interim results of {len(interim)} unfinished run(s), marked ‡"
-    pub = (
+    tail = (
         " Columns marked (published) are imported numbers, taken as their source reports them."
         if published
         else ""
     )
+    if report.scope is not None:  # which configuration, and what of the study was left out
+        tail += f" {report.scope.caption()}"
     table.caption = (
         f"Per-task success rate (%) of study {study} ({protocol}). Mean ± sample std across "
         f"seeds where a cell has several; where one run stands behind a cell, [low, high] is "
         f"that run's 95% interval over its evaluation episodes (Jeffreys"
         f"{'; the best-of-K selection re-applied' if rule.kind == 'best_k_mean' else ''}). "
         f"Category and overall averages are unweighted over tasks. Best value per row in "
-        f"bold.{pub}"
+        f"bold.{tail}"
     )
     summary.caption = (
         f"Overall success (%) per variant of study {study} by ablation axis ({protocol}). "
@@ -104,7 +116,7 @@ def write_captions(report: StudyReport, base_label: str, interim: list[str], rep
         f"{base_label} on the tasks both have, paired on the same evaluation episodes; the "
         f"verdict is better/worse when Δ's interval excludes 0, else not resolved. Per-task "
         f"verdicts (better / worse / not resolved) are Holm-adjusted over the tasks "
-        f"compared.{pub}"
+        f"compared.{tail}"
     )
     notes = [f"Incomplete — {m}" for m in report.missing]
     notes += [f"‡ Interim — {line}" for line in interim]

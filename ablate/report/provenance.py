@@ -2,13 +2,16 @@
 
 A report in reports/<study>/ is only worth committing if a reader can tell what produced it:
 the spec (its digest now, and the digest the study was run with), the code (ablate's code
-version and the git commit), every run key it aggregates, the exact commands (the `ablate run`
-the study was launched with and this `ablate report`), wall time (each `ablate run` invocation
-and the runs' own time), and the machines (this one and the hosts that trained the runs).
+version and the git commit), every run key it aggregates, the plan it was restricted to (runs
+of another configuration it left out, planned runs it lacks; ablate.report.scope), the exact
+commands (the `ablate run` the study was launched with and this `ablate report`), wall time
+(each `ablate run` invocation and the runs' own time), and the machines (this one and the
+hosts that trained the runs).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import json
 import os
@@ -25,6 +28,7 @@ from ablate.tracking import records as R
 
 if TYPE_CHECKING:
     from ablate.report.build import SpecHints, StudyReport
+    from ablate.report.scope import Scope
 
 FILE_NAME = "provenance.json"
 # Environment variables that change what the commands above read or write.
@@ -61,6 +65,20 @@ def runs_code(runs: list) -> dict[str, Any]:
     return {f: distinct(f) for f in fields}
 
 
+def matches_run(
+    digest_now: str | None, digest_at_run: str | None, run_keys: list[str], scope: Scope | None
+) -> bool | None:
+    """Whether the report is its spec: the spec's digest is the one the study ran with, and
+    every reported run key is one the spec plans. None when neither can be checked."""
+    checks = []
+    if digest_now and digest_at_run:
+        checks.append(digest_now == digest_at_run)
+    if scope is not None and scope.planned is not None:
+        planned = {p.run_key for p in scope.planned}
+        checks.append(all(k in planned for k in run_keys))
+    return all(checks) if checks else None
+
+
 def machine_info() -> dict[str, Any]:
     versions = {}
     for package in ("torch", "mlflow", "ray", "metaworld", "mujoco"):
@@ -93,7 +111,9 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
     )
     run_seconds = [r.data.metrics.get(R.METRIC_RUN_SECONDS) for r in runs]
     digest_at_run = parent_tags.get(R.TAG_SPEC_DIGEST)
-    digest_now = hints.digest if hints else None
+    scope = report.scope
+    digest_now = (hints.digest if hints else None) or (scope.digest if scope else None)
+    run_keys = sorted(set(measured["run_key"]))
     return {
         "study": report.study,
         "generated_at": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -101,15 +121,24 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
             "path": hints.path if hints else None,
             "digest": digest_now,
             "digest_at_run": digest_at_run,
-            "matches_run": None
-            if not (digest_now and digest_at_run)
-            else digest_now == digest_at_run,
+            "matches_run": matches_run(digest_now, digest_at_run, run_keys, scope),
+            "plan": scope.source if scope else None,
+            "planned_runs": len(scope.planned) if scope and scope.planned is not None else None,
         },
         "code": code_info(),
         "commands": {"run": parent_tags.get(R.TAG_COMMAND), "report": command_line()},
         "environment": {k: os.environ[k] for k in ENV_KEYS if k in os.environ},
         "tracking_uri": tracking_uri,
-        "run_keys": sorted(set(measured["run_key"])),
+        "run_keys": run_keys,
+        "left_out_runs": {
+            "count": len(scope.left_out) if scope else 0,
+            "keys": sorted({r.run_key for r in scope.left_out}) if scope else [],
+        },
+        # Planned runs without a FINISHED run: "absent" (never started) or their status.
+        "missing_runs": [
+            {**dataclasses.asdict(p), "status": status}
+            for p, status in (scope.unfinished if scope else [])
+        ],
         "runs": {
             "count": len(runs),
             "status": {

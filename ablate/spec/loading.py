@@ -241,3 +241,37 @@ def _get(d: dict[str, Any], dotted: str) -> Any:
 def dump_spec(spec: StudySpec) -> str:
     """The merged, validated spec as YAML (logged on the study's parent run)."""
     return yaml.safe_dump(spec.model_dump(mode="json"), sort_keys=False)
+
+
+# Policy fields resolve_variants fills in itself (see _auto_policy): a dump holds their defaults.
+_AUTO_POLICY = ("state_dim", "action_dim", "n_points", "task_embedding.n_tasks")
+
+
+def load_recorded_spec(text: str, source: str = "recorded spec.yaml") -> StudySpec:
+    """The inverse of :func:`dump_spec`: the StudySpec a study was run with, as its parent run
+    recorded it, so a report can plan the same run keys without the spec file.
+
+    A dump spells out every field, including those the orchestrator sets itself (``train.seed``,
+    ``train.num_threads``, the benchmark-derived policy dims) which a spec may not set; they are
+    dropped again, and everything else validates as written. Raises SpecError (naming
+    ``source``) when the text is no spec this code can validate, e.g. one from an older version.
+    """
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise SpecError(f"invalid YAML: {e}", source) from None
+    if not isinstance(raw, dict):
+        raise SpecError("a spec must be a mapping", source)
+    for section, keys in (("train", tuple(_AUTO_TRAIN)), ("policy", _AUTO_POLICY)):
+        for key in keys:
+            node = raw.get(section)
+            *parents, leaf = key.split(".")
+            for part in parents:
+                node = node.get(part) if isinstance(node, dict) else None
+            if isinstance(node, dict):
+                node.pop(leaf, None)
+    prov = Provenance(default=source)
+    try:
+        return StudySpec.model_validate(raw)
+    except ValidationError as e:
+        raise SpecError.from_validation(e, prov, StudySpec) from None

@@ -102,6 +102,19 @@ def load_study_info(tracking_uri: str, study: str) -> StudyInfo:
     return info
 
 
+def load_recorded_spec_text(tracking_uri: str, parent_run_id: str | None) -> str | None:
+    """The merged spec the study's latest `ablate run` recorded on its parent (``spec.yaml``),
+    or None for a study without one (imported only, or run before specs were recorded)."""
+    if parent_run_id is None:
+        return None
+    client = MlflowClient(tracking_uri)
+    if R.ARTIFACT_SPEC not in {a.path for a in client.list_artifacts(parent_run_id)}:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        local = client.download_artifacts(parent_run_id, R.ARTIFACT_SPEC, tmp)
+        return Path(local).read_text(encoding="utf-8")
+
+
 def _history(client: MlflowClient, run_id: str, key: str) -> dict[int, float]:
     """step -> value; a step logged twice (e.g. re-evaluated after a resume) keeps the latest."""
     points = sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))
@@ -162,7 +175,12 @@ def load_study_runs(tracking_uri: str, study: str, all_attempts: bool = False) -
 
 
 def latest_attempts(records: Iterable[R.RunRecord]) -> list[R.RunRecord]:
-    """Keep one run per identity (see load_study_runs); input order is taken as age order."""
+    """Keep one run per identity (see load_study_runs); input order is taken as age order.
+
+    The identity leaves the run key out on purpose, so that a retried seed never counts twice;
+    which configuration the kept run has is the caller's business: `ablate report` first keeps
+    only the run keys its spec plans (ablate.report.scope), so this never picks between configs.
+    """
     chosen: dict[tuple, R.RunRecord] = {}
     for rec in records:
         key = (rec.variant, rec.axis, rec.task, rec.seed, rec.imported)

@@ -83,8 +83,10 @@ class StudyWriter:
         episodes: int = 10,
         status: str = "FINISHED",
         params: int | None = None,
+        episode_records: bool = True,
     ) -> str:
-        """evals: task -> {epoch: success fraction}; task is a task name or R.MIXED."""
+        """evals: task -> {epoch: success fraction}; task is a task name or R.MIXED.
+        ``episode_records=False`` writes no episodes.json (a run that cannot be paired)."""
         if self.parent_id is None:
             self.parent()
         self._count += 1
@@ -103,9 +105,36 @@ class StudyWriter:
         for epoch in epochs:
             success = {t: curve[epoch] for t, curve in evals.items() if epoch in curve}
             rows = [r for t, v in success.items() for r in episode_rows(epoch, t, v, episodes)]
+            rows = rows if episode_records else []
             self.tracker.log_eval(run_id, epoch, success, dict.fromkeys(success, episodes), rows)
         if status == "FINISHED":
             self.tracker.finish_run(run_id, None, 0)
         elif status != "RUNNING":
             self.tracker.fail_run(run_id, "made-up failure", status)
         return run_id
+
+
+def write_planned(
+    workdir: Workdir, spec: StudySpec, runs: Sequence[RunSpec], success: float
+) -> None:
+    """A finished `ablate run` of ``runs`` (planned from ``spec``) without training: the parent
+    records the spec, each run gets the tags, params, config and evaluations a trained run gets
+    (``success`` at every evaluated epoch, episodes on the spec's real eval seeds)."""
+    tracker = Tracker(workdir)
+    exp_id, parent_id = tracker.begin_study(spec)
+    for run in runs:
+        run_id = tracker.start_run(exp_id, parent_id, run, None, attempt=1)
+        n = run.eval.episodes * len(run.eval.seeds)
+        for epoch in run.eval.eval_epochs(run.train.epochs):
+            rows = [
+                {"epoch": epoch, "task": task, "eval_seed": s, "seed": s + i,
+                 "success": i < round(success * run.eval.episodes), "steps": 10,
+                 "first_success_step": None}
+                for task in run.tasks for s in run.eval.seeds for i in range(run.eval.episodes)
+            ]  # fmt: skip
+            tasks = dict.fromkeys(run.tasks)
+            tracker.log_eval(
+                run_id, epoch, {t: success for t in tasks}, {t: n for t in tasks}, rows
+            )
+        tracker.finish_run(run_id, None, 0)
+    tracker.end_study(parent_id, "FINISHED", 1.0)

@@ -151,3 +151,14 @@ def test_report_of_a_tuning_study_adds_tuning_figures(
     assert {"per_task.md", "summary.md", "ablation.png", "tuning_history.png"} <= names
     table = (tmp_path / "rep" / "per_task.csv").read_text().splitlines()[0]
     assert "trial-000" in table and "trial-001" in table
+    # Trials are scored on the tuning eval seeds, never on the report's (eval.seeds: 100000).
+    seeds = {r.data.params["eval.seeds"] for r in _trained_runs(workdir, spec.name)}
+    assert seeds == {"[110000]"}
+    # By the spec file: its own plan (ours on the report's seeds, never run) and the trials its
+    # latest `ablate tune` recorded.
+    path = str(write_yaml.path("tune.yaml"))
+    make_report(path, workdir.tracking_uri, tmp_path / "spec", ReportOptions(reps=50))
+    md = (tmp_path / "spec" / "per_task.md").read_text()
+    assert "| trial-000 | trial-001 |" in md
+    assert "and the tuning trials recorded at its latest `ablate tune`" in md
+    assert "ours: 1 planned run(s) not started: drawer-open-v3 seed 0" in md

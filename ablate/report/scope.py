@@ -1,0 +1,202 @@
+"""Which runs a report stands on: exactly the run keys its spec plans, nothing else.
+
+A study's name outlives its configuration: edit the spec (more epochs, a seed dropped), run it
+again, interrupt it, and the store holds runs of both. The run key says which run belongs to
+which, so a report plans its spec and keeps exactly those (variant, run key) slots: runs of the
+same study with other keys are left out and counted, planned runs the store lacks are listed.
+Without that, an old configuration's FINISHED seed would stand beside the new one unmarked.
+
+The spec is the one given to `ablate report SPEC`, else the one the study's latest `ablate run`
+recorded on its parent run (``spec.yaml``); a study with neither (an old store) is reported
+whole, and the caption says so. `--all-configs` asks for the whole study on purpose: one run per
+variant, task and seed, whatever its configuration, captioned as such. Planning needs no
+training and no torch (parameter counts come from the on-disk cache of ablate.plan).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
+
+from ablate.spec.files import SpecError
+from ablate.tracking import records as R
+from ablate.tracking.results import StudyInfo, latest_attempts, load_recorded_spec_text
+
+if TYPE_CHECKING:
+    from ablate.report.build import SpecHints
+    from ablate.spec.models import StudySpec
+
+log = logging.getLogger(__name__)
+
+RECORDED = "the spec recorded at the study's latest `ablate run`"
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One run the spec plans, as the report matches it against the store."""
+
+    variant: str
+    axis: str
+    task: str  # a task name, or R.MIXED
+    seed: int
+    run_key: str
+
+    @property
+    def slot(self) -> tuple[str, str]:
+        return self.variant, self.run_key
+
+    def describe(self) -> str:
+        return f"{self.task} seed {self.seed}"
+
+
+@dataclass
+class Scope:
+    """The plan a report is restricted to (none: the whole study), and what that left out."""
+
+    study: str
+    source: Literal["spec", "recorded", "all"]
+    description: str  # what the plan is, for the caption
+    planned: list[PlannedRun] | None = None  # None: no plan, every run of the study
+    tasks: list[str] = field(default_factory=list)  # the planned tasks, in spec order
+    digest: str | None = None  # of the spec the plan comes from
+    all_configs: bool = False
+    left_out: list[R.RunRecord] = field(default_factory=list)  # one per (variant, run key)
+    absent: list[PlannedRun] = field(default_factory=list)  # planned, no run in the store
+    unfinished: list[tuple[PlannedRun, str]] = field(default_factory=list)  # with its status
+    outside: list[str] = field(default_factory=list)  # --all-configs: shown keys not planned
+
+    @property
+    def restricts(self) -> bool:
+        return self.planned is not None and not self.all_configs
+
+    def apply(self, records: Sequence[R.RunRecord]) -> list[R.RunRecord]:
+        """Every attempt of the study -> the runs to report (one per identity), oldest first.
+
+        Imported (published) runs are never part of a plan and always kept. A planned run
+        takes its axis from the plan: the axis is a presentation choice, not run identity.
+        """
+        if not self.restricts:
+            kept = latest_attempts(records)
+            if self.planned is not None:
+                slots = {p.slot for p in self.planned}
+                self.outside = sorted(
+                    {
+                        r.run_key
+                        for r in kept
+                        if not r.imported and (r.variant, r.run_key) not in slots
+                    }
+                )
+            return kept
+        assert self.planned is not None
+        by_slot = {p.slot: p for p in self.planned}
+        chosen, left = [], []
+        for rec in records:
+            planned = None if rec.imported else by_slot.get((rec.variant, rec.run_key))
+            if rec.imported:
+                chosen.append(rec)
+            elif planned is None:
+                left.append(rec)
+            else:
+                chosen.append(dataclasses.replace(rec, axis=planned.axis))
+        kept = latest_attempts(chosen)
+        latest = {(r.variant, r.run_key): r for r in left}  # the latest attempt of each
+        self.left_out = list(latest.values())
+        status = {(r.variant, r.run_key): r.status for r in kept if not r.imported}
+        self.absent = [p for p in self.planned if p.slot not in status]
+        self.unfinished = [
+            (p, status.get(p.slot, "absent"))
+            for p in self.planned
+            if status.get(p.slot) != "FINISHED"
+        ]
+        return kept
+
+    def caption(self) -> str:
+        """One sentence for every caption: which configuration, and what was left out."""
+        if self.all_configs:
+            parts = [
+                "Configuration: every configuration of this study (--all-configs): for each "
+                "variant, task and seed the latest finished run, whatever its run key"
+            ]
+            if self.planned is not None:
+                n = len(self.outside)
+                parts.append(
+                    f"{n} of the run keys shown {'is' if n == 1 else 'are'} not in the plan of "
+                    f"{self.description}"
+                )
+        else:
+            parts = [f"Configuration: {self.description}"]
+        if self.left_out:
+            n = len(self.left_out)
+            parts.append(
+                f"{n} run{'' if n == 1 else 's'} of another configuration of this study left "
+                f"out; `ablate report {self.study} --all-configs` shows "
+                f"{'it' if n == 1 else 'them'}"
+            )
+        return "; ".join(parts) + "."
+
+
+def _planned(spec: StudySpec) -> tuple[list[PlannedRun], list[str]]:
+    from ablate.plan.runs import plan  # benchmark adapters and the parameter cache: lazily
+
+    runs = plan(spec)
+    planned = [PlannedRun(r.variant, r.axis, r.task, r.seed, r.run_key) for r in runs]
+    return planned, list(dict.fromkeys(t for r in runs for t in r.tasks))
+
+
+def _recorded(tracking_uri: str, info: StudyInfo) -> tuple[StudySpec | None, str]:
+    """The spec of the study's latest `ablate run`, or None and why there is none."""
+    from ablate.spec.loading import load_recorded_spec
+
+    text = load_recorded_spec_text(tracking_uri, info.parent_run_id)
+    if text is None:
+        return None, "no spec recorded on its parent run"
+    try:
+        return load_recorded_spec(text), ""
+    except SpecError as e:
+        log.warning("warning: study %r: its recorded spec does not load: %s", info.name, e)
+        return None, "the spec recorded at its latest `ablate run` does not load here"
+
+
+def _is_tuning_of(recorded: StudySpec, spec: StudySpec) -> bool:
+    """Whether the recorded spec is ``spec``'s tuning study (`ablate tune` ran last): the same
+    spec with the trials as variants, evaluated on the tuning seeds."""
+    from ablate.spec.tuning import tuning_spec
+
+    try:
+        derived = tuning_spec(spec, list(recorded.variants))
+    except (ValueError, SpecError):
+        return False
+    return R.spec_digest(derived) == R.spec_digest(recorded)
+
+
+def resolve_scope(
+    tracking_uri: str, study: str, info: StudyInfo, hints: SpecHints | None, all_configs: bool
+) -> Scope:
+    """The plan of the given spec, else of the recorded one, else none (see the docstring)."""
+    spec = hints.spec if hints is not None else None
+    if spec is not None:
+        planned, tasks = _planned(spec)
+        what = f"the planned runs of {hints.path}" if hints and hints.path else "its spec's plan"
+        if spec.search is not None:  # a tuned spec: its trials are planned by `ablate tune`
+            recorded, _ = _recorded(tracking_uri, info)
+            if recorded is not None and _is_tuning_of(recorded, spec):
+                trials, trial_tasks = _planned(recorded)
+                planned += trials
+                tasks = list(dict.fromkeys([*tasks, *trial_tasks]))
+                what += " and the tuning trials recorded at its latest `ablate tune`"
+        digest = hints.digest if hints else None
+        return Scope(study, "spec", what, planned, tasks, digest, all_configs)
+    recorded, why = _recorded(tracking_uri, info)
+    if recorded is not None:
+        try:
+            planned, tasks = _planned(recorded)
+        except SpecError as e:
+            log.warning("warning: study %r: its recorded spec does not plan: %s", study, e)
+            why = "the spec recorded at its latest `ablate run` does not plan here"
+        else:
+            digest = R.spec_digest(recorded)
+            return Scope(study, "recorded", RECORDED, planned, tasks, digest, all_configs)
+    return Scope(study, "all", f"all runs of the study ({why})", all_configs=all_configs)
