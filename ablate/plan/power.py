@@ -189,11 +189,10 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
         evidence = build_evidence(candidates, {})
         sv: SeedVariance = estimate_seed_variance(evidence, best_k(rule))
         rates += [r.point(best_k(rule)) for t in evidence.values() for rs in t.values() for r in rs]
-        pooled, episode, df = (
-            pooled + sv.pooled * sv.df,
-            episode + sv.episode_part * sv.df,
-            df + sv.df,
-        )
+        if sv.cell is not None:
+            pooled += sv.cell.between * sv.df
+            episode += sv.cell.episode_part * sv.df
+            df += sv.df
         names.append(study)
     if not rates:
         return None

@@ -260,11 +260,11 @@ def build_report(
     method_label = _resolve_label(method, columns)
     candidates = candidate_evaluations(tidy, rule)
     evidence = build_evidence(candidates, load_episode_outcomes(tracking_uri, records))
-    seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd)
+    mixed = any(r.task == R.MIXED for r in records if not r.imported)
+    seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd, mixed=mixed)
     posterior = Posterior(
         evidence, list(categories), best_k(rule), seed_variance, categories,
         resample_tasks=options.resample_tasks, reps=options.reps,
-        shared_seed_effect=any(r.task == R.MIXED for r in records if not r.imported),
     )  # fmt: skip
     intervals = _single_run_intervals(evidence, best_k(rule), options.reps)
     table = build_per_task_table(selected, list(columns), categories, options.digits, intervals)

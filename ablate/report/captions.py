@@ -79,6 +79,44 @@ def interim_notes(candidates: pd.DataFrame) -> list[str]:
     ]
 
 
+def _selection_note(rule: CheckpointRule) -> str:
+    if rule.kind != "best_k_mean":
+        return ""
+    return (
+        f" The best-{rule.value} selection is re-applied in every replicate and its optimism "
+        f"(winner's curse, bootstrap estimate) is removed from the intervals' centre; the "
+        f"printed value is the rule's raw value."
+    )
+
+
+def _comparison_note(report: StudyReport, base_label: str) -> str:
+    """What Δ is against, how verdicts are adjusted, and which comparisons are unpaired."""
+    summary, post = report.summary, report.posterior
+    method = summary.method
+    refs = f"against {base_label} (the baseline)" + (
+        f" and against {method} (the study's method: does changing a part hurt the full model?)"
+        if method and method != base_label
+        else ""
+    )
+    families = max((len([r for r in rows if r.delta or r.delta_method]) for _, rows in
+                    summary.sections()), default=0)  # fmt: skip
+    text = (
+        f"Δ (pp) is {refs}, on the tasks both have, paired on the shared evaluation states. "
+        f"A verdict is better/worse when Δ is resolved after Holm adjustment across its family "
+        f"(the rows of one axis compared with one reference; up to {families} per family), "
+        f"else not resolved; the intervals shown are per comparison. P(improve) and the "
+        f"per-task counts are against {base_label}; per-task verdicts are Holm-adjusted over "
+        f"the tasks compared."
+    )
+    unpaired = sorted(post.unpaired & set(report.columns))
+    if unpaired:
+        text += (
+            f" Unpaired (no per-episode records, so drawn independently and marked "
+            f"'unpaired'): {', '.join(unpaired)}."
+        )
+    return text
+
+
 def write_captions(report: StudyReport, base_label: str, interim: list[str], reps: int) -> None:
     study, rule, selected = report.study, report.rule, report.selected
     table, summary, columns = report.per_task, report.summary, report.columns
@@ -111,12 +149,9 @@ def write_captions(report: StudyReport, base_label: str, interim: list[str], rep
     )
     summary.caption = (
         f"Overall success (%) per variant of study {study} by ablation axis ({protocol}). "
-        f"95% intervals: {report.posterior.method}; {reps} replicates, percentile. "
-        f"IQM = interquartile mean over runs × tasks. Δ (pp) and P(improve) are against "
-        f"{base_label} on the tasks both have, paired on the same evaluation episodes; the "
-        f"verdict is better/worse when Δ's interval excludes 0, else not resolved. Per-task "
-        f"verdicts (better / worse / not resolved) are Holm-adjusted over the tasks "
-        f"compared.{tail}"
+        f"95% intervals: {report.posterior.method}; {reps} replicates, percentile, widened "
+        f"where needed to contain the estimate.{_selection_note(rule)} IQM = interquartile "
+        f"mean over runs × tasks. {_comparison_note(report, base_label)}{tail}"
     )
     notes = [f"Incomplete — {m}" for m in report.missing]
     notes += [f"‡ Interim — {line}" for line in interim]

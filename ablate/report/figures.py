@@ -35,15 +35,22 @@ def _style(ax) -> None:
 
 def ablation_figure(summary: Summary) -> Figure:
     """Top row, one panel per axis: a point per variant with its 95% interval, horizontal
-    lines at the baseline's and the full method's overall success. Bottom row (when there is
-    a baseline to compare with): each variant's paired Δ vs the baseline with its interval,
-    filled where the verdict is resolved, hollow where the interval includes 0."""
+    lines at the baseline's and the full method's overall success. Bottom row: each variant's
+    paired Δ with its interval, filled where the (family-adjusted) verdict is resolved, hollow
+    where it is not. An ablation study (variants besides the baseline and the method) shows
+    Δ vs the method, with the method at 0 and the baseline's own Δ vs the method as reference
+    lines: the question an ablation asks is whether removing a part hurts the full model. A
+    study of the baseline and the method alone shows the method's Δ vs the baseline."""
     sections = summary.sections()
     panels = []
     for axis, rows in sections:
         points = [r for r in rows if r.role == "variant"] or rows
         panels.append((axis, points))
-    with_delta = any(r.delta is not None for _, rows in panels for r in rows)
+    ablation = summary.method is not None and any(
+        r.role == "variant" for _, rows in sections for r in rows
+    )
+    which = "delta_method" if ablation else "delta"
+    with_delta = any(getattr(r, which) is not None for _, rows in panels for r in rows)
     fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN * (1.8 if with_delta else 1)), layout="constrained")
     ratios = [max(len(p), 2) for _, p in panels]
     grid = fig.subplots(
@@ -61,14 +68,19 @@ def ablation_figure(summary: Summary) -> Figure:
         ax.set_title(axis)
     grid[0][0].set_ylabel("Success rate (%)")
     if with_delta:
-        base = summary.baseline or "baseline"
+        reference = (summary.method if ablation else summary.baseline) or "baseline"
+        base_vs_method = (
+            refs.get("baseline").delta_method if ablation and "baseline" in refs else None
+        )
         for ax, (_, points) in zip(grid[1], panels, strict=True):
-            ax.axhline(0.0, zorder=1, **BASELINE_STYLE)
+            ax.axhline(0.0, zorder=1, **(METHOD_STYLE if ablation else BASELINE_STYLE))
+            if base_vs_method is not None:
+                ax.axhline(100 * base_vs_method.interval.point, zorder=1, **BASELINE_STYLE)
             for i, row in enumerate(points):
-                if row.delta is not None:
-                    resolved = row.delta.verdict != "not resolved"
-                    _point(ax, i, row.delta.interval, row, filled=resolved)
-        grid[1][0].set_ylabel(f"Δ vs {base} (pp)")
+                delta = getattr(row, which)
+                if delta is not None:
+                    _point(ax, i, delta.interval, row, filled=delta.verdict != "not resolved")
+        grid[1][0].set_ylabel(f"Δ vs {reference} (pp)")
     for ax, (_, points) in zip(grid[-1], panels, strict=True):
         ax.set_xticks(range(len(points)))
         ax.set_xticklabels([r.info.label for r in points], rotation=30, ha="right")

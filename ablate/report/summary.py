@@ -28,7 +28,7 @@ from ablate.report.formatting import (
     tex_table_end,
 )
 from ablate.report.tables import TEX_PREAMBLE, Cell, group_cell, mark_best, per_seed_values
-from ablate.report.uncertainty import DeltaResult, Posterior
+from ablate.report.uncertainty import DeltaResult, Posterior, holm
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,7 @@ class SummaryRow:
     mean_ci: stats.Interval
     iqm_ci: stats.Interval
     delta: DeltaResult | None = None  # paired difference vs the baseline (fractions)
+    delta_method: DeltaResult | None = None  # paired difference vs the study's method
     poi: stats.Interval | None = None
     overhead: int | None = None
     overhead_pct: float | None = None
@@ -148,12 +149,38 @@ def build_summary(
                 row.delta = posterior.delta(label, baseline)
                 point = _poi_point(scores[label], scores[baseline])
                 row.poi = posterior.probability_of_improvement(label, baseline, point)
+            if method in scores and role != "method":
+                row.delta_method = posterior.delta(label, method)
             if base_info and base_info.params and info.params and role != "baseline":
                 row.overhead = info.params - base_info.params
                 row.overhead_pct = 100.0 * row.overhead / base_info.params
             computed[label] = row
             rows.append(row)
+    rows = _adjust_families(rows)
     return Summary(rows, baseline, method, digits=digits)
+
+
+def _adjust_families(rows: list[SummaryRow], alpha: float = 0.05) -> list[SummaryRow]:
+    """Holm-adjust the overall verdicts within each family: one axis's rows compared with one
+    reference (the baseline, or the method). The baseline and the method head every axis, so
+    each copy gets the verdict of the family it is read in."""
+    verdicts: dict[tuple[int, str], str] = {}
+    for axis in dict.fromkeys(r.axis for r in rows):
+        members = [i for i, r in enumerate(rows) if r.axis == axis]
+        for which in COMPARISONS:
+            family = [i for i in members if getattr(rows[i], which) is not None]
+            adjusted = holm([getattr(rows[i], which).p_value for i in family])
+            for i, p in zip(family, adjusted, strict=True):
+                d = getattr(rows[i], which)
+                verdicts[(i, which)] = d.verdict if p < alpha else "not resolved"
+    return [
+        replace(row, **{w: replace(getattr(row, w), verdict=verdicts[(i, w)])
+                        for w in COMPARISONS if getattr(row, w) is not None})
+        for i, row in enumerate(rows)
+    ]  # fmt: skip
+
+
+COMPARISONS = ("delta", "delta_method")  # vs the baseline, vs the method
 
 
 def _episodes(frame: pd.DataFrame | None) -> str:
@@ -184,6 +211,15 @@ def _success_text(cell: Cell, digits: int) -> str:
     return text if cell.std is None else f"{text} ± {fmt_number(cell.std, digits)}"
 
 
+def _delta_text(delta: DeltaResult | None, digits: int) -> str:
+    if delta is None:
+        return ""
+    mark = "" if delta.paired else " (unpaired)"
+    return (
+        f"{fmt_signed(100 * delta.interval.point, digits)} {_pct_ci(delta.interval, digits)}{mark}"
+    )
+
+
 def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
     d = s.digits
     poi, delta = row.poi, row.delta
@@ -196,9 +232,7 @@ def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
         if not np.isfinite(row.iqm_ci.point)
         else fmt_number(100 * row.iqm_ci.point, d)
         + ("" if published else " " + _pct_ci(row.iqm_ci, d)),
-        "delta": ""
-        if delta is None
-        else f"{fmt_signed(100 * delta.interval.point, d)} {_pct_ci(delta.interval, d)}",
+        "delta": _delta_text(delta, d),
         "verdict": "" if delta is None else delta.verdict,
         "tasks": ""
         if delta is None
@@ -206,6 +240,8 @@ def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
         "poi": ""
         if poi is None or not np.isfinite(poi.point)
         else (f"{fmt_number(poi.point, 2)} [{fmt_number(poi.low, 2)}, {fmt_number(poi.high, 2)}]"),
+        "delta_method": _delta_text(row.delta_method, d),
+        "verdict_method": "" if row.delta_method is None else row.delta_method.verdict,
         "params": fmt_params(row.info.params),
         "overhead": ""
         if row.overhead is None
@@ -224,6 +260,8 @@ HEADERS = {
     "verdict": "Verdict",
     "tasks": "Tasks better / worse / n.r.",
     "poi": "P(improve) [95% CI]",
+    "delta_method": "Δ vs {m} (pp) [95% CI]",
+    "verdict_method": "Verdict vs {m}",
     "params": "Params",
     "overhead": "Overhead",
 }
@@ -239,8 +277,8 @@ def _mark_best_success(rows: list[SummaryRow], digits: int) -> set[int]:
 
 
 def summary_markdown(s: Summary) -> str:
-    base = s.baseline or "baseline"
-    heads = [h.format(b=md_escape(base)) for h in HEADERS.values()]
+    heads = [h.format(b=md_escape(s.baseline or "baseline"), m=md_escape(s.method or "method"))
+             for h in HEADERS.values()]  # fmt: skip
     lines = [f"**Summary.** {s.caption}"]
     for axis, rows in s.sections():
         best = _mark_best_success(rows, s.digits)
@@ -261,7 +299,8 @@ CSV_COLUMNS = [
     "interim", "success_mean", "success_std", "tasks", "total_tasks", "mean_ci_low",
     "mean_ci_high", "iqm", "iqm_ci_low", "iqm_ci_high", "delta_vs_baseline", "delta_ci_low",
     "delta_ci_high", "verdict", "tasks_better", "tasks_worse", "tasks_not_resolved",
-    "compared_tasks", "prob_improvement", "poi_ci_low", "poi_ci_high", "params",
+    "compared_tasks", "delta_paired", "delta_vs_method", "delta_method_ci_low",
+    "delta_method_ci_high", "verdict_vs_method", "prob_improvement", "poi_ci_low", "poi_ci_high", "params",
     "param_overhead", "param_overhead_pct", "ci_method",
 ]  # fmt: skip
 
@@ -286,7 +325,8 @@ def summary_csv(s: Summary) -> str:
             pct(dci.point if dci else None), pct(dci.low if dci else None),
             pct(dci.high if dci else None), delta.verdict if delta else "",
             *((delta.count(v) for v in ("better", "worse", "not resolved")) if delta else ("",) * 3),
-            r.compared if delta else "",
+            r.compared if delta else "", "" if delta is None else str(delta.paired).lower(),
+            *(_csv_delta(r.delta_method, pct)),
             machine_number(poi.point if poi else None), machine_number(poi.low if poi else None),
             machine_number(poi.high if poi else None), r.info.params or "",
             "" if r.overhead is None else r.overhead, machine_number(r.overhead_pct),
@@ -295,9 +335,16 @@ def summary_csv(s: Summary) -> str:
     return buf.getvalue()
 
 
+def _csv_delta(delta: DeltaResult | None, pct) -> tuple[str, str, str, str]:
+    if delta is None:
+        return ("", "", "", "")
+    ci = delta.interval
+    return (pct(ci.point), pct(ci.low), pct(ci.high), delta.verdict)
+
+
 def summary_latex(s: Summary) -> str:
-    base = s.baseline or "baseline"
-    heads = [tex_escape(h.format(b=base)) for h in HEADERS.values()]
+    heads = [tex_escape(h.format(b=s.baseline or "baseline", m=s.method or "method"))
+             for h in HEADERS.values()]  # fmt: skip
     width = len(heads) + 1
     out = [TEX_PREAMBLE, "\\begin{table*}[t]", f"\\caption{{{tex_escape(s.caption)}}}"]
     out += [f"\\label{{{s.label}}}", "\\centering", "\\scriptsize", "\\setlength{\\tabcolsep}{3pt}"]

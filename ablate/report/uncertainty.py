@@ -1,35 +1,34 @@
-"""Intervals that carry every random level of an ablation design: seeds and episodes.
+"""Intervals that carry every random level of an ablation design: seeds, states, episodes.
 
-A study's number for a variant rests on two random draws: which training seeds it got (a run's
-true success rate varies from seed to seed) and which evaluation episodes each run met (a
-5-episode success rate is uncertain by tens of points). The method, a *hierarchical posterior
-simulation*, draws ``reps`` replicates of the whole design:
+A study's number for a variant rests on three random draws: which training seeds it got (a
+run's true success varies from seed to seed), which initial states the evaluation met (the
+estimand is success over the task's initial-state distribution, and every run of every variant
+met the *same* sample of it), and each run's luck on those states. The method, a
+*hierarchical posterior simulation*, draws ``reps`` replicates of the whole design:
 
-1. **Episodes.** Every evaluation of every run gets a draw of its true success rate from its
-   Jeffreys posterior, Beta(k + 1/2, n - k + 1/2). Unlike resampling the outcomes, this widens
-   an all-success or all-failure cell (5/5 is not certainty). When two runs of a comparison met
-   the very same episodes (same initial states and diffusion noise, the design of every ablate
-   study), their outcomes are drawn *jointly* from a Dirichlet(1/4, 1/4, 1/4, 1/4) posterior over
-   the 2x2 table of (both succeed, only X, only Y, neither), whose margins are again Jeffreys:
-   episodes that are easy or hard for both variants then cancel in the difference (pairing).
-2. **Checkpoint rule.** The rule is re-applied to the drawn rates inside every replicate, so the
-   optimism of a selecting rule (``best_k_mean:K``: mean of the K best evaluations) is part of
-   the interval, not hidden under it.
-3. **Seeds.** The mean over a cell's S training seeds is shifted by N(0, sigma^2 / S) (with mixed
-   training, one policy per seed serves every task, so the shift is shared by a variant's tasks,
-   not averaged away over them, as in ``ablate plan --design``). sigma^2,
-   the seed-to-seed variance of a run's true success, is estimated from the study itself: the
-   within-cell variance of the runs' rates pooled over every cell with >= 2 seeds, less the part
-   the episodes explain. Its own uncertainty is propagated (a scaled inverse chi-square draw per
-   replicate). With one seed per cell it cannot be observed; a stated prior value is used
-   instead (``DEFAULT_SEED_SD``, or one measured in an earlier study) and every caption says so.
-4. **Tasks.** The task set is fixed by default (rliable's convention: claims are about these
-   tasks). ``resample_tasks`` also resamples tasks within their categories, for claims about the
-   distribution the tasks were drawn from.
+1. **States and episodes** (:mod:`ablate.report.run_draws`). Per task, one Bayesian-bootstrap
+   weight vector over its evaluation states (with one unseen prior state, Jeffreys), shared by
+   every run, evaluation and variant; a run's rate is the weighted mean of its outcomes. The
+   mean over seeds keeps the states' sampling error, a difference stays paired and gains the
+   variant x state term. Runs without per-episode records fall back to Jeffreys draws.
+2. **Checkpoint rule.** The rule is re-applied to the drawn rates inside every replicate; a
+   selecting rule (``best_k_mean:K``) re-selects on evaluations correlated through the shared
+   states, and its winner's-curse optimism is removed from the centre (bootstrap bias
+   correction), not kept in it.
+3. **Seeds** (:mod:`ablate.report.seed_variance`). The mean over a cell's S seeds is shifted by
+   N(0, sigma^2 / S); sigma^2 is estimated from the study (two-way seeds x states analysis: the
+   runs' own luck is subtracted, the spread of state difficulty is not) with its uncertainty
+   propagated. Mixed training: one policy per seed serves every task, so the shift has a part
+   shared by the variant's tasks, sized by the variance of a policy's mean over its tasks, and
+   degrees of freedom count policies. One seed per cell: a stated prior, said in the caption.
+4. **Tasks.** Fixed by default (claims are about these tasks); ``resample_tasks`` also
+   resamples tasks within their categories.
 
 Every statistic (mean, IQM, P(improvement), paired difference, per task or overall) is computed
-on each replicate; intervals are percentile intervals over the replicates. Coverage of the mean
-and of the paired difference is checked by simulation in the tests.
+on each replicate; intervals are percentile intervals over the replicates, widened where needed
+to contain the printed estimate. Coverage is checked against worlds that are not this model
+(shared state difficulty and variant x state interaction on the logit scale, seed effects on
+the logit scale, cells near 0 and 1, mixed training, best-of-K): bench/interval_coverage.py.
 """
 
 from __future__ import annotations
@@ -49,74 +48,26 @@ from ablate.report.run_draws import (
     RunEvidence,
     run_draws,
     single_run_interval,
+    state_weights,
+    task_states,
 )
+from ablate.report.seed_variance import SeedVariance, estimate_seed_variance
 from ablate.report.stats import Interval, iqm, mean_score, poi_per_task
 
-__all__ = ["DEFAULT_SEED_SD", "Evaluation", "Evidence", "RunEvidence", "single_run_interval"]
+__all__ = [
+    "DEFAULT_SEED_SD",
+    "Evaluation",
+    "Evidence",
+    "RunEvidence",
+    "SeedVariance",
+    "estimate_seed_variance",
+    "single_run_interval",
+]
 
-METHOD = "hierarchical posterior simulation (Jeffreys episodes, seed variance, rule re-applied)"
-
-
-@dataclass(frozen=True)
-class SeedVariance:
-    """What the design says about seed-to-seed variance (see module docstring, step 3)."""
-
-    pooled: float  # pooled within-cell variance of run rates (episodes included)
-    episode_part: float  # the part of it the episodes explain
-    df: int  # degrees of freedom behind ``pooled``; 0 = not observed, ``prior`` used
-    prior_sd: float = DEFAULT_SEED_SD
-    prior_source: str = "ablate default"
-
-    @property
-    def sd(self) -> float:
-        if self.df == 0:
-            return self.prior_sd
-        return float(np.sqrt(max(self.pooled - self.episode_part, 0.0)))
-
-    def describe(self) -> str:
-        pp = 100 * self.sd
-        if self.df == 0:
-            return (
-                f"seed-to-seed SD not observable with one seed per cell; assumed {pp:.1f} pp "
-                f"({self.prior_source})"
-            )
-        return f"seed-to-seed SD estimated at {pp:.1f} pp ({self.df} df, pooled over cells)"
-
-    def draws(self, reps: int, rng: np.random.Generator) -> np.ndarray:
-        """(reps,) seed variances: the estimate's uncertainty propagated (scaled inverse chi2)."""
-        if self.df == 0:
-            return np.full(reps, self.prior_sd**2)
-        total = self.df * self.pooled / rng.chisquare(self.df, size=reps)
-        return np.maximum(total - self.episode_part, 0.0)
-
-
-def estimate_seed_variance(
-    evidence: Evidence,
-    best_k: int | None,
-    prior_sd: float = DEFAULT_SEED_SD,
-    prior_source: str = "ablate default",
-) -> SeedVariance:
-    """Pool the within-cell variance of run rates over every measured cell with >= 2 seeds."""
-    ss, df, episode_part = 0.0, 0, 0.0
-    for tasks in evidence.values():
-        for runs in tasks.values():
-            measured = [r for r in runs if r.fixed is None and r.evaluations]
-            if len(measured) < 2:
-                continue
-            rates = np.array([r.point(best_k) for r in measured])
-            n_eff = np.array([_effective_episodes(r, best_k) for r in measured])
-            ss += float(((rates - rates.mean()) ** 2).sum())
-            df += len(measured) - 1
-            binomial = rates * (1 - rates) / np.maximum(n_eff - 1, 1)
-            episode_part += float(binomial.mean()) * (len(measured) - 1)
-    if df == 0:
-        return SeedVariance(0.0, 0.0, 0, prior_sd, prior_source)
-    return SeedVariance(ss / df, episode_part / df, df, prior_sd, prior_source)
-
-
-def _effective_episodes(run: RunEvidence, best_k: int | None) -> int:
-    used = len(run.evaluations) if best_k is None else min(best_k, len(run.evaluations))
-    return max(run.episodes * (1 if best_k is None else used), 1)
+METHOD = (
+    "hierarchical posterior simulation: evaluation states resampled (Bayesian bootstrap, "
+    "shared by every run and variant), seed variance, rule re-applied"
+)
 
 
 @dataclass
@@ -136,6 +87,8 @@ class DeltaResult:
     interval: Interval
     verdict: str
     tasks: list[TaskDelta] = field(default_factory=list)
+    p_value: float = 1.0  # two-sided, overall, from the replicates (for family adjustment)
+    paired: bool = True  # False when a side has no per-episode records (unpaired draws)
 
     def count(self, verdict: str) -> int:
         return sum(1 for t in self.tasks if t.verdict == verdict)
@@ -171,7 +124,6 @@ class Posterior:
         seed_variance: SeedVariance,
         categories: Mapping[str, str] | None = None,
         resample_tasks: bool = False,
-        shared_seed_effect: bool = False,
         reps: int = 2000,
         seed: int = 0,
         confidence: float = 0.95,
@@ -179,26 +131,31 @@ class Posterior:
         self.evidence, self.tasks, self.best_k = evidence, list(tasks), best_k
         self.seed_variance, self.reps, self.seed = seed_variance, reps, seed
         self.confidence, self.resample_tasks = confidence, resample_tasks
-        self.shared_seed_effect = shared_seed_effect  # mixed training: one run serves all tasks
-        self._shared_z: dict[str, np.ndarray] = {}
         cats = categories or {}
         strata: dict[str, list[int]] = {}
         for i, t in enumerate(self.tasks):
             strata.setdefault(cats.get(t, ""), []).append(i)
         self._strata = list(strata.values())
-        self._pairs: dict[tuple[str, str], dict[int, tuple[np.ndarray, np.ndarray]]] = {}
 
     @property
     def method(self) -> str:
         tasks = "tasks resampled within categories" if self.resample_tasks else "tasks fixed"
-        shared = "; one seed effect per run across its tasks (mixed training)"
-        return f"{METHOD}; {tasks}; {self.seed_variance.describe()}" + (
-            shared if self.shared_seed_effect else ""
-        )
+        return f"{METHOD}; {tasks}; {self.seed_variance.describe()}"
+
+    @cached_property
+    def unpaired(self) -> set[str]:
+        """Labels with a measured run that has no per-episode records (not state-paired)."""
+        return {
+            label
+            for label, by_task in self.evidence.items()
+            for runs in by_task.values()
+            for r in runs
+            if r.fixed is None and not r.has_outcomes
+        }
 
     # ------------------------------------------------------------------ replicate machinery
     def _rng(self, *names: str) -> np.random.Generator:
-        """A generator per statistic, so adding a variant never changes another's interval."""
+        """A generator per quantity, so adding a variant never changes another's interval."""
         digest = hashlib.sha256("\0".join(names).encode()).digest()
         return np.random.default_rng([self.seed, int.from_bytes(digest[:8], "little")])
 
@@ -212,53 +169,65 @@ class Posterior:
         return np.concatenate(parts, axis=1)
 
     @cached_property
-    def _sigma2(self) -> np.ndarray:
-        return self.seed_variance.draws(self.reps, self._rng("sigma"))
+    def _states(self) -> dict[str, tuple[list, np.ndarray]]:
+        """task -> (its evaluation states, (reps, n + 1) weights shared by every run)."""
+        out = {}
+        for task in self.tasks:
+            runs = [r for by_task in self.evidence.values() for r in by_task.get(task, ())]
+            states = task_states(runs)
+            out[task] = (states, state_weights(len(states), self.reps, self._rng("states", task)))
+        return out
 
-    def _cell(self, draws: list[np.ndarray], rng, fixed: bool, side: str) -> np.ndarray:
-        """(reps, S) per-run scores of one cell, shifted together by the seed noise.
+    @cached_property
+    def _variance(self) -> tuple[np.ndarray, np.ndarray]:
+        """(shared, task-specific) seed variance per replicate."""
+        return self.seed_variance.draws(self.reps, self._rng("sigma"), len(self.tasks))
 
-        Per-task training: every task's runs have seed effects of their own. Mixed training:
-        one run serves every task, so a side's seed effect is one draw shared by its tasks.
-        """
-        runs = np.stack(draws, axis=1)
-        if fixed:
-            return runs
-        if self.shared_seed_effect:
-            z = self._shared_z.setdefault(
-                side, self._rng("seed effect", side).standard_normal(self.reps)
-            )
-        else:
-            z = rng.standard_normal(self.reps)
-        shift = z * np.sqrt(self._sigma2 / runs.shape[1])
-        return np.clip(runs + shift[:, None], 0.0, 1.0)
-
-    def _is_fixed(self, runs: Sequence[RunEvidence]) -> bool:
-        return all(r.fixed is not None for r in runs)
+    def _shift(self, label: str, task: str, seeds: int) -> np.ndarray:
+        """(reps,) seed noise of a cell's mean over ``seeds`` runs: shared by the label's tasks
+        (mixed training) plus the cell's own part."""
+        shared, specific = self._variance
+        z_shared = self._rng("seed effect", label).standard_normal(self.reps)
+        z_cell = self._rng("seed effect", label, task).standard_normal(self.reps)
+        return (z_shared * np.sqrt(shared) + z_cell * np.sqrt(specific)) / np.sqrt(seeds)
 
     @cached_property
     def _single(self) -> dict[str, list[np.ndarray | None]]:
         """label -> per task (reps, S) replicate scores, or None where the label has no run."""
         out: dict[str, list[np.ndarray | None]] = {}
         for label, by_task in self.evidence.items():
-            rng = self._rng("single", label)
             cells: list[np.ndarray | None] = []
             for task in self.tasks:
                 runs = list(by_task.get(task, ()))
                 if not runs:
                     cells.append(None)
                     continue
-                draws = [run_draws(r, self.best_k, self.reps, rng)[0] for r in runs]
-                cells.append(self._cell(draws, rng, self._is_fixed(runs), f"single/{label}"))
+                states, weights = self._states[task]
+                draws = np.stack(
+                    [run_draws(r, self.best_k, weights, states,
+                               self._rng("run", label, task, str(r.seed)))
+                     for r in runs],
+                    axis=1,
+                )  # fmt: skip
+                if any(r.fixed is None for r in runs):
+                    # Not clipped to [0, 1]: clipping a replicate truncates the seed noise of
+                    # cells near 0 or 1 and under-covers; interval ends are clamped instead.
+                    draws = draws + self._shift(label, task, len(runs))[:, None]
+                cells.append(draws)
             out[label] = cells
         return out
 
-    def _interval(self, point: float, values: np.ndarray) -> Interval:
+    def _interval(
+        self, point: float, values: np.ndarray, bounds: tuple[float, float] = (-1.0, 1.0)
+    ) -> Interval:
+        """Percentile interval of the replicates, clamped to the statistic's range and widened
+        to contain the printed estimate (a rate at 0 or 1, or a selection-corrected centre,
+        can sit just outside it)."""
         if not np.isfinite(point) or values.size == 0:
             return Interval(float("nan"), float("nan"), float("nan"), self.method)
         tail = (1 - self.confidence) / 2 * 100
-        low, high = np.percentile(values, [tail, 100 - tail])
-        return Interval(point, float(low), float(high), self.method)
+        low, high = np.clip(np.percentile(values, [tail, 100 - tail]), *bounds)
+        return Interval(point, float(min(low, point)), float(max(high, point)), self.method)
 
     def _gather(self, cells: list[np.ndarray | None], present: list[int], stat) -> np.ndarray:
         """(reps,) statistic over the present tasks, honouring task resampling."""
@@ -289,15 +258,16 @@ class Posterior:
         if not present:
             return self._interval(float("nan"), np.array([]))
         point = point_of(self._points(label, present))
-        return self._interval(point, self._gather(self._single[label], present, replicate_of))
+        values = self._gather(self._single[label], present, replicate_of)
+        return self._interval(point, values, RATE)
 
     def task(self, label: str, task: str) -> Interval:
-        """The task's mean over seeds with episodes and seeds as sources of uncertainty."""
+        """The task's mean over seeds with states, episodes and seeds as sources."""
         i = self.tasks.index(task)
         cell = self._single.get(label, [None] * len(self.tasks))[i]
         if cell is None:
             return self._interval(float("nan"), np.array([]))
-        return self._interval(self._cell_point(self.evidence[label][task]), cell.mean(axis=1))
+        return self._interval(self._cell_point(self.evidence[label][task]), cell.mean(1), RATE)
 
     def _points(self, label: str, present: Sequence[int]) -> list[np.ndarray]:
         """Per present task, the observed scores of the label's runs (rule applied)."""
@@ -307,78 +277,63 @@ class Posterior:
     def _cell_point(self, runs: Sequence[RunEvidence]) -> float:
         return float(np.mean([r.point(self.best_k) for r in runs]))
 
-    def _paired_cells(self, x: str, y: str) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Per shared task: (reps, Sx) and (reps, Sy) scores, runs paired by seed number."""
-        if (x, y) not in self._pairs:
-            self._pairs[(x, y)] = self._draw_pairs(x, y)
-        return self._pairs[(x, y)]
+    def _shared_tasks(self, x: str, y: str) -> list[int]:
+        px, py = set(self.present(x)), set(self.present(y))
+        return sorted(px & py)
 
-    def _draw_pairs(self, x: str, y: str) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        rng = self._rng("paired", x, y)
-        out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        for i, task in enumerate(self.tasks):
-            xs = list(self.evidence.get(x, {}).get(task, ()))
-            ys = list(self.evidence.get(y, {}).get(task, ()))
-            if not xs or not ys:
-                continue
-            partners = {r.seed: r for r in ys}
-            xd, yd, used = [], [], set()
-            for run in xs:
-                partner = partners.get(run.seed)
-                fixed = run.fixed is not None or (partner is not None and partner.fixed is not None)
-                if partner is None or fixed:
-                    xd.append(run_draws(run, self.best_k, self.reps, rng)[0])
-                    continue
-                a, b = run_draws(run, self.best_k, self.reps, rng, partner)
-                xd.append(a)
-                yd.append(b)
-                used.add(run.seed)
-            yd += [run_draws(r, self.best_k, self.reps, rng)[0] for r in ys if r.seed not in used]
-            out[i] = (
-                self._cell(xd, rng, self._is_fixed(xs), f"pair/{x}/{y}/x"),
-                self._cell(yd, rng, self._is_fixed(ys), f"pair/{x}/{y}/y"),
-            )
-        return out
+    def paired(self, x: str, y: str) -> bool:
+        """True when both labels' runs are tied to the shared states (episode records)."""
+        return x not in self.unpaired and y not in self.unpaired
 
     def delta(self, x: str, y: str) -> DeltaResult | None:
         """Paired X - Y on the tasks both have; per-task verdicts Holm-adjusted over tasks."""
-        cells = self._paired_cells(x, y)
-        if not cells:
+        present = self._shared_tasks(x, y)
+        if not present:
             return None
-        present = sorted(cells)
-        diff = [None] * len(self.tasks)
+        cx, cy = self._single[x], self._single[y]
+        diff: list[np.ndarray | None] = [None] * len(self.tasks)
         for i in present:
-            xa, ya = cells[i]
-            diff[i] = (xa.mean(axis=1) - ya.mean(axis=1))[:, None]
+            diff[i] = (cx[i].mean(axis=1) - cy[i].mean(axis=1))[:, None]
         points = {
             i: self._cell_point(self.evidence[x][self.tasks[i]])
             - self._cell_point(self.evidence[y][self.tasks[i]])
             for i in present
         }
-        overall = self._interval(
-            float(np.mean(list(points.values()))), self._gather(diff, present, _mean_of_cells)
-        )
+        draws = self._gather(diff, present, _mean_of_cells)
+        overall = self._interval(float(np.mean(list(points.values()))), draws)
         per_task = []
         for i in present:
             d = diff[i][:, 0]
-            p = min(1.0, 2 * min(float((d <= 0).mean()), float((d >= 0).mean())))
             ci = self._interval(points[i], d)
-            per_task.append(TaskDelta(self.tasks[i], points[i], ci.low, ci.high, p))
+            per_task.append(TaskDelta(self.tasks[i], points[i], ci.low, ci.high, _p_value(d)))
         for t, adjusted in zip(per_task, holm([t.p_value for t in per_task]), strict=True):
             if adjusted < 1 - self.confidence:
                 t.verdict = "better" if t.point > 0 else "worse"
-        return DeltaResult(overall, verdict(overall.low, overall.high), per_task)
+        return DeltaResult(
+            overall,
+            verdict(overall.low, overall.high),
+            per_task,
+            p_value=_p_value(draws),
+            paired=self.paired(x, y),
+        )
 
     def probability_of_improvement(self, x: str, y: str, point: float) -> Interval:
         """P(X > Y) over runs, averaged over the shared tasks (ties count half)."""
-        cells = self._paired_cells(x, y)
-        if not cells:
+        present = self._shared_tasks(x, y)
+        if not present:
             return self._interval(float("nan"), np.array([]))
-        present = sorted(cells)
-        poi = [None] * len(self.tasks)
+        poi: list[np.ndarray | None] = [None] * len(self.tasks)
         for i in present:
-            poi[i] = poi_per_task(*cells[i])[:, None]
-        return self._interval(point, self._gather(poi, present, _mean_of_cells))
+            poi[i] = poi_per_task(self._single[x][i], self._single[y][i])[:, None]
+        return self._interval(point, self._gather(poi, present, _mean_of_cells), RATE)
+
+
+RATE = (0.0, 1.0)  # the range of a success rate (and of a probability)
+
+
+def _p_value(draws: np.ndarray) -> float:
+    """Two-sided: twice the smaller share of replicates on either side of 0."""
+    return min(1.0, 2 * min(float((draws <= 0).mean()), float((draws >= 0).mean())))
 
 
 def _mean_of_cells(cells: list[np.ndarray]) -> np.ndarray:

@@ -14,7 +14,8 @@ from ablate.cli import app
 from ablate.plan.power import Assumptions, Design, delta_sd
 from tests.ablate._study_store import StudyWriter, store_uri
 from tests.ablate.conftest import tiny_study
-from tests.ablate.report.test_uncertainty import posterior, synthetic_study
+from tests.ablate.report.test_uncertainty import posterior
+from tests.ablate.report.worlds import iid_study
 
 runner = CliRunner()
 
@@ -37,7 +38,7 @@ def test_planned_half_width_matches_the_report_intervals():
     rng = np.random.default_rng(11)
     widths = []
     for i in range(60):
-        evidence, _, _ = synthetic_study(rng, 6, 3, 10)
+        evidence, _, _ = iid_study(rng, 6, 3, 10)
         d = posterior(evidence, reps=1000, seed=i).delta("x", "y").interval
         widths.append((d.high - d.low) / 2)
     mean_pq = 0.5 - (0.2**2 + 0.2 * 0.8 + 0.8**2) / 3  # E[p(1-p)] for p ~ U(0.2, 0.8)

@@ -215,9 +215,10 @@ def test_report_end_to_end(study, tmp_path):
     assert "| better | 3 / 0 / 0 |" in summary  # ours: paired Δ resolved on every task
     assert "Holm-adjusted" in summary and "hierarchical posterior" in summary
     tex = (tmp_path / "out" / "summary.tex").read_text()
-    assert "\\begin{tabular}{@{}l" + "c" * 9 + "@{}}" in tex  # label + 9 value columns
-    assert "\\multicolumn{10}{l}{\\textit{guidance}} \\\\" in tex
-    assert "\\multicolumn{10}{l}{\\textit{offsets}} \\\\" in tex
+    assert "\\begin{tabular}{@{}l" + "c" * 11 + "@{}}" in tex  # label + 11 value columns
+    assert "\\multicolumn{12}{l}{\\textit{guidance}} \\\\" in tex
+    assert "\\multicolumn{12}{l}{\\textit{offsets}} \\\\" in tex
+    assert "$\\Delta$ vs ours (pp) [95\\% CI]" in tex
     assert "\\label{tab:abl_summary}" in tex and "$\\Delta$ vs dp3 (pp) [95\\% CI]" in tex
     logged = {a.path for a in MlflowClient(uri).list_artifacts(parent, "report")}
     assert {f"report/{n}" for n in names} == logged
@@ -228,7 +229,7 @@ def test_figures_have_one_panel_per_axis(study, tmp_path):
     rep = build_report(uri, "abl", ReportOptions(reps=100))
     fig = ablation_figure(rep.summary)
     assert [ax.get_title() for ax in fig.axes] == ["guidance", "offsets", "", ""]
-    assert fig.axes[2].get_ylabel() == "Δ vs dp3 (pp)"
+    assert fig.axes[2].get_ylabel() == "Δ vs ours (pp)"  # an ablation study: vs the method
     assert all(p.stat().st_size > 1000 for p in save(fig, tmp_path / "abl"))
     sections = [(a, [r.info.label for r in rows]) for a, rows in rep.summary.sections()]
     curves = checkpoint_figure(rep.tidy, sections)

@@ -1,8 +1,10 @@
 """The hierarchical posterior behind every interval: checked against theory and by simulation.
 
-Coverage is checked the way the issue states it: at least 500 synthetic studies per layout,
-true per-task rates from U(0.2, 0.8), a seed-to-seed SD of 0.1 around them; the 95% intervals
-of the mean success and of the paired difference must cover the truth 92-98% of the time.
+Coverage is checked against worlds that are not the posterior's model (tests/ablate/report/
+worlds.py: shared state difficulty and variant x state interaction on the logit scale, seed
+effects on the logit scale with a true SD drawn per study, cells near 0 and 1, mixed training,
+best-of-K): at least 500 studies per layout, and the 95% intervals of a variant's mean and of
+the paired difference must cover the truth 92-98% of the time in every layout with >= 2 seeds.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from ablate.report.uncertainty import (
     holm,
     single_run_interval,
 )
+from tests.ablate.report.worlds import LAYOUTS, coverage
 
 SEED_SD = 0.1
 
@@ -30,10 +33,10 @@ def run_of(seed: int, outcomes: np.ndarray, epoch: int = 10) -> RunEvidence:
     return RunEvidence(seed, (Evaluation(epoch, int(outcomes.sum()), len(outcomes), episodes),))
 
 
-def posterior(evidence, best_k=None, reps=2000, seed=0, **kw) -> Posterior:
+def posterior(evidence, best_k=None, reps=2000, seed=0, mixed=False, **kw) -> Posterior:
     tasks = sorted({t for by_task in evidence.values() for t in by_task})
-    return Posterior(evidence, tasks, best_k, estimate_seed_variance(evidence, best_k), **kw,
-                     reps=reps, seed=seed)  # fmt: skip
+    sv = estimate_seed_variance(evidence, best_k, mixed=mixed)
+    return Posterior(evidence, tasks, best_k, sv, **kw, reps=reps, seed=seed)
 
 
 def one_cell(k: int, n: int) -> dict:
@@ -56,7 +59,7 @@ def test_single_run_cell_is_closed_form_jeffreys():
 
 def test_episode_level_matches_binomial_variance_without_seed_noise():
     """With the seed level switched off, the replicate SD of a 60-of-100 cell is the binomial
-    SD sqrt(p(1-p)/n) (the Jeffreys posterior's, to within 2%)."""
+    SD sqrt(p(1-p)/n) (to within 2%), centred on the Jeffreys posterior mean."""
     ev = one_cell(60, 100)
     sv = estimate_seed_variance(ev, None, prior_sd=0.0)
     post = Posterior(ev, ["t"], None, sv, reps=20000)
@@ -114,21 +117,34 @@ def test_paired_difference_is_narrower_than_unpaired_on_correlated_pairs():
     assert a.high - a.low < 0.9 * (b.high - b.low)
 
 
-def test_best_k_rule_is_reapplied_in_every_replicate():
-    """Six evaluations of about 10/20 on a flat training curve: the replicates re-select the
-    best 5 of 6 drawn rates and stay centred on the reported value instead of adding the
-    draws' own selection optimism on top of the reported statistic's."""
-    run = RunEvidence(0, tuple(Evaluation(e, 10 + (e == 60), 20) for e in range(10, 70, 10)))
-    ev = {"x": {"t": [run]}}
-    sv = estimate_seed_variance(ev, 5, prior_sd=0.0)
-    best5 = Posterior(ev, ["t"], 5, sv, reps=4000)._single["x"][0][:, 0]
-    assert np.median(best5) == pytest.approx(run.point(5))
-    assert run.point(5) == pytest.approx((10 * 4 + 11) / 5 / 20)
-    # A run evaluated only K times selects nothing: no recentring, the plain posterior mean.
-    plain = Posterior(ev, ["t"], 6, sv, reps=4000)._single["x"][0][:, 0]
-    assert plain.mean() == pytest.approx((5 * 10.5 + 11.5) / 6 / 21, abs=0.005)  # Jeffreys
-    ci = single_run_interval(run, 5)
-    assert ci.low < run.point(5) < ci.high
+def test_best_k_rule_reselects_and_removes_the_winners_curse_from_the_centre():
+    """Six evaluations of one run on the same 40 states, every checkpoint truly at 0.5: the
+    observed best-3 mean is optimistic; the replicates re-select on evaluations correlated
+    through the shared states and are centred below the raw rule value. (A bootstrap bias
+    estimate is smallest where the truths tie, as here: it removes about half the optimism;
+    the coverage test checks best-of-K intervals where checkpoints nearly tie.)"""
+    rng = np.random.default_rng(8)
+    optimism, centred = [], []
+    for _ in range(40):
+        evals = tuple(
+            Evaluation(e, int(o.sum()), 40, {(0, j): bool(x) for j, x in enumerate(o)})
+            for e, o in ((10 * (i + 1), rng.random(40) < 0.5) for i in range(6))
+        )
+        run = RunEvidence(0, evals)
+        sv = estimate_seed_variance({"x": {"t": [run]}}, 3, prior_sd=0.0)
+        draws = Posterior({"x": {"t": [run]}}, ["t"], 3, sv, reps=2000)._single["x"][0][:, 0]
+        optimism.append(run.point(3) - 0.5)
+        centred.append(np.median(draws) - 0.5)
+        ci = single_run_interval(run, 3)
+        assert ci.low <= run.point(3) <= ci.high
+    assert np.mean(optimism) > 0.03  # the winner's curse of the raw rule
+    assert np.mean(centred) < 0.6 * np.mean(optimism)
+    # A run evaluated only K times selects nothing: the plain posterior mean (Jeffreys).
+    plain = RunEvidence(0, tuple(Evaluation(e, 10 + (e == 60), 20) for e in range(10, 70, 10)))
+    ev = {"x": {"t": [plain]}}
+    sv = estimate_seed_variance(ev, 6, prior_sd=0.0)
+    draws = Posterior(ev, ["t"], 6, sv, reps=4000)._single["x"][0][:, 0]
+    assert draws.mean() == pytest.approx((5 * 10.5 + 11.5) / 6 / 21, abs=0.005)
 
 
 def test_holm_adjustment():
@@ -154,42 +170,75 @@ def test_mixed_training_shares_the_seed_effect_across_tasks():
     tasks, so the overall interval is wider than with independent per-task policies."""
     rng = np.random.default_rng(6)
     ev = {"x": {f"t{m}": [run_of(0, rng.random(40) < 0.5)] for m in range(12)}}
-    tasks = sorted(ev["x"])
-    sv = estimate_seed_variance(ev, None)
-    per_task = Posterior(ev, tasks, None, sv).mean("x")
-    mixed = Posterior(ev, tasks, None, sv, shared_seed_effect=True)
+    per_task = posterior(ev).mean("x")
+    mixed = posterior(ev, mixed=True)
     shared = mixed.mean("x")
     assert shared.high - shared.low > 1.3 * (per_task.high - per_task.low)
-    assert "mixed training" in mixed.method
+    assert "mixed training" not in per_task.method
+    assert "assumed 10.0 pp" in mixed.method and "under-cover" in mixed.method
 
 
-def synthetic_study(rng: np.random.Generator, tasks: int, seeds: int, episodes: int):
-    """Two variants on the same episodes; truths are the per-task means over seeds."""
-    mu_y = rng.uniform(0.2, 0.8, tasks)
-    mu_x = np.clip(mu_y + rng.uniform(-0.15, 0.15, tasks), 0.2, 0.8)
-    evidence = {"x": {}, "y": {}}
-    for m in range(tasks):
-        for label, mu in (("x", mu_x[m]), ("y", mu_y[m])):
-            evidence[label][f"t{m}"] = [
-                run_of(
-                    s, rng.random(episodes) < np.clip(mu + SEED_SD * rng.standard_normal(), 0, 1)
-                )
-                for s in range(seeds)
-            ]
-    return evidence, mu_x.mean(), (mu_x - mu_y).mean()
+def test_shared_states_are_not_fresh_episodes():
+    """Every seed met the same 20 states, whose difficulty varies: more seeds shrink the seed
+    part of the mean's interval, never the states' part (the old model let it shrink to 0)."""
+    rng = np.random.default_rng(12)
+    difficulty = rng.random(20) < 0.5  # half the states always succeed, half never
+    ev = {"x": {"t": [run_of(s, difficulty.copy()) for s in range(30)]}}
+    ci = posterior(ev).mean("x")
+    # 30 identical seeds: seed SD 0, yet the 20 states leave a binomial-sized interval.
+    assert ci.high - ci.low > 0.8 * 2 * 1.96 * np.sqrt(0.25 / 20)
 
 
-@pytest.mark.parametrize(("tasks", "seeds", "episodes"), [(6, 1, 20), (6, 3, 10)])
-def test_coverage_by_simulation(tasks, seeds, episodes):
-    """The one-seed layout relies on the stated prior seed SD (10 pp, the simulation's value):
-    with one seed per cell the design cannot measure it, and the caption says so."""
-    rng = np.random.default_rng(2026)
-    studies, hit_mean, hit_delta = 500, 0, 0
-    for i in range(studies):
-        evidence, true_mean, true_delta = synthetic_study(rng, tasks, seeds, episodes)
-        post = posterior(evidence, reps=1000, seed=i)
-        mean, delta = post.mean("x"), post.delta("x", "y").interval
-        hit_mean += mean.low <= true_mean <= mean.high
-        hit_delta += delta.low <= true_delta <= delta.high
-    assert 0.92 <= hit_mean / studies <= 0.98, hit_mean / studies
-    assert 0.92 <= hit_delta / studies <= 0.98, hit_delta / studies
+def test_seed_variance_subtracts_only_the_within_state_part():
+    """State difficulty shared by every seed is not seed variance and is not subtracted."""
+    rng = np.random.default_rng(13)
+    ev = {"x": {}}
+    for m in range(30):
+        logits = rng.normal(0, 2.0, 40)  # strongly varying state difficulty
+        ev["x"][f"t{m}"] = [
+            run_of(s, rng.random(40) < 1 / (1 + np.exp(-(logits + rng.normal(0, 0.8)))))
+            for s in range(4)
+        ]
+    sv = estimate_seed_variance(ev, None)
+    assert sv.df == 90
+    # true seed SD on the probability scale: ~0.8 * E[p(1-p)] ~ 0.1 for these states
+    assert 0.06 < sv.sd < 0.16, sv.sd
+
+
+def test_mixed_training_counts_degrees_of_freedom_by_policy():
+    rng = np.random.default_rng(14)
+    ev = {v: {f"t{m}": [run_of(s, rng.random(20) < 0.5) for s in range(3)] for m in range(6)}
+          for v in ("x", "y")}  # fmt: skip
+    assert estimate_seed_variance(ev, None).df == 2 * 6 * 2
+    mixed = estimate_seed_variance(ev, None, mixed=True)
+    assert mixed.df == 2 * 2 and mixed.policy is not None
+    assert "by policy" in mixed.describe()
+
+
+def test_every_interval_contains_its_estimate():
+    """Property over random studies, cells at 0 and 1 included (a 0/2 cell printed
+    '0.0 [0.8, 45.8]' before)."""
+    rng = np.random.default_rng(15)
+    for i in range(40):
+        seeds, n = int(rng.integers(1, 4)), int(rng.integers(2, 12))
+        ev = {
+            v: {f"t{m}": [run_of(s, rng.random(n) < rng.choice([0.0, 1.0, rng.random()]))
+                          for s in range(seeds)] for m in range(3)}
+            for v in ("x", "y")
+        }  # fmt: skip
+        post = posterior(ev, reps=300, seed=i, mixed=bool(i % 2))
+        checks = [post.mean("x"), post.iqm("x"), post.task("x", "t0"),
+                  post.delta("x", "y").interval]  # fmt: skip
+        checks += [single_run_interval(r, None) for r in ev["x"]["t1"]]
+        for ci in checks:
+            assert ci.low <= ci.point <= ci.high, (i, ci)
+        zero = RunEvidence(0, (Evaluation(1, 0, 2),))
+        assert single_run_interval(zero, None).low == 0.0
+
+
+@pytest.mark.parametrize("layout", [w for w in LAYOUTS if w.seeds >= 2], ids=lambda w: w.name)
+def test_coverage_against_a_world_that_is_not_the_model(layout):
+    """92-98% for a variant's mean and for Δ in every layout with >= 2 seeds."""
+    row = coverage(layout, studies=500, reps=500, seed=2026)
+    assert 0.92 <= row["mean_coverage"] <= 0.98, row
+    assert 0.92 <= row["delta_coverage"] <= 0.98, row

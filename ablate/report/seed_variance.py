@@ -1,0 +1,190 @@
+"""Seed-to-seed variance of a run's true success, estimated from the study itself.
+
+Runs of one cell (variant x task) met the same evaluation states, so their outcomes form a
+seeds x states table. A two-way analysis of variance splits it: the spread of the runs' means
+over seeds (each seed's mean over the same states) is the seed variance plus the part of each
+run's own luck at each state, and that part is the table's residual mean square over n
+(``MS_E / n``). The spread of state difficulty is *not* in it: every seed met the same states.
+(Subtracting each run's binomial variance instead, as a rate's p(1-p)/(n-1), also subtracts
+the spread of state difficulty, which underestimates the seed variance and, with it, every
+interval.)
+
+Per-task training pools the cells' estimates: one policy per cell and seed, S - 1 degrees of
+freedom each. Mixed training trains one policy per seed for every task, so a seed's effect is
+largely shared by its tasks: the variance of a *policy's* mean over all its tasks and states is
+estimated the same way (seeds x (task, state) table), with S - 1 degrees of freedom per
+variant, never per task cell; the per-cell variance (shared plus task-specific parts) uses the
+same degrees of freedom. With one seed per cell nothing is observable and a stated prior is
+used (``DEFAULT_SEED_SD``): the caption says so, and such intervals under-cover when the true
+seed SD is larger than the prior.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ablate.report.priors import DEFAULT_SEED_SD
+from ablate.report.run_draws import Evidence, RunEvidence, task_states
+
+
+@dataclass(frozen=True)
+class VarianceEstimate:
+    """Between-seed variance of run means (``between``) less the runs' own luck
+    (``episode_part``), with ``df`` degrees of freedom behind ``between``."""
+
+    between: float
+    episode_part: float
+    df: int
+
+    @property
+    def value(self) -> float:
+        return max(self.between - self.episode_part, 0.0)
+
+    def draws(self, reps: int, rng: np.random.Generator, chi2: np.ndarray | None = None):
+        """(reps,) variances with the estimate's own uncertainty (scaled inverse chi2);
+        ``chi2`` (reps,) shares one chi-square draw between estimates with the same df."""
+        chi2 = rng.chisquare(self.df, size=reps) if chi2 is None else chi2
+        return np.maximum(self.df * self.between / chi2 - self.episode_part, 0.0)
+
+
+@dataclass(frozen=True)
+class SeedVariance:
+    """What the design says about seed-to-seed variance; ``cell`` is per task cell, ``policy``
+    (mixed training) the variance of one policy's mean over all its tasks."""
+
+    cell: VarianceEstimate | None
+    policy: VarianceEstimate | None = None
+    prior_sd: float = DEFAULT_SEED_SD
+    prior_source: str = "ablate default"
+    mixed: bool = False  # one policy per seed serves every task
+
+    @property
+    def df(self) -> int:
+        return self.cell.df if self.cell else 0
+
+    @property
+    def sd(self) -> float:
+        return float(np.sqrt(self.cell.value)) if self.cell else self.prior_sd
+
+    def describe(self) -> str:
+        if self.cell is None:
+            return (
+                f"seed-to-seed SD not observable with one seed per cell; assumed "
+                f"{100 * self.prior_sd:.1f} pp ({self.prior_source}), so the intervals "
+                f"under-cover if the real seed SD is larger"
+            )
+        by = "by policy: one per seed and variant, mixed training" if self.mixed else "per cell"
+        text = f"seed-to-seed SD estimated at {100 * self.sd:.1f} pp ({self.df} df {by})"
+        if self.policy is not None:
+            text += f"; {100 * np.sqrt(self.policy.value):.1f} pp for a policy's mean over tasks"
+        return text
+
+    def draws(
+        self, reps: int, rng: np.random.Generator, tasks: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(shared, task-specific) seed variances per replicate, each (reps,).
+
+        A cell's seed shift is shared + task-specific; a mean over ``tasks`` tasks of one
+        policy then has variance shared + task-specific / tasks = the policy-level variance.
+        Per-task training has no shared part; a one-seed mixed design shares the prior.
+        """
+        zero = np.zeros(reps)
+        if self.cell is None:
+            prior = np.full(reps, self.prior_sd**2)
+            return (prior, zero) if self.mixed else (zero, prior)
+        chi2 = rng.chisquare(self.cell.df, size=reps)
+        cell = self.cell.draws(reps, rng, chi2)
+        if self.policy is None:
+            return (cell, zero) if self.mixed else (zero, cell)
+        # One draw for both: they rest on the same policies, and independent heavy-tailed
+        # draws would often put the task-specific part above the whole policy-level one.
+        policy = self.policy.draws(reps, rng, chi2)
+        # The policy-level estimate fixes the variance of a mean over the tasks (shared +
+        # specific / t); the cells say how much of it is task-specific, never more than all.
+        t = max(tasks, 2)
+        specific = np.minimum(np.maximum(cell - policy, 0.0) * t / (t - 1), t * policy)
+        return np.maximum(policy - specific / t, 0.0), specific
+
+
+def _two_way(table: np.ndarray) -> tuple[float, float]:
+    """(S, n) outcomes of S seeds on the same n states -> (variance of the seed means over
+    seeds, residual mean square / n)."""
+    s, n = table.shape
+    means = table.mean(axis=1)
+    resid = table - means[:, None] - table.mean(axis=0)[None, :] + table.mean()
+    ms_e = float((resid**2).sum()) / ((s - 1) * (n - 1)) if n > 1 else 0.0
+    return float(means.var(ddof=1)), ms_e / n
+
+
+def _cell_table(runs: list[RunEvidence], best_k: int | None) -> np.ndarray | None:
+    """(S, n) per-seed outcomes on the states every run met, or None if they are unknown."""
+    if len(runs) < 2 or not all(r.has_outcomes for r in runs):
+        return None
+    states = task_states(runs)
+    table = np.stack([r.state_outcomes(states, best_k) for r in runs])
+    shared = np.isfinite(table).all(axis=0)
+    return table[:, shared] if shared.sum() >= 2 else None
+
+
+def _binomial_fallback(runs: list[RunEvidence], best_k: int | None) -> tuple[float, float]:
+    """Runs without per-episode records: between-seed variance less the binomial part."""
+    rates = np.array([r.point(best_k) for r in runs])
+    n_eff = np.array([len(r.selected(best_k)) * max(r.episodes, 1) for r in runs])
+    binomial = rates * (1 - rates) / np.maximum(n_eff - 1, 1)
+    return float(rates.var(ddof=1)), float(binomial.mean())
+
+
+def _pool(parts: list[tuple[float, float, int]]) -> VarianceEstimate | None:
+    df = sum(d for _, _, d in parts)
+    if df == 0:
+        return None
+    return VarianceEstimate(
+        sum(b * d for b, _, d in parts) / df, sum(e * d for _, e, d in parts) / df, df
+    )
+
+
+def _measured(runs) -> list[RunEvidence]:
+    return [r for r in runs if r.fixed is None and r.evaluations]
+
+
+def estimate_seed_variance(
+    evidence: Evidence,
+    best_k: int | None,
+    prior_sd: float = DEFAULT_SEED_SD,
+    prior_source: str = "ablate default",
+    mixed: bool = False,
+) -> SeedVariance:
+    """Seed variance of the study's measured runs (see the module docstring)."""
+    cells: list[tuple[float, float, int]] = []
+    policies: list[tuple[float, float, int]] = []
+    policy_df = 0  # one per seed and variant beyond the first: what mixed training observes
+    for by_task in evidence.values():
+        tables: list[np.ndarray] = []
+        seeds = 0
+        for runs in by_task.values():
+            measured = sorted(_measured(runs), key=lambda r: r.seed)
+            seeds = max(seeds, len(measured))
+            if len(measured) < 2:
+                continue
+            table = _cell_table(measured, best_k)
+            between, part = (
+                _binomial_fallback(measured, best_k) if table is None else _two_way(table)
+            )
+            cells.append((between, part, len(measured) - 1))
+            if table is not None and (not tables or table.shape[0] == tables[0].shape[0]):
+                tables.append(table)
+        policy_df += max(seeds - 1, 0)
+        if mixed and tables:
+            between, part = _two_way(np.concatenate(tables, axis=1))
+            policies.append((between, part, tables[0].shape[0] - 1))
+    cell = _pool(cells)
+    if not mixed or cell is None:
+        return SeedVariance(cell, None, prior_sd, prior_source, mixed)
+    # Degrees of freedom by policy: the cells of one policy share its seed effect.
+    cell = VarianceEstimate(cell.between, cell.episode_part, policy_df)
+    policy = _pool(policies)
+    if policy is not None:
+        policy = VarianceEstimate(policy.between, policy.episode_part, policy_df)
+    return SeedVariance(cell, policy, prior_sd, prior_source, mixed)
