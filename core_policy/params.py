@@ -11,9 +11,9 @@ import json
 
 import torch
 
+from core_policy.backbones import BACKBONES, n_params
 from core_policy.config import PolicyConfig
 from core_policy.policy import MTGPolicy
-from core_policy.unet import CrossAttention, GatedFiLM
 from core_policy.variants import (
     ARCHITECTURE_VARIANTS,
     GUIDANCE_VARIANTS,
@@ -34,29 +34,28 @@ def param_counts(cfg: PolicyConfig) -> dict[str, int]:
     with torch.device("meta"):
         policy = MTGPolicy(cfg)
 
-    def count(module: torch.nn.Module | None) -> int:
-        return 0 if module is None else sum(p.numel() for p in module.parameters())
-
-    unet_modules = policy.unet.modules() if policy.unet is not None else ()
-    injection = sum(count(m) for m in unet_modules if isinstance(m, GatedFiLM | CrossAttention))
+    # Every backbone reports its always-present keys (0 when not built) in registry order,
+    # and its details only when built: the keys and their order of the pre-registry table.
+    always: dict[str, int] = {}
+    details: dict[str, int] = {}
+    for name, kind in BACKBONES.items():
+        summary, detail = kind.param_counts(getattr(policy, name))
+        always |= summary
+        details |= detail
     counts = {
-        "total": count(policy),
-        "obs_encoder": count(policy.obs_encoder),
-        "unet_backbone": count(policy.unet) - injection,
-        "injection": injection,
-        "act_backbone": count(policy.act),
-        "trend": count(policy.trend),
-        "fuse": count(policy.fuse),
-        "task_embedding": count(policy.task_embed),
+        "total": n_params(policy),
+        "obs_encoder": n_params(policy.obs_encoder),
+        **always,
+        "trend": n_params(policy.trend),
+        "fuse": n_params(policy.fuse),
+        "task_embedding": n_params(policy.task_embed),
     }
     if policy.trend is not None:
-        counts["trend.encoder"] = count(policy.trend.encoder)
-        counts["trend.f_phi"] = count(policy.trend.f_phi)
-        counts["trend.head"] = count(policy.trend.head)
-        counts["trend.psi"] = count(policy.trend.psi)
-    if policy.act is not None:
-        counts["act.cvae"] = count(policy.act.cvae)
-        counts["act.trend_token"] = count(policy.act.trend_proj)
+        counts["trend.encoder"] = n_params(policy.trend.encoder)
+        counts["trend.f_phi"] = n_params(policy.trend.f_phi)
+        counts["trend.head"] = n_params(policy.trend.head)
+        counts["trend.psi"] = n_params(policy.trend.psi)
+    counts |= details
     return counts
 
 

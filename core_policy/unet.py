@@ -7,12 +7,19 @@ block of every residual block. MTG adds one *extra* modulation on top, selected 
 - ``all_blocks``: the same gated FiLM after every residual block;
 - ``cross_attention``: cross-attention from bottleneck features to condition tokens;
 - ``none``: no extra branch (DP3, and the ``no_gate`` ablation).
+
+Every module that reads the condition (residual blocks and injection branches) is given, at
+construction, its own key (its module path, e.g. ``mid.1``); ``block_conditions`` returns the
+FiLM / gate tensors in a dict under those keys and each block reads its own. A positional list
+would pair tensors with blocks by position alone, so adding or moving a block would hand every
+later block its neighbour's projections without any error.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -53,6 +60,8 @@ class ResidualBlock(nn.Module):
     DP3's ``condition_type: add``) or ``none`` (the block ignores the condition: SimpleDP3's
     ``use_*_condition: false``; no projection is built, since DP3 would never train it).
     """
+
+    cond_key = ""  # set by ConditionalUnet1D: where its FiLM tensors are in block_conditions()
 
     def __init__(
         self, c_in: int, c_out: int, cond_dim: int, kernel: int, groups: int, mode: str = "film"
@@ -98,6 +107,8 @@ class GatedFiLM(nn.Module):
     the negative gate bias keeps the modulation small while they begin to learn.
     """
 
+    cond_key = ""  # set by ConditionalUnet1D: where its (alpha, beta, gamma) are
+
     def __init__(self, cond_dim: int, channels: int, gate_bias: float) -> None:
         super().__init__()
         self.alpha = nn.Linear(cond_dim, channels)
@@ -136,6 +147,8 @@ class CrossAttention(nn.Module):
     The output projection starts at zero so this branch, too, is the identity at init.
     """
 
+    cond_key = ""  # set by ConditionalUnet1D (its condition is None: it reads the tokens)
+
     def __init__(self, channels: int, token_dim: int, heads: int) -> None:
         super().__init__()
         self.norm = nn.GroupNorm(1, channels)
@@ -159,6 +172,10 @@ class CrossAttention(nn.Module):
 
 
 class NoInjection(nn.Module):
+    """The identity where a level has no injection branch (keeps the [res, inj] pairing)."""
+
+    cond_key = ""  # set by ConditionalUnet1D (its condition is None)
+
     def condition(self, cond: torch.Tensor, act: torch.Tensor | None = None) -> None:
         return None
 
@@ -229,25 +246,36 @@ class ConditionalUnet1D(nn.Module):
             Conv1dBlock(start, start, k, g), SameConv1d(start, action_dim, 1)
         )
 
-        # every module that reads the condition, in the order forward() uses them
-        self._conditioned = [m for lvl in (*self.down, self.mid, *self.up) for m in lvl]
+        # every module that reads the condition, in the order forward() uses them, each keyed
+        # by its module path (unique, and the prefix of its weights in the state_dict)
+        self._conditioned: list[nn.Module] = []
+        for prefix, levels in (("down", self.down), ("mid", [self.mid]), ("up", self.up)):
+            for i, lvl in enumerate(levels):
+                for j, module in enumerate(lvl):
+                    module.cond_key = f"{prefix}.{i}.{j}" if prefix != "mid" else f"mid.{j}"
+                    self._conditioned.append(module)
 
-    def conditions(self, timestep: torch.Tensor, global_cond: torch.Tensor) -> list:
+    def block_conditions(self, timestep: torch.Tensor, global_cond: torch.Tensor) -> dict[str, Any]:
         """Everything the network derives from (timestep, global_cond) alone: each block's
-        FiLM / gate projections of [step embedding; global condition]. Rows are independent, so
-        a sampler can compute them for all its denoising steps in one call and slice
-        (``slice_conditions``); ``forward`` computes them itself when not given.
+        FiLM / gate projections of [step embedding; global condition], under the block's
+        ``cond_key`` (None for a block that reads none). Rows are independent, so a sampler can
+        compute them for all its denoising steps in one call and slice (``slice_conditions``);
+        ``forward`` computes them itself when not given.
         """
         cond = torch.cat([self.step_embed(timestep), global_cond], dim=-1)  # (B, cond_dim)
         act = F.mish(cond)  # each FiLM's Mish(cond), the same for every block: computed once
-        return [m.condition(cond, act) for m in self._conditioned]
+        return {m.cond_key: m.condition(cond, act) for m in self._conditioned}
 
     @staticmethod
-    def slice_conditions(conditions: list, rows: slice) -> list:
-        return [
-            None if c is None else tuple(t[rows] for t in c) if isinstance(c, tuple) else c[rows]
-            for c in conditions
-        ]
+    def slice_conditions(conditions: dict[str, Any], rows: slice) -> dict[str, Any]:
+        """The rows ``rows`` of every block's condition tensors (B first in each)."""
+
+        def rows_of(c: Any) -> Any:  # None, a tensor, or a tuple of tensors (gated FiLM)
+            if c is None:
+                return None
+            return tuple(t[rows] for t in c) if isinstance(c, tuple) else c[rows]
+
+        return {key: rows_of(c) for key, c in conditions.items()}
 
     def forward(
         self,
@@ -255,19 +283,20 @@ class ConditionalUnet1D(nn.Module):
         timestep: torch.Tensor | None,
         global_cond: torch.Tensor | None,
         tokens: torch.Tensor | None = None,
-        conditions: list | None = None,
+        conditions: dict[str, Any] | None = None,
     ) -> torch.Tensor:
         # sample: (B, H, A), timestep: (B,), global_cond: (B, G), tokens: (B, S, token_dim);
-        # conditions: self.conditions(timestep, global_cond), then timestep/global_cond unused
+        # conditions: self.block_conditions(timestep, global_cond), then timestep/global_cond
+        # are unused; each block reads its own entry (a missing one is a KeyError, not a shift)
         if conditions is None:
-            conditions = self.conditions(timestep, global_cond)
+            conditions = self.block_conditions(timestep, global_cond)
         tok = tokens if tokens is not None else sample.new_zeros(sample.shape[0], 0, 0)
-        proj = iter(conditions)
 
         def run(blocks: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
             for i in range(0, len(blocks), 2):  # (residual block, injection) pairs
                 res, inj = blocks[i], blocks[i + 1]
-                x = inj.run(res.run(x, next(proj)), next(proj), tok)
+                x = res.run(x, conditions[res.cond_key])
+                x = inj.run(x, conditions[inj.cond_key], tok)
             return x
 
         x = sample.transpose(1, 2)  # (B, A, H)

@@ -49,7 +49,7 @@ def _batch(b: int = 4, n_tasks: int = 0) -> dict[str, Any]:
 @pytest.mark.parametrize("name", ["act", "act_trend"])
 def test_shapes_and_no_diffusion_parts(name: str) -> None:
     policy = MTGPolicy(act_config(name))
-    assert policy.unet is None and policy.noise_scheduler is None and policy.fuse is None
+    assert policy.unet is None and policy.fuse is None and policy.backbone is policy.act
     batch = _batch()
     loss, metrics = policy.compute_loss(batch)
     assert loss.shape == () and torch.isfinite(loss)
@@ -237,7 +237,7 @@ def test_the_evaluator_hands_episode_keys_to_temporal_ensembling() -> None:
             return super().__call__(chunk, episode)
 
     k = policy.cfg.act.ensemble_k
-    policy.ensembler = Spy(k)
+    policy.act.ensembler = Spy(k)
     fn = torch_policy_fn(policy, generator_seed=0)
     obs = {key: v.numpy() for key, v in _batch(2)["obs"].items()}
     first = fn({**obs, EPISODE_KEY: np.array([[5, 0], [6, 0]])})

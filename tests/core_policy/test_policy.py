@@ -124,15 +124,15 @@ def test_mixed_training_conditions_the_trend_latent_on_the_task(synthetic_zarr: 
     mixed = tiny_config({"task_embedding": {"n_tasks": 3, "dim": 8}})
     policy = fit_policy(mixed, ReplayBuffer.load(synthetic_zarr)).eval()
     obs = _batch(synthetic_zarr, mixed, 2)["obs"]
-    _, _, z0 = policy._condition({**obs, "task_id": torch.zeros(2, dtype=torch.long)})
-    _, _, z2 = policy._condition({**obs, "task_id": torch.full((2,), 2, dtype=torch.long)})
+    z0 = policy.encode({**obs, "task_id": torch.zeros(2, dtype=torch.long)}).z
+    z2 = policy.encode({**obs, "task_id": torch.full((2,), 2, dtype=torch.long)}).z
     assert not torch.allclose(z0, z2)
     off = tiny_config(
         {"task_embedding": {"n_tasks": 3, "dim": 8}, "trend": {"task_conditioned": False}}
     )
     blind = fit_policy(off, ReplayBuffer.load(synthetic_zarr)).eval()
-    _, _, b0 = blind._condition({**obs, "task_id": torch.zeros(2, dtype=torch.long)})
-    _, _, b2 = blind._condition({**obs, "task_id": torch.full((2,), 2, dtype=torch.long)})
+    b0 = blind.encode({**obs, "task_id": torch.zeros(2, dtype=torch.long)}).z
+    b2 = blind.encode({**obs, "task_id": torch.full((2,), 2, dtype=torch.long)}).z
     assert torch.equal(b0, b2)  # the ablation: a trend encoder that never sees the task
     assert param_counts(mixed)["total"] - param_counts(off)["total"] == 8 * 32  # F_phi's input
     # Per task (no embedding) the field changes nothing: same parameters, same latent.
@@ -143,4 +143,4 @@ def test_mixed_training_conditions_the_trend_latent_on_the_task(synthetic_zarr: 
     torch.manual_seed(1)
     b = fit_policy(per_task_off, ReplayBuffer.load(synthetic_zarr)).eval()
     plain = _batch(synthetic_zarr, per_task_on, 2)["obs"]
-    assert torch.equal(a._condition(plain)[2], b._condition(plain)[2])
+    assert torch.equal(a.encode(plain).z, b.encode(plain).z)

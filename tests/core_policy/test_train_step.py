@@ -19,11 +19,12 @@ import torch
 from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 
+from core_policy.backbones import make_scheduler
 from core_policy.config import TrainConfig
 from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
 from core_policy.data import ReplayBuffer
 from core_policy.encoders import PointNetEncoder
-from core_policy.policy import MTGPolicy, _make_scheduler
+from core_policy.policy import MTGPolicy
 from core_policy.train import build_sampler, fit_policy, make_train_step
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS
 
@@ -123,8 +124,9 @@ def test_train_step_matches_plain_path(
 def _plain_predict(policy: MTGPolicy, obs: dict, noise: torch.Tensor) -> torch.Tensor:
     """The previous predict_action: the UNet gets (timestep, condition) at every step."""
     with torch.no_grad():
-        cond, tokens, _ = policy._condition(obs)
-        scheduler = _make_scheduler(policy.cfg)
+        assert policy.unet is not None
+        cond, tokens = policy.unet.condition(policy.encode(obs), policy.fuse)
+        scheduler = make_scheduler(policy.cfg)
         scheduler.set_timesteps(policy.cfg.diffusion.inference_steps)
         x = noise.clone()
         for t in scheduler.timesteps:

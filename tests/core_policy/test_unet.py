@@ -84,3 +84,23 @@ def test_resampling_gemms_equal_the_torch_modules(module: type, length: int) -> 
     )
     ref.load_state_dict(ours.state_dict())
     _assert_same_function(ours, ref, torch.randn(3, 12, length))
+
+
+def test_each_block_reads_its_own_condition_by_key() -> None:
+    """Blocks look their FiLM / gate tensors up by their own key (their module path), so the
+    table's order is irrelevant and a missing entry is an error, never a silent shift."""
+    torch.manual_seed(0)
+    unet = ConditionalUnet1D(4, 24, CFG, injection="all_blocks")
+    for p in unet.parameters():  # off the zero-initialised gates, so every block's input counts
+        p.data.add_(0.05 * torch.randn_like(p))
+    x, t, cond = torch.randn(3, 8, 4), torch.tensor([0, 10, 99]), torch.randn(3, 24)
+    table = unet.block_conditions(t, cond)
+    modules = dict(unet.named_modules())
+    assert list(table) == [m.cond_key for m in unet._conditioned]
+    assert all(modules[m.cond_key] is m for m in unet._conditioned)  # unique: module paths
+    expected = unet(x, t, cond)
+    shuffled = dict(reversed(list(table.items())))
+    assert torch.equal(unet(x, None, None, conditions=shuffled), expected)
+    del shuffled["mid.1"]
+    with pytest.raises(KeyError, match=r"mid\.1"):
+        unet(x, None, None, conditions=shuffled)
