@@ -36,7 +36,7 @@ import core_policy
 CODE_VERSION = "2026.12-5"
 
 # Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed.
-NUMERICS_DIGEST = "20fecb143179746d"
+NUMERICS_DIGEST = "d132376310766bac"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -246,9 +246,14 @@ class PolicyConfig(_Versioned):
     ACT's CVAE transformer; encoders, normalizer, task embedding and trend pathway are shared.
     ``backbone`` and ``act`` are late fields (see _Versioned): UNet configs keep their run keys,
     and ``act`` is dumped only for the ACT backbone (a UNet's dump never carries ACT sizes).
+
+    ``fast_kernels`` (late too) picks the GEMM convolutions and the critical-point PointNet
+    backward on CPU (core_policy.kernels) or, False, torch's plain kernels everywhere. The two
+    round differently, so a False run is other numbers and is keyed apart (dumped); the default
+    stays out of the dump, so every run keyed before the field keeps its key.
     """
 
-    _LATE_FIELDS: ClassVar[tuple[str, ...]] = ("backbone", "act")
+    _LATE_FIELDS: ClassVar[tuple[str, ...]] = ("backbone", "act", "fast_kernels")
 
     def _omitted(self, name: str) -> bool:
         # ``act`` only configures the ACT backbone: a UNet run's identity must not depend on it
@@ -266,6 +271,7 @@ class PolicyConfig(_Versioned):
     n_points: int = Field(512, ge=1, le=MAX_POINTS)
     state_dim: int = Field(9, ge=1, le=MAX_WIDTH)
     action_dim: int = Field(4, ge=1, le=MAX_WIDTH)
+    fast_kernels: bool = True
 
     @model_validator(mode="after")
     def _consistent(self) -> PolicyConfig:

@@ -6,6 +6,10 @@ lengths (T = 8, 4, 2) a convolution is a small GEMM that the generic kernels wra
 re-layouts (and, for strided and transposed convolutions at batch 1, a slow reference path).
 bench/conv_gemm.py times each shape both ways; tests/core_policy/test_unet.py checks outputs and
 gradients against the torch modules.
+
+The GEMMs run only on CPU tensors and only while ``fast_kernels`` is on (core_policy.kernels:
+``PolicyConfig.fast_kernels``, ``CORE_POLICY_FAST_KERNELS=0``); they were measured on the CPU
+alone, so on CUDA or any other device each module is exactly the torch module it subclasses.
 """
 
 from __future__ import annotations
@@ -14,8 +18,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from core_policy.kernels import FastKernelModule
 
-class SameConv1d(nn.Conv1d):
+
+class SameConv1d(nn.Conv1d, FastKernelModule):
     """``nn.Conv1d(c_in, c_out, k, padding=k // 2)`` (odd k): the same parameters, state_dict
     keys and function, computed as one GEMM over unfolded windows where that is faster.
 
@@ -36,9 +42,10 @@ class SameConv1d(nn.Conv1d):
             raise ValueError(f"SameConv1d needs an odd kernel, got {kernel}")
         super().__init__(c_in, c_out, kernel, padding=kernel // 2)
         self._packed: dict[int, tuple[tuple[int, int], torch.Tensor]] = {}
+        self.init_fast_kernels()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() != 3 or torch.compiler.is_compiling():
+        if not self.use_fast(x) or x.dim() != 3 or torch.compiler.is_compiling():
             return super().forward(x)  # under torch.compile: the compiler's own convolution
         t = x.shape[2]
         if not torch.is_grad_enabled():
@@ -81,16 +88,17 @@ class SameConv1d(nn.Conv1d):
         return out.view(b, t, -1).transpose(1, 2)  # (B, C_out, T)
 
 
-class Downsample1d(nn.Conv1d):
+class Downsample1d(nn.Conv1d, FastKernelModule):
     """``nn.Conv1d(c, c, 3, stride=2, padding=1)`` (T -> ceil(T / 2)); in training, unfold with
     stride 2 + one addmm (forward + backward measured ~2x faster at batch 32), otherwise the
     torch kernel (no faster GEMM at batch 1)."""
 
     def __init__(self, channels: int) -> None:
         super().__init__(channels, channels, 3, stride=2, padding=1)
+        self.init_fast_kernels()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not torch.is_grad_enabled() or x.dim() != 3:
+        if not torch.is_grad_enabled() or x.dim() != 3 or not self.use_fast(x):
             return super().forward(x)
         b, c, _ = x.shape
         cols = F.pad(x, (1, 1)).unfold(2, 3, 2)  # (B, C, T_out, 3)
@@ -101,7 +109,7 @@ class Downsample1d(nn.Conv1d):
         return out.view(b, t_out, -1).transpose(1, 2)  # (B, C_out, T_out)
 
 
-class Upsample1d(nn.ConvTranspose1d):
+class Upsample1d(nn.ConvTranspose1d, FastKernelModule):
     """``nn.ConvTranspose1d(c, c, 4, stride=2, padding=1)`` (T -> 2T); in training, one GEMM of
     every input frame with every tap, then each output frame sums its two taps:
     y[2m] = Y[m, 1] + Y[m - 1, 3] and y[2m + 1] = Y[m, 2] + Y[m + 1, 0] (Y[j, k]: frame j's
@@ -109,9 +117,11 @@ class Upsample1d(nn.ConvTranspose1d):
 
     def __init__(self, channels: int) -> None:
         super().__init__(channels, channels, 4, stride=2, padding=1)
+        self.init_fast_kernels()
 
     def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
-        if not torch.is_grad_enabled() or x.dim() != 3 or output_size is not None:
+        fast = self.use_fast(x) and output_size is None
+        if not torch.is_grad_enabled() or x.dim() != 3 or not fast:
             return super().forward(x, output_size)
         b, c, t = x.shape
         o = self.out_channels

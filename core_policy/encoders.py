@@ -5,11 +5,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from core_policy import critical_points
 from core_policy.config import EncoderConfig
 from core_policy.critical_points import frame_max, mlp_max_pool, supports
+from core_policy.kernels import FastKernelModule
 
 
-class PointNetEncoder(nn.Module):
+class PointNetEncoder(FastKernelModule):
     """DP3's encoder: per-point Linear+LayerNorm+ReLU stack, max-pool, Linear+LayerNorm."""
 
     def __init__(self, hidden: tuple[int, ...], out_dim: int, in_dim: int = 3) -> None:
@@ -22,6 +24,7 @@ class PointNetEncoder(nn.Module):
         self.project = nn.Sequential(nn.Linear(in_dim, out_dim), nn.LayerNorm(out_dim))
         # False gives autograd's plain path (tests and bench/encoder_backward.py compare both).
         self.critical_backward = supports(self.mlp[:-1])
+        self.init_fast_kernels()  # fast_kernels: False is the plain path (core_policy.kernels)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         # points: (B, P, 3) -> (B, out_dim). The same function as project(amax(mlp(points))),
@@ -40,15 +43,17 @@ class PointNetEncoder(nn.Module):
         return self.project(self.mlp[-1](pooled))
 
     def _critical_backward(self, flat: torch.Tensor) -> bool:
-        """Training on the CPU in fp32: elsewhere (inference, autocast, CUDA, where finding the
-        critical rows would stall the device) autograd's own path is used."""
+        """Training on the CPU in fp32 with the fast kernels on: elsewhere (inference, autocast,
+        CUDA, where finding the critical rows would stall the device, a torch without the
+        private ops) autograd's own path is used."""
         return (
             self.critical_backward
             and torch.is_grad_enabled()
-            and flat.device.type == "cpu"
+            and self.use_fast(flat)
             and flat.dtype == torch.float32
             and not torch.is_autocast_enabled("cpu")
             and any(q.requires_grad for q in self.mlp.parameters())
+            and critical_points.available()  # last: the one-time probe runs only when needed
         )
 
 

@@ -10,6 +10,7 @@ from torch import nn
 from core_policy.backbones import BACKBONES, Encoded, PolicyBackbone, backbone_class
 from core_policy.config import PolicyConfig
 from core_policy.encoders import FrameEncoder
+from core_policy.kernels import set_fast_kernels
 from core_policy.normalizer import LimitsNormalizer
 from core_policy.trend import TrendPathway
 
@@ -54,6 +55,7 @@ class MTGPolicy(nn.Module):
         for name in BACKBONES:  # every backbone attribute exists; only the chosen one is built
             setattr(self, name, None)
         setattr(self, cfg.backbone, kind(cfg, frame_dim, te.dim if te.n_tasks else 0))
+        set_fast_kernels(self, cfg.fast_kernels)  # CPU only in any case (core_policy.kernels)
 
     @property
     def backbone(self) -> PolicyBackbone:
