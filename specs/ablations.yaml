@@ -14,13 +14,14 @@
 #   on the guidance axis, as the method every panel is drawn against;
 # - `dp3` (no trend pathway) is the baseline of all three and sits on the guidance axis too.
 #
-# Budget: 15 variants x 3 seeds = 45 mixed-training runs, each the base's ~3,500 AdamW steps
+# Budget: 15 variants x 3 seeds = 45 mixed-training runs, each the base's ~3,200 AdamW steps
 # (120 epochs at stride 4, batch 64, the [32, 64, 128] UNet) and 3 evaluations of 20 episodes
 # per task (120 per evaluation, reported at the last one). Measured on one core (seed 0, 20
-# episodes per task): dp3 19.5 min, ours 26.5 min; the other variants sit near ours. That is
-# ~18 CPU-hours: ~9-10 hours on this 2-core machine (two runs at a time), a few hours on a
-# small Ray cluster (`--address`). Before training, `ablate plan specs/ablations.yaml --design
-# --nodes 4` prints the estimate from measured or calibrated throughput on this machine.
+# episodes per task): dp3 19.5 min, ours 26.5 min; the other variants cost about what ours
+# does. That is ~19 CPU-hours: `ablate plan specs/ablations.yaml --design --nodes 4` estimated
+# ~11 h on this 2-core machine (two runs at a time) and ~3 h on 4 such nodes (`--address`),
+# from a calibration taken beside a running study (dp3 21, ours 26 min per run; its evaluation
+# part assumes every episode runs to max_steps, an upper bound).
 extends: base/metaworld_mixed.yaml
 
 name: ablations

@@ -87,7 +87,17 @@ def plan(
             "--effect",
             min=0,
             max=100,
-            help="with --design: warn unless Δ of this many pp is resolvable",
+            help="with --design: warn unless Δ of this many pp is resolvable, and print the "
+            "smallest designs (seeds, episodes) that resolve it, with their cost",
+        ),
+    ] = None,
+    nodes: Annotated[
+        int | None,
+        typer.Option(
+            "--nodes",
+            min=1,
+            max=10_000,
+            help="with --design: also estimate the wall time on N Ray nodes like this machine",
         ),
     ] = None,
 ) -> None:
@@ -99,7 +109,7 @@ def plan(
     with user_errors():
         study = _load(spec, set_)
         if design:
-            _print_design(study, Workdir.resolve(workdir, tracking_uri), effect, json_)
+            _print_design(study, Workdir.resolve(workdir, tracking_uri), effect, nodes, json_)
             return
         rows = plan_rows(study, make_plan(study), Workdir.resolve(workdir, tracking_uri))
     if json_:
@@ -108,14 +118,24 @@ def plan(
         print_rows(rows, PLAN_COLUMNS, title=f"study {study.name}: {len(rows)} runs")
 
 
-def _print_design(study: StudySpec, wd: Workdir, effect: float | None, json_: bool) -> None:
+def _print_design(
+    study: StudySpec, wd: Workdir, effect: float | None, nodes: int | None, json_: bool
+) -> None:
     from ablate.plan.power import design_report_in
+    from ablate.plan.runs import plan as make_plan
+    from ablate.plan.throughput import study_cost
+    from ablate.tracking.timings import finished_runs
 
     report = design_report_in(study, wd, effect)
+    finished, measured = finished_runs(wd)
+    cost = study_cost(
+        study, make_plan(study), wd.data_dir, finished, measured, report.design,
+        report.assumptions, effect, nodes, note=err.print,
+    )  # fmt: skip
     if json_:
-        typer.echo(json.dumps(report.to_json(), indent=2))
+        typer.echo(json.dumps(report.to_json() | cost.to_json(), indent=2))
     else:
-        for line in report.lines():
+        for line in [*report.lines(), *cost.lines()]:
             (err.print if line.startswith("warning") else typer.echo)(line)
 
 

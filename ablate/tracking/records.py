@@ -18,6 +18,7 @@ TAG_RUN_KEY = "ablate.run_key"
 TAG_SEED = "ablate.seed"
 TAG_TASK = "ablate.task"  # a task name, or MIXED for one policy over all tasks
 TAG_PARAMS = "ablate.params"  # total parameter count of the policy
+TAG_CPUS = "ablate.cpus"  # CPUs the run was granted (its torch threads): throughput per thread
 TAG_IMPORTED = "ablate.imported"  # "true" on published numbers imported from a CSV
 TAG_ERROR = "ablate.error"
 # Tags on the study's parent run.

@@ -59,6 +59,7 @@ def run_tags(run: RunSpec) -> dict[str, str]:
         R.TAG_SEED: str(run.seed),
         R.TAG_TASK: run.task,
         R.TAG_PARAMS: str(run.params),
+        R.TAG_CPUS: str(run.resources.cpus),
     }
 
 

@@ -21,6 +21,10 @@ METAWORLD = {
     "tasks": ["drawer-open-v3", "handle-press-v3"],
     "seeds": [0],
     "data": {"demos": 10, "seed": 0},
+    # Clipping depends on the horizon, offsets and stride only; a small UNet and batch keep the
+    # cost estimate's one-time calibration (--design times a training step per shape) short.
+    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "train": {"batch_size": 8},
     "variants": [
         {"name": "dp3", "axis": "offsets", "diff": {"policy": {"trend": {"enabled": False}}}},
         {"name": "ours", "axis": "offsets"},
@@ -36,6 +40,8 @@ def _design(spec: Path, wd: Path) -> dict:
     return {v["variant"]: v for v in json.loads(result.stdout)["variants"]}
 
 
+@pytest.mark.sim  # --design calibrates throughput on a fresh cache: builds envs (and
+@pytest.mark.subprocess  # MetaWorld's first import in a process runs glfw's probe)
 def test_clipped_fraction_per_variant_from_the_length_table(write_yaml, tmp_path: Path) -> None:
     variants = _design(write_yaml("clip.yaml", METAWORLD), tmp_path / "wd")
     assert set(variants) == {"dp3", "ours", "long"}
@@ -53,7 +59,10 @@ def test_clipped_fraction_per_variant_from_the_length_table(write_yaml, tmp_path
     after = _design(write_yaml("longer.yaml", longer), tmp_path / "wd")
     assert after["long"]["clipped_fraction"] < variants["long"]["clipped_fraction"]
     # Anchor stride changes which windows exist, so the fraction is computed with it.
-    strided = _design(write_yaml("s.yaml", {**METAWORLD, "train": {"anchor_stride": 4}}), tmp_path)
+    strided = _design(
+        write_yaml("s.yaml", {**METAWORLD, "train": {"batch_size": 8, "anchor_stride": 4}}),
+        tmp_path,
+    )
     bench = get_benchmark("metaworld", post_success_steps=10)
     lengths = [
         n for t in METAWORLD["tasks"] for n in bench.episode_lengths([t], 10, 0, tmp_path)[0]
@@ -62,6 +71,8 @@ def test_clipped_fraction_per_variant_from_the_length_table(write_yaml, tmp_path
     assert strided["ours"]["clipped_fraction"] == pytest.approx(expected, abs=1e-4)
 
 
+@pytest.mark.sim  # --design calibrates throughput on a fresh cache: builds envs (and
+@pytest.mark.subprocess  # MetaWorld's first import in a process runs glfw's probe)
 def test_text_design_names_the_fraction_and_unknown_lengths(
     write_yaml, tmp_path: Path, fake_benchmark: None
 ) -> None:

@@ -1,0 +1,375 @@
+"""The workload and the throughput behind ``ablate plan SPEC --design``'s cost estimate.
+
+- Workload: per planned run, its optimizer steps (epochs x batches over its training windows,
+  counted from the demo cache or the benchmark's expert-length table, as the clipped-target
+  fractions are: planning never generates demos) and its evaluation cycles.
+- Throughput: from finished runs of the same shape in the work directory first (the seconds
+  they logged as ``time/train_s`` and ``time/eval_s`` over the steps and cycles their own config
+  implies; the tracking layer reads them, :mod:`ablate.tracking.timings`, and hands them here as
+  :class:`MeasuredRun`), else a short calibration on this machine (:mod:`ablate.plan.calibrate`).
+  Measured evaluation rates include episodes that stopped at success; calibrated ones assume
+  every episode runs to max_steps, an upper bound, and the output says which it used.
+
+The arithmetic is :mod:`ablate.plan.cost`; this module only gathers its inputs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from ablate.plan.cost import (
+    Cluster,
+    CostReport,
+    DesignCost,
+    Estimate,
+    Rates,
+    RunWork,
+    estimate,
+    min_detectable_pp,
+    smallest,
+    with_episodes,
+    with_seeds,
+)
+from ablate.plan.power import Assumptions, Design
+from ablate.plan.runs import RunSpec
+from ablate.spec.models import (
+    MAX_EPISODES,
+    MAX_SEEDS,
+    BenchmarkSpec,
+    DataSpec,
+    EvalProtocol,
+    StudySpec,
+)
+from core_policy.config import PolicyConfig, TrainConfig
+from core_policy.digest import sha256_of
+
+Lengths = dict[tuple[str, tuple[str, ...], int, int, str], list[int] | None]
+
+
+@dataclass(frozen=True)
+class MeasuredRun:
+    """A FINISHED trained run's logged timing with the identity (config) it trained."""
+
+    run_key: str
+    identity: dict[str, Any]  # what the run key hashes (RunSpec.identity), from its params
+    train_s: float  # of the attempt that finished (time/train_s)
+    eval_s: float
+    resumed_from_epoch: int = 0
+    cpus: float | None = None  # None: not recorded (runs before ablate.cpus); 1 is assumed
+
+
+@dataclass(frozen=True)
+class Shaped:
+    """What a planned or measured run computes, with the configs calibration needs."""
+
+    work: RunWork
+    policy: PolicyConfig
+    train: TrainConfig
+    benchmark: BenchmarkSpec
+    tasks: tuple[str, ...]
+    eval_seed: int
+    gpus: float = 0.0
+
+
+def cores() -> int:
+    """CPUs this process may use (Ray counts the same)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def train_shape(policy: PolicyConfig, train: TrainConfig) -> str:
+    """Training shape: what a step's time depends on (not lr, seeds, epochs or offsets' data)."""
+    sizes = {k: getattr(train, k) for k in ("batch_size", "bf16", "use_ema", "grad_clip")}
+    return sha256_of({"policy": policy.model_dump(mode="json"), "train": sizes})
+
+
+def eval_shape(
+    shape: str, batch: int, threads: int, bench: BenchmarkSpec, tasks: Sequence[str]
+) -> str:
+    """Evaluation shape: the policy call at a batch of envs, and the tasks' simulators."""
+    return sha256_of({
+        "shape": shape, "batch": batch, "threads": threads,
+        "benchmark": bench.model_dump(mode="json"), "tasks": sorted(tasks),
+    })  # fmt: skip
+
+
+def episode_lengths(bench: BenchmarkSpec, tasks: Sequence[str], data: DataSpec, data_dir: Path,
+                    memo: Lengths) -> list[int] | None:  # fmt: skip
+    """The demos' episode lengths (cache or table), None when the benchmark cannot say."""
+    from core_policy.envs import get_benchmark
+
+    key = (bench.name, tuple(tasks), data.demos, data.seed, sha256_of(bench.options))
+    if key not in memo:
+        adapter = get_benchmark(bench.name, **bench.options)
+        lengths = getattr(adapter, "episode_lengths", None)
+        found = lengths(list(tasks), data.demos, data.seed, data_dir) if lengths else None
+        memo[key] = None if found is None else list(found[0])
+    return memo[key]
+
+
+def shaped(
+    run_key: str, slot: str, policy: PolicyConfig, train: TrainConfig, eval_: EvalProtocol,
+    bench: BenchmarkSpec, tasks: Sequence[str], cpus: float, lengths: list[int], cached: bool,
+    gpus: float = 0.0,
+) -> Shaped:  # fmt: skip
+    """A run's workload (see the module docstring) from its configs and its demos' lengths."""
+    from core_policy.data import window_indices
+
+    h = policy.horizon
+    windows = sum(
+        len(window_indices(n, h.n_obs, h.horizon, h.n_action, [0], train.anchor_stride)[0])
+        for n in lengths
+    )
+    threads = max(1, int(cpus))
+    shape = train_shape(policy, train)
+    batch = max(1, min(eval_.n_envs, eval_.episodes))
+    work = RunWork(
+        run_key=run_key,
+        slot=slot,
+        shape=shape,
+        eval_shape=eval_shape(shape, batch, threads, bench, tasks),
+        cpus=cpus,
+        threads=threads,
+        train_steps=train.epochs * math.ceil(windows / train.batch_size),
+        eval_units=len(eval_.eval_epochs(train.epochs)) * len(tasks) * len(eval_.seeds),
+        episodes=eval_.episodes,
+        n_envs=eval_.n_envs,
+        cycles_per_batch=math.ceil(eval_.max_steps / h.n_action),
+        cached=cached,
+    )
+    return Shaped(work, policy, train, bench, tuple(tasks), eval_.seeds[0], gpus)
+
+
+def planned_work(
+    runs: list[RunSpec], data_dir: Path, finished: set[str], memo: Lengths | None = None
+) -> list[Shaped] | None:
+    """Every planned run's workload; None when the benchmark knows no episode lengths."""
+    memo = {} if memo is None else memo
+    out = []
+    for r in runs:
+        lengths = episode_lengths(r.benchmark, r.tasks, r.data, data_dir, memo)
+        if lengths is None:
+            return None
+        out.append(shaped(
+            r.run_key, f"{r.variant}/{r.task}", r.policy, r.train, r.eval, r.benchmark,
+            r.tasks, r.resources.cpus, lengths, r.run_key in finished, r.resources.gpus,
+        ))  # fmt: skip
+    return out
+
+
+def measured_work(m: MeasuredRun, data_dir: Path, memo: Lengths) -> Shaped | None:
+    """The workload a finished run's own config implies (None if it no longer validates, e.g.
+    a run of an older config schema, or its demos' lengths are unknown)."""
+    ident = m.identity
+    try:
+        policy = PolicyConfig.model_validate(ident["policy"])
+        train = TrainConfig.model_validate(ident["train"])
+        eval_ = EvalProtocol.model_validate(ident["eval"])
+        bench = BenchmarkSpec.model_validate(ident["benchmark"])
+        data = DataSpec.model_validate(ident["data"])
+        tasks = tuple(ident["tasks"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    lengths = episode_lengths(bench, tasks, data, data_dir, memo)
+    if lengths is None:
+        return None
+    return shaped(m.run_key, "", policy, train, eval_, bench, tasks, m.cpus or 1.0, lengths, True)
+
+
+def measured_rates(measured: list[MeasuredRun], data_dir: Path, memo: Lengths) -> tuple[
+    dict[str, float], dict[str, float], int, int
+]:  # fmt: skip
+    """(thread-seconds per step by shape, seconds per slot-cycle by eval shape, runs used, of
+    which how many did not record their CPUs)."""
+    steps: dict[str, list[float]] = {}
+    cycles: dict[str, list[float]] = {}
+    used = unrecorded = 0
+    for m in measured:
+        s = measured_work(m, data_dir, memo)
+        if s is None:
+            continue
+        w, epochs = s.work, s.train.epochs
+        done = max(0, epochs - m.resumed_from_epoch) / epochs
+        evals = EvalProtocol.model_validate(m.identity["eval"]).eval_epochs(epochs)
+        evals_done = sum(e > m.resumed_from_epoch for e in evals) / max(1, len(evals))
+        if w.train_steps * done > 0 and m.train_s > 0:
+            acc = steps.setdefault(w.shape, [0.0, 0.0])
+            acc[0] += m.train_s * w.threads
+            acc[1] += w.train_steps * done
+            used += 1
+            unrecorded += m.cpus is None
+        if w.slot_cycles * evals_done > 0:
+            acc = cycles.setdefault(w.eval_shape, [0.0, 0.0])
+            acc[0] += m.eval_s
+            acc[1] += w.slot_cycles * evals_done
+    return (
+        {k: t / n for k, (t, n) in steps.items()},
+        {k: t / n for k, (t, n) in cycles.items()},
+        used,
+        unrecorded,
+    )
+
+
+class _Calibration:
+    """Calibrated rates for the shapes no finished run measured (see ablate.plan.calibrate)."""
+
+    def __init__(self, cache: Any) -> None:
+        self.cache = cache
+
+    def _what(self, s: Shaped) -> tuple[dict, dict, list[dict]]:
+        w, h = s.work, s.policy.horizon
+        train = {"shape": w.shape, "threads": w.threads}
+        call = {"policy": s.policy.model_dump(mode="json"), "batch": w.batch, "threads": w.threads}
+        envs = [
+            {"benchmark": s.benchmark.model_dump(mode="json"), "task": t, "n_obs": h.n_obs,
+             "n_action": h.n_action, "seed": s.eval_seed}
+            for t in s.tasks
+        ]  # fmt: skip
+        return train, call, envs
+
+    def pending(self, s: Shaped) -> bool:
+        train, call, envs = self._what(s)
+        keys = [("train", train), ("call", call), *(("env", e) for e in envs)]
+        return not all(self.cache.has(kind, what) for kind, what in keys)
+
+    def train(self, s: Shaped) -> float:
+        from ablate.plan.calibrate import train_step_seconds
+
+        what = self._what(s)[0]
+        return self.cache.get_or_measure(
+            "train", what, lambda: train_step_seconds(s.policy, s.train, s.work.threads)
+        )
+
+    def eval(self, s: Shaped) -> float:
+        """Seconds per env-slot cycle: (one batched call + batch x n_action env steps) / batch."""
+        from ablate.plan.calibrate import env_step_seconds, predict_seconds
+
+        w, h = s.work, s.policy.horizon
+        _, call, envs = self._what(s)
+        predict = self.cache.get_or_measure(
+            "call", call, lambda: predict_seconds(s.policy, w.batch, w.threads)
+        )
+        env = [
+            self.cache.get_or_measure("env", e, lambda e=e: env_step_seconds(
+                s.benchmark.name, dict(s.benchmark.options), e["task"], h.n_obs, h.n_action,
+                s.eval_seed,
+            ))
+            for e in envs
+        ]  # fmt: skip
+        if not any(env):  # no evaluator: the runs train without evaluating
+            return 0.0
+        return (predict / max(1, w.threads) + w.batch * h.n_action * sum(env) / len(env)) / w.batch
+
+
+def rates_for(
+    planned: list[Shaped], measured: list[MeasuredRun], data_dir: Path, memo: Lengths,
+    note: Callable[[str], None] | None = None, cache: Any = None,
+) -> tuple[Rates, str]:  # fmt: skip
+    """Rates for every shape of the plan (measured first, else calibrated here; GPU runs only
+    from measurements: calibration times the CPU), and where they came from, in words."""
+    from ablate.plan.calibrate import CalibrationCache
+
+    train_m, eval_m, used, unrecorded = measured_rates(measured, data_dir, memo)
+    rates = Rates()
+    calibration = _Calibration(cache or CalibrationCache())
+    pending = {
+        s.work.eval_shape
+        for s in planned
+        if not s.gpus
+        and (s.work.shape not in train_m or s.work.eval_shape not in eval_m)
+        and calibration.pending(s)
+    }
+    if pending and note is not None:
+        note(f"calibrating throughput on this machine: {len(pending)} model shape(s), once")
+    counts: dict[str, set[str]] = {"measured": set(), "calibrated": set()}
+    for s in planned:
+        w = s.work
+        for key, table, target in (
+            (w.shape, train_m, rates.train),
+            (w.eval_shape, eval_m, rates.eval),
+        ):
+            if key in target:
+                continue
+            if key in table:
+                target[key], rates.sources[key] = table[key], "measured"
+            elif s.gpus:
+                continue  # no rate: the estimate says it cannot tell
+            else:
+                is_train = target is rates.train
+                target[key] = calibration.train(s) if is_train else calibration.eval(s)
+                rates.sources[key] = "calibrated"
+            counts[rates.sources[key]].add(w.shape)
+    words = []
+    if counts["measured"]:
+        words.append(
+            f"measured on {used} finished run(s) in this work directory "
+            f"({len(counts['measured'])} shape(s))"
+            + (f"; {unrecorded} did not record their CPUs: 1 assumed" if unrecorded else "")
+        )
+    if counts["calibrated"]:
+        words.append(
+            f"calibrated on this machine ({len(counts['calibrated'])} shape(s); a calibrated "
+            f"evaluation assumes every episode runs to max_steps: an upper bound)"
+        )
+    if any(s.gpus and s.work.shape not in rates.train for s in planned):
+        words.append("GPU runs need a finished run to measure: calibration times the CPU")
+    words.append("not counted: building demos (once per dataset and node)")
+    return rates, "; ".join(words)
+
+
+def study_cost(
+    spec: StudySpec, runs: list[RunSpec], data_dir: Path, finished: set[str],
+    measured: list[MeasuredRun], design: Design, assumptions: Assumptions,
+    effect_pp: float | None = None, nodes: int | None = None,
+    note: Callable[[str], None] | None = None, cache: Any = None,
+) -> CostReport:  # fmt: skip
+    """The cost report of ``spec``'s design, and with ``effect_pp`` of the smallest designs that
+    resolve it (``finished``: run keys FINISHED in the work directory; ``measured``: their
+    timings, from ablate.tracking.timings)."""
+    here = cores()
+    memo: Lengths = {}
+    planned = planned_work(runs, data_dir, finished, memo)
+    if planned is None:
+        rates, words, works = Rates(), "", None
+    else:
+        # A design with more seeds or episodes retrains cells that are cached now.
+        needed = planned if effect_pp is not None else [s for s in planned if not s.work.cached]
+        rates, words = rates_for(needed, measured, data_dir, memo, note, cache)
+        works = [s.work for s in planned]
+
+    def costed(seeds: int, episodes: int, ws: list[RunWork] | None) -> DesignCost:
+        if ws is None:
+            blank = Estimate(0, 0, 0, None, None, None, None)
+            return DesignCost(seeds, episodes, blank, blank if nodes else None)
+        on = estimate(ws, rates, Cluster(here, nodes)) if nodes else None
+        return DesignCost(seeds, episodes, estimate(ws, rates, Cluster(here)), on)
+
+    report = CostReport(
+        spec.name, here, nodes, design, costed(design.seeds, design.episodes, works), words,
+        unknown="" if works is not None else "the benchmark knows no episode lengths before "
+        "its demos exist, so the optimizer steps are unknown",
+        effect_pp=effect_pp,
+    )  # fmt: skip
+    if works is not None and report.current is not None and report.current.here.missing:
+        report.unknown = "no throughput for some shapes (GPU runs are not calibrated)"
+    if effect_pp is None:
+        return report
+    seeds = smallest(design, assumptions, effect_pp, "seeds", MAX_SEEDS)
+    if seeds is not None:
+        ws = None if works is None else with_seeds(works, seeds)
+        report.by_seeds = costed(seeds, design.episodes, ws)
+    per_eval_seed = len(spec.eval.seeds)
+    episodes = smallest(design, assumptions, effect_pp, "episodes", MAX_EPISODES * per_eval_seed)
+    if episodes is not None:
+        per_seed = math.ceil(episodes / per_eval_seed)
+        ws = None if works is None else with_episodes(works, per_seed)
+        report.by_episodes = costed(design.seeds, per_seed * per_eval_seed, ws)
+    report.seed_floor_pp = min_detectable_pp(replace(design, episodes=10**12), assumptions)
+    return report
