@@ -20,6 +20,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import importlib.metadata
+import os
 import subprocess
 from functools import lru_cache
 from pathlib import Path
@@ -36,7 +37,7 @@ import core_policy
 CODE_VERSION = "2026.12-5"
 
 # Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed.
-NUMERICS_DIGEST = "d132376310766bac"
+NUMERICS_DIGEST = "5637687ec24e24d8"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).
@@ -129,6 +130,9 @@ def run_environment() -> dict[str, str]:
         "numerics_digest": numerics_digest(),
         "git_commit": commit or "unknown",
         "git_dirty": "unknown" if dirty is None else str(dirty).lower(),
+        # The plain-torch switch rounds differently (core_policy.kernels); the config field is
+        # in the run key, the environment variable only here.
+        "fast_kernels_env": os.environ.get("CORE_POLICY_FAST_KERNELS", "unset"),
     }
     env |= {name: version or "absent" for name, version in library_versions().items()}
     return env

@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+from ablate.redact import redact
+
 LEASE_SCHEMES = ("file", "s3")  # schemes whose run lease is implemented (see module docstring)
 _PACKAGES = {"s3": "s3fs"}
 
@@ -45,6 +47,7 @@ def is_local(uri: str) -> bool:
 def check_storage(uri: str) -> str:
     """``uri`` normalised (a local path made absolute, no trailing slash) or a StorageError."""
     text = uri.strip()
+    shown = repr(redact(uri))  # messages name the storage, never its credentials
     if not text:
         raise StorageError("storage '': empty; give a local path or a URI such as s3://bucket/dir")
     scheme = _scheme(text)
@@ -52,27 +55,27 @@ def check_storage(uri: str) -> str:
         path = Path(urlparse(text).path if text.startswith("file:") else text)
         path = path.expanduser().resolve()
         if path.exists() and not path.is_dir():
-            raise StorageError(f"storage {uri!r}: {path} exists and is not a directory")
+            raise StorageError(f"storage {shown}: {path} exists and is not a directory")
         return str(path)
     import fsspec
 
     if scheme not in fsspec.available_protocols():
         raise StorageError(
-            f"storage {uri!r}: unknown scheme {scheme!r} (a local path, file://, or s3://bucket/dir)"
+            f"storage {shown}: unknown scheme {scheme!r} (a local path, file://, or s3://bucket/dir)"
         )
     if scheme not in LEASE_SCHEMES:
         raise StorageError(
-            f"storage {uri!r}: {scheme}:// has no run lease yet (it needs conditional writes); "
+            f"storage {shown}: {scheme}:// has no run lease yet (it needs conditional writes); "
             f"use a local/NFS path or s3://"
         )
     if not urlparse(text).netloc:
-        raise StorageError(f"storage {uri!r}: no bucket named (e.g. {scheme}://bucket/dir)")
+        raise StorageError(f"storage {shown}: no bucket named (e.g. {scheme}://bucket/dir)")
     try:
         fsspec.get_filesystem_class(scheme)
     except ImportError:
         pkg = _PACKAGES.get(scheme, scheme)
         raise StorageError(
-            f"storage {uri!r}: needs the {pkg} package on the driver and every node "
+            f"storage {shown}: needs the {pkg} package on the driver and every node "
             f"(pip install {pkg})"
         ) from None
     return text.rstrip("/")

@@ -24,6 +24,7 @@ import yaml
 from mlflow import MlflowClient
 from optuna.trial import TrialState
 
+from ablate import records as R
 from ablate.execution.progress import StudyProgress
 from ablate.execution.scheduler import run_study, study_lock
 from ablate.plan.runs import RunSpec, plan
@@ -31,8 +32,8 @@ from ablate.report.checkpoints import select_checkpoints
 from ablate.spec.models import StudySpec, VariantSpec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff, suggest
 from ablate.spec.tuning import tuning_spec
-from ablate.tracking import records as R
-from ablate.tracking.results import load_study_runs, tidy_table
+from ablate.tracking import store
+from ablate.tracking.results import load_study_runs, quote, tidy_table
 from ablate.workdir import Workdir
 from core_policy.variants import deep_merge
 
@@ -87,11 +88,15 @@ def open_study(spec: StudySpec, workdir: Workdir, create: bool = True) -> optuna
     )
 
 
+def trial_name(number: int) -> str:
+    return f"trial-{number:03d}"
+
+
 def trial_variant(spec: StudySpec, number: int, point: dict[str, Any]) -> VariantSpec:
     base = next(v for v in spec.variants if v.name == search_of(spec).base_variant)
     diff = deep_merge(base.diff.model_dump(mode="json"), point_to_diff(point))
     return VariantSpec.model_validate(
-        {"name": f"trial-{number:03d}", "axis": "search", "diff": diff,
+        {"name": trial_name(number), "axis": "search", "diff": diff,
          "description": f"optuna trial {number}"}
     )  # fmt: skip
 
@@ -181,7 +186,10 @@ def tune(
             )
         while (done := len(study.get_trials(deepcopy=False, states=DONE_STATES))) < target:
             batch = [study.ask() for _ in range(min(width, target - done))]
-            added += _run_batch(spec, workdir, study, batch, address, max_parallel, progress)
+            told = _run_batch(spec, workdir, study, batch, address, max_parallel, progress)
+            if not told:  # every trial failed: asking for more would only fail the same way
+                raise TuneError(_all_failed(spec, workdir, batch))
+            added += told
     summaries = summarize(spec, workdir)
     best = _best(summaries, search)
     return TuneOutcome(summaries, best, time.time() - t0, added)
@@ -239,6 +247,22 @@ def _run_batch(
         else:
             study.tell(trial, state=TrialState.FAIL)
     return told
+
+
+def _all_failed(spec: StudySpec, workdir: Workdir, batch: list[optuna.Trial]) -> str:
+    """The message of a batch whose every trial failed: which trials, and the first error."""
+    names = [trial_name(t.number) for t in batch]
+    failed = store.search_all_runs(
+        MlflowClient(workdir.tracking_uri),
+        f"tags.`{R.TAG_STUDY}` = {quote(spec.name)} and attributes.status = 'FAILED'",
+    )
+    errors = [r.data.tags.get(R.TAG_ERROR, "") for r in failed
+              if r.data.tags.get(R.TAG_VARIANT) in names]  # fmt: skip
+    first = next((e.strip().splitlines()[-1] for e in errors if e.strip()), "no error recorded")
+    return (
+        f"every trial of the last batch failed ({', '.join(names)}): {first}; fix the cause "
+        f"and run `ablate tune` again (finished trials are kept)"
+    )
 
 
 def _variant_of(spec: StudySpec, t: optuna.trial.FrozenTrial) -> VariantSpec | None:

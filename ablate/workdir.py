@@ -56,7 +56,7 @@ class Workdir:
             raise WorkdirError(f"work directory {root} exists and is not a directory")
         uri = tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or None
         if uri is not None:
-            from ablate.tracking.server import check_reachable, is_server_uri
+            from ablate.tracking_server import check_reachable, is_server_uri
 
             if is_server_uri(uri):
                 check_reachable(uri)  # seconds and one line, not MLflow's minutes of retries

@@ -47,7 +47,7 @@ def _phases(workdir: Path) -> dict[str, float]:
     """Seconds per phase summed over the study's runs, from their time/* metrics."""
     from mlflow.tracking import MlflowClient
 
-    from ablate.tracking import records as R
+    from ablate import records as R
     from ablate.workdir import Workdir
 
     client = MlflowClient(Workdir.resolve(workdir).tracking_uri)

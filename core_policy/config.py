@@ -37,8 +37,13 @@ MAX_SEED = 2**31 - 1
 Width = Annotated[int, Field(gt=0, le=MAX_WIDTH)]
 
 
-class _Strict(BaseModel):
+class StrictModel(BaseModel):
+    """Unknown keys are errors and values are immutable: every config and spec model's base."""
+
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+_Strict = StrictModel
 
 
 class _Versioned(_Strict):

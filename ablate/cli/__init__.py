@@ -18,8 +18,9 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from ablate.cli.errors import err, user_errors
-from ablate.cli.options import TrackingUriOption
+from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption
 from ablate.cli.report import import_results, report
+from ablate.redact import redact
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:
@@ -62,10 +63,10 @@ StorageOpt = Annotated[
 ]
 
 
-def _load(spec: Path, overrides: list[str] | None) -> StudySpec:
+def _load(spec: Path, overrides: list[str] | None, allow_extends_outside: bool) -> StudySpec:
     from ablate.spec.loading import load_spec
 
-    return load_spec(spec, overrides or [])
+    return load_spec(spec, overrides or [], allow_extends_outside=allow_extends_outside)
 
 
 @app.command()
@@ -74,6 +75,7 @@ def plan(
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
     set_: SetOpt = None,
+    allow_extends_outside: AllowExtendsOutsideOption = False,
     json_: JsonOpt = False,
     design: Annotated[
         bool,
@@ -107,7 +109,7 @@ def plan(
     from ablate.plan.runs import plan as make_plan
 
     with user_errors():
-        study = _load(spec, set_)
+        study = _load(spec, set_, allow_extends_outside)
         if design:
             _print_design(study, Workdir.resolve(workdir, tracking_uri), effect, nodes, json_)
             return
@@ -121,17 +123,9 @@ def plan(
 def _print_design(
     study: StudySpec, wd: Workdir, effect: float | None, nodes: int | None, json_: bool
 ) -> None:
-    from ablate.plan.power import design_report_in
-    from ablate.plan.runs import plan as make_plan
-    from ablate.plan.throughput import study_cost
-    from ablate.tracking.timings import finished_runs
+    from ablate.report.design import design_and_cost
 
-    report = design_report_in(study, wd, effect)
-    finished, measured = finished_runs(wd)
-    cost = study_cost(
-        study, make_plan(study), wd.data_dir, finished, measured, report.design,
-        report.assumptions, effect, nodes, note=err.print,
-    )  # fmt: skip
+    report, cost = design_and_cost(study, wd, effect, nodes, note=err.print)
     if json_:
         typer.echo(json.dumps(report.to_json() | cost.to_json(), indent=2))
     else:
@@ -145,6 +139,7 @@ def run(
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
     set_: SetOpt = None,
+    allow_extends_outside: AllowExtendsOutsideOption = False,
     address: AddressOpt = None,
     max_parallel: MaxParallelOpt = None,
     retries: Annotated[
@@ -160,11 +155,13 @@ def run(
     from ablate.plan.runs import plan as make_plan
 
     with user_errors(resume_hint="run `ablate run` again to resume"):
-        study = _load(spec, set_)
+        study = _load(spec, set_, allow_extends_outside)
         runs = make_plan(study)
         wd = Workdir.resolve(workdir, tracking_uri, storage=storage)
         display = StudyProgress(len(runs), enabled=progress and sys.stdout.isatty())
-        where = f"workdir {wd.root}" + (f", storage {wd.storage}" if wd.storage_override else "")
+        where = f"workdir {wd.root}" + (
+            f", storage {redact(wd.storage)}" if wd.storage_override else ""
+        )
         display.line(f"study [bold]{study.name}[/bold]: {len(runs)} runs, {where}")
         with display:
             outcome = run_study(
@@ -185,6 +182,7 @@ def status(
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
     set_: SetOpt = None,
+    allow_extends_outside: AllowExtendsOutsideOption = False,
     json_: JsonOpt = False,
 ) -> None:
     """Status of a study's runs (with SPEC) or a summary of every study in the work directory."""
@@ -196,7 +194,7 @@ def status(
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri, create=False)  # status only reads
         if spec is not None:
-            study = _load(spec, set_)
+            study = _load(spec, set_, allow_extends_outside)
             rows = plan_rows(study, make_plan(study), wd)
             columns, title = PLAN_COLUMNS, f"study {study.name}"
         else:
@@ -215,6 +213,7 @@ def tune(
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
     set_: SetOpt = None,
+    allow_extends_outside: AllowExtendsOutsideOption = False,
     trials: Annotated[
         int | None,
         typer.Option("--trials", min=1, max=10_000, help="total trials (default: search.trials)"),
@@ -233,7 +232,7 @@ def tune(
     from ablate.tune import tune as run_tune
 
     with user_errors(resume_hint="run `ablate tune` again to resume"):
-        study = _load(spec, set_)
+        study = _load(spec, set_, allow_extends_outside)
         search_of(study)  # a spec that cannot be tuned writes nothing
         wd = Workdir.resolve(workdir, tracking_uri, create=not best, storage=storage)
         if best:
@@ -266,10 +265,11 @@ def ui(
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
     port: Annotated[int, typer.Option(min=1, max=65535, help="port to serve on")] = 5000,
+    allow_extends_outside: AllowExtendsOutsideOption = False,
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1 (a tracking server
     serves its own: its address is printed instead)."""
-    from ablate.tracking.server import is_server_uri
+    from ablate.tracking_server import is_server_uri
 
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri)
@@ -277,32 +277,41 @@ def ui(
         base = server or f"http://127.0.0.1:{port}"
         page = base
         if study is not None:
+            from ablate.spec.files import extends_anywhere
             from ablate.tracking.ui import study_page
 
-            page = study_page(wd, study, base)
+            with extends_anywhere(allow_extends_outside):
+                page = study_page(wd, study, base)
     if server is not None:
-        typer.echo(f"MLflow UI of the tracking server: {server}")
+        typer.echo(f"MLflow UI of the tracking server: {redact(server)}")
         if study is not None:
-            typer.echo(f"compare the runs of {study}: {page}")
+            typer.echo(f"compare the runs of {study}: {redact(page)}")
         return
-    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", wd.tracking_uri]
+    # The store's URI travels in the environment (`mlflow ui` reads MLFLOW_BACKEND_STORE_URI):
+    # a database password in argv is readable by every user of the machine (ps, /proc).
+    env = {**os.environ, "MLFLOW_BACKEND_STORE_URI": wd.tracking_uri}
+    cmd = [sys.executable, "-m", "mlflow", "ui"]
     # A local, single-user UI: one worker, and no server-side job runner (MLflow's GenAI jobs,
     # which ablate never submits). MLflow's defaults start 4 workers plus a job runner, each
     # importing MLflow: seconds of a laptop's CPU at every start, and a SIGTERM beside a study
     # took 41 s to stop them.
     cmd += ["--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
-    os.environ.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")
+    env.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")
     if wd.tracking_uri_override is None:
         cmd += ["--default-artifact-root", wd.artifact_root.as_uri()]
-    typer.echo(f"MLflow UI on {base} (store {wd.tracking_uri})")
+    typer.echo(f"MLflow UI on {base} (store {redact(wd.tracking_uri)})")
     if study is not None:
-        typer.echo(f"compare the runs of {study}: {page}")
+        typer.echo(f"compare the runs of {study}: {redact(page)}")
     sys.stdout.flush()
-    _exec(cmd)
+    _exec(cmd, env)
 
 
-def _exec(cmd: list[str], execv: Callable[[str, list[str]], object] = os.execv) -> None:
-    execv(cmd[0], cmd)
+def _exec(
+    cmd: list[str],
+    env: dict[str, str],
+    execve: Callable[[str, list[str], dict[str, str]], object] = os.execve,
+) -> None:
+    execve(cmd[0], cmd, env)
 
 
 if __name__ == "__main__":

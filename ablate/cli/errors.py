@@ -7,10 +7,15 @@ one line on stderr, ``error: <message>``, never a traceback.
 Each error class is named by its module, and checked only when that module has been imported:
 an exception cannot come from a module that never ran, and the command line never imports
 torch, Ray or MLflow just to be able to name their errors (`ablate --help` stays instant).
+
+Messages and log lines are redacted (:func:`ablate.redact.redact`) on their way to the terminal:
+whatever an error or a library's warning quotes (a tracking URI, a storage URI, a presigned
+URL), its credentials are not printed.
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,7 +24,27 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from ablate.redact import redact
+
 err = Console(stderr=True, soft_wrap=True)  # one greppable line per problem
+
+
+class RedactingFilter(logging.Filter):
+    """Redacts a log record's message (ablate's warnings, MLflow's, Ray's) before it prints."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        cleaned = redact(message)
+        if cleaned != message:
+            record.msg, record.args = cleaned, None
+        return True
+
+
+# The command line configures no logging handler: records reach stderr through Python's
+# last-resort handler, which therefore redacts them.
+_last = logging.lastResort
+if _last is not None and not any(isinstance(f, RedactingFilter) for f in _last.filters):
+    _last.addFilter(RedactingFilter())
 
 USER_ERRORS = (  # exit 2
     ("ablate.spec.files", "SpecError"),
@@ -27,11 +52,11 @@ USER_ERRORS = (  # exit 2
     ("ablate.storage", "StorageError"),
     ("ablate.execution.scheduler", "StudyBusyError"),
     ("ablate.execution.ray_init", "RayUnavailableError"),
-    ("ablate.report.build", "ReportError"),
-    ("ablate.report.checkpoints", "CheckpointRuleError"),
+    ("ablate.types", "ReportError"),
+    ("ablate.types", "CheckpointRuleError"),
     ("ablate.tracking.results", "UnknownStudyError"),
     ("ablate.tracking.reference", "ReferenceImportError"),
-    ("ablate.tracking.server", "TrackingServerError"),
+    ("ablate.tracking_server", "TrackingServerError"),
     ("ablate.tune", "TuneError"),
 )
 STORE_ERRORS = (("ablate.tracking.tracker", "TrackingError"),)  # exit 1
@@ -46,7 +71,7 @@ def _matches(error: BaseException, names: tuple[tuple[str, str], ...]) -> bool:
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
-    err.print(f"[red]error:[/red] {escape(message)}", highlight=False)
+    err.print(f"[red]error:[/red] {escape(redact(message))}", highlight=False)
     return typer.Exit(code)
 
 

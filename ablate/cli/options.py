@@ -15,3 +15,12 @@ TrackingUriOption = Annotated[
         show_default=False,
     ),
 ]
+
+AllowExtendsOutsideOption = Annotated[
+    bool,
+    typer.Option(
+        "--allow-extends-outside",
+        help="let a spec's `extends:` read files outside its own folder tree and the shipped "
+        "specs/ (refused by default: a spec from elsewhere must not make ablate read any file)",
+    ),
+]

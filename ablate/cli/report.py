@@ -13,9 +13,9 @@ from typing import Annotated
 import typer
 
 from ablate.cli.errors import fail, user_errors
-from ablate.cli.options import TrackingUriOption
-from ablate.report.priors import DEFAULT_SEED_SD
-from ablate.tracking.records import DEFAULT_REFERENCE_AXIS
+from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption
+from ablate.records import DEFAULT_REFERENCE_AXIS
+from ablate.types import DEFAULT_SEED_SD
 from ablate.workdir import Workdir
 
 WorkdirOption = Annotated[
@@ -71,6 +71,7 @@ def report(
             "whatever its run key) instead of exactly the spec's planned runs",
         ),
     ] = False,
+    allow_extends_outside: AllowExtendsOutsideOption = False,
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure.
 
@@ -78,6 +79,7 @@ def report(
     latest `ablate run` recorded); runs of another configuration are left out and counted.
     """
     from ablate.report.build import ReportOptions, make_report_in, parse_formats
+    from ablate.spec.files import extends_anywhere
 
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads the store
@@ -93,7 +95,8 @@ def report(
             optuna_storage=wd.existing_optuna_storage,
             all_configs=all_configs,
         )
-        result = make_report_in(wd, study_or_spec, out, options)
+        with extends_anywhere(allow_extends_outside):  # for SPEC, loaded deep in the report
+            result = make_report_in(wd, study_or_spec, out, options)
     for path in result.paths:
         typer.echo(str(path))
     for line in result.missing:

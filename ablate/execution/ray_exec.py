@@ -18,12 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from ablate import records as R
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.execution.ray_init import init_ray
 from ablate.execution.worker import RunResult
 from ablate.plan.runs import RunSpec
-from ablate.tracking import records as R
 from ablate.tracking.tracker import CheckpointMissingError, Tracker
 from ablate.workdir import Workdir
 

@@ -31,11 +31,11 @@ from typing import TYPE_CHECKING, Any
 
 from filelock import FileLock, Timeout
 
+from ablate import records as R
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import StudySpec
-from ablate.tracking import records as R
 from ablate.tracking.snapshot import completed_study
 from ablate.workdir import Workdir
 

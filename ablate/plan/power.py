@@ -15,7 +15,8 @@ report's intervals carry (see :mod:`ablate.uncertainty`):
 Repeated evaluations of one run (``best_k_mean`` over K epochs) are not independent draws and
 are not counted: a run contributes one evaluation's episodes. p and sigma are stated defaults
 (p = 0.5, the widest binomial case; sigma = 10 pp), or the values measured by earlier studies on
-the same tasks in the same work directory when there are any (the output says which).
+the same tasks in the same work directory when there are any (the output says which; they are
+read by :mod:`ablate.report.design`, which stands above the tracking store).
 
 Half-width = 1.96 SD(Δ); minimum detectable effect at 80% power (two-sided 5% test) =
 (1.96 + 0.84) SD(Δ).
@@ -28,9 +29,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from ablate.plan.clipping import Clipping
-from ablate.report.uncertainty import DEFAULT_SEED_SD, SeedVariance
 from ablate.spec.models import StudySpec
-from ablate.workdir import Workdir
+from ablate.types import DEFAULT_SEED_SD
 
 Z_95, Z_80 = 1.959964, 0.841621
 DEFAULT_RATE = 0.5
@@ -101,6 +101,7 @@ class DesignReport:
             "min_detectable_effect_pp": round(self.min_detectable_effect_pp, 3),
             "effect_pp": self.effect_pp,
             "resolvable": self.resolvable,
+            "seed_sd_observable": self.design.seeds >= 2,
             "variants": [
                 {**v, **self.clipping[v["variant"]].to_json()}
                 if v["variant"] in self.clipping
@@ -121,6 +122,12 @@ class DesignReport:
             f"Δ vs {self.baseline}: expected 95% half-width ±{self.delta_half_width_pp:.1f} pp; "
             f"minimum detectable effect at 80% power {self.min_detectable_effect_pp:.1f} pp",
         ]
+        if d.seeds < 2:
+            out.append(
+                "one seed per cell: the seed-to-seed SD cannot be measured, so the report's "
+                f"intervals rest on the assumed {100 * a.seed_sd:.1f} pp and under-cover if the "
+                "real one is larger; with 2 or more seeds it is measured from the study itself"
+            )
         for c in self.clipping.values():
             share = "unknown" if c.fraction is None else f"{100 * c.fraction:.1f}%"
             use = "" if c.supervised else ", unused: no future loss"
@@ -163,61 +170,3 @@ def design_report(
         effect_pp,
         clipping or {},
     )
-
-
-def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | None:
-    """Success rate and seed SD measured by the studies in this store on the same tasks.
-
-    Every study's runs on these tasks are read under its own checkpoint rule as recorded on
-    its parent run. None when the store holds no evaluation on any of the tasks.
-    """
-    from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
-    from ablate.report.evidence import best_k, build_evidence
-    from ablate.report.uncertainty import estimate_seed_variance
-    from ablate.tracking.results import list_studies, load_study_info, load_study_runs, tidy_table
-
-    wanted = set(tasks)
-    rates, pooled, episode, df, names = [], 0.0, 0.0, 0, []
-    for study in list_studies(tracking_uri):
-        rule = CheckpointRule.parse(load_study_info(tracking_uri, study).checkpoint_rule)
-        tidy = tidy_table(load_study_runs(tracking_uri, study))
-        tidy = tidy[tidy["task"].isin(wanted) & ~tidy["imported"].astype(bool)]
-        candidates = candidate_evaluations(tidy, rule)
-        candidates = candidates[~candidates["interim"]] if len(candidates) else candidates
-        if candidates.empty:
-            continue
-        evidence = build_evidence(candidates, {})
-        sv: SeedVariance = estimate_seed_variance(evidence, best_k(rule))
-        rates += [r.point(best_k(rule)) for t in evidence.values() for rs in t.values() for r in rs]
-        if sv.cell is not None:
-            pooled += sv.cell.between * sv.df
-            episode += sv.cell.episode_part * sv.df
-            df += sv.df
-        names.append(study)
-    if not rates:
-        return None
-    rate = min(max(sum(rates) / len(rates), 0.05), 0.95)
-    if df:
-        sd = math.sqrt(max(pooled / df - episode / df, 0.0))
-        source = f"measured in {', '.join(names)} ({df} seed df)"
-    else:
-        sd = DEFAULT_SEED_SD
-        source = f"success measured in {', '.join(names)}; seed SD 10 pp default (one seed)"
-    return Assumptions(rate, sd, 0.0, source)
-
-
-def design_report_in(spec: StudySpec, wd: Workdir, effect_pp: float | None) -> DesignReport:
-    """The design report of ``spec`` in work directory ``wd``: assumptions measured by its earlier
-    studies when there are any, clipped-target fractions from its demo cache or the benchmark's
-    expert-length table."""
-    from ablate.plan.clipping import clipped_fractions
-    from ablate.spec.loading import resolve_variants
-    from ablate.tracking.tracker import Tracker
-
-    measured = (
-        measured_assumptions(wd.tracking_uri, list(spec.tasks))
-        if Tracker.store_exists(wd)
-        else None
-    )
-    clipping = clipped_fractions(spec, resolve_variants(spec), wd.data_dir)
-    return design_report(spec, measured, effect_pp, clipping)

@@ -18,14 +18,13 @@ import logging
 import re
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import pandas as pd
-import yaml
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.report.captions import interim_notes, missing_lines, write_captions
 from ablate.report.categories import resolve_categories
 from ablate.report.checkpoints import (
@@ -36,18 +35,17 @@ from ablate.report.checkpoints import (
 )
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
+from ablate.report.model import StudyReport
 from ablate.report.provenance import write_provenance
-from ablate.report.scope import Scope, resolve_scope
+from ablate.report.scope import resolve_scope
 from ablate.report.summary import (
     ColumnInfo,
-    Summary,
     build_summary,
     summary_csv,
     summary_latex,
     summary_markdown,
 )
 from ablate.report.tables import (
-    PerTaskTable,
     build_per_task_table,
     per_task_csv,
     per_task_latex,
@@ -62,32 +60,27 @@ from ablate.report.uncertainty import (
     single_run_interval,
 )
 from ablate.spec.files import check_name
-from ablate.tracking import records as R
 from ablate.tracking.results import (
-    StudyInfo,
     UnknownStudyError,
     label_of,
-    list_studies,
     load_episode_outcomes,
     load_study_info,
     load_study_runs,
     study_tasks,
     tidy_table,
 )
+from ablate.tracking.studies import SpecHints, resolve_study
 from ablate.tracking.tracker import Tracker
+from ablate.types import ReportError
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:
-    from ablate.spec.models import StudySpec
+    pass
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("md", "csv", "tex")
 ARTIFACT_DIR = "report"
-
-
-class ReportError(Exception):
-    """A report that cannot be made; the message says why and what exists instead."""
 
 
 @dataclass
@@ -105,97 +98,12 @@ class ReportOptions:
     all_configs: bool = False  # every configuration of the study, not only the spec's run keys
 
 
-@dataclass
-class StudyReport:
-    study: str
-    info: StudyInfo
-    rule: CheckpointRule
-    tidy: pd.DataFrame
-    selected: pd.DataFrame
-    columns: dict[str, ColumnInfo]
-    categories: dict[str, str]
-    per_task: PerTaskTable
-    summary: Summary
-    posterior: Posterior
-    missing: list[str] = field(default_factory=list)
-    scope: Scope | None = None  # the plan the runs were restricted to (ablate.report.scope)
-
-
 def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
     items = [f.strip().lower() for f in (text.split(",") if isinstance(text, str) else text)]
     bad = [f for f in items if f not in FORMATS]
     if bad or not items:
         raise ReportError(f"unknown format(s) {bad}; choose from {','.join(FORMATS)}")
     return tuple(dict.fromkeys(items))
-
-
-@dataclass(frozen=True)
-class SpecHints:
-    """What a spec file says about presentation, when the tracker has not recorded it."""
-
-    name: str
-    checkpoint: str | None = None
-    baseline: str | None = None
-    method: str | None = None
-    variants: tuple[str, ...] = ()
-    path: str | None = None
-    digest: str | None = None  # of the validated spec, as `ablate run` tags the study with it
-    spec: StudySpec | None = None  # the validated spec: the report plans its run keys
-
-
-def read_spec_hints(path: Path) -> SpecHints:
-    """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order."""
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-        raise ReportError(f"{path}: cannot read spec: {e}") from None
-    name = raw.get("name") if isinstance(raw, dict) else None
-    from ablate.spec.loading import load_spec
-    from ablate.spec.models import SpecError
-
-    try:
-        spec = load_spec(path)
-    except SpecError as e:
-        if not name:
-            raise ReportError(f"{path}: spec has no 'name:' field") from None
-        # The study's runs still carry their settings; say that the spec's are not used.
-        problems = "; ".join(str(i) for i in e.issues[:3])
-        log.warning(
-            "warning: %s does not load (%s); reporting study %r with the checkpoint rule and "
-            "variant order recorded in the tracking store instead",
-            path,
-            problems,
-            name,
-        )
-        return SpecHints(str(name), path=str(path))
-    from ablate.tracking.records import spec_digest
-
-    return SpecHints(
-        name or spec.name,
-        spec.eval.checkpoint,
-        spec.baseline,
-        spec.method,
-        tuple(v.name for v in spec.variants),
-        str(path),
-        spec_digest(spec),
-        spec,
-    )
-
-
-def resolve_study(study_or_spec: str | None, tracking_uri: str) -> tuple[str, SpecHints | None]:
-    """A study name, a spec path, or nothing (only valid when the store holds one study)."""
-    if study_or_spec and (
-        study_or_spec.endswith((".yaml", ".yml")) or Path(study_or_spec).is_file()
-    ):
-        hints = read_spec_hints(Path(study_or_spec))
-        return hints.name, hints
-    if study_or_spec:
-        return study_or_spec, None
-    studies = list_studies(tracking_uri)
-    if len(studies) == 1:
-        return studies[0], None
-    found = ", ".join(studies) if studies else "none"
-    raise ReportError(f"name a study or spec; studies in this tracking store: {found}")
 
 
 def _columns(records: list[R.RunRecord], order: Sequence[str], base: str | None, meth: str | None):

@@ -13,13 +13,13 @@ from typing import TYPE_CHECKING
 
 import pandas as pd
 
+from ablate import records as R
 from ablate.report.checkpoints import CheckpointRule
 from ablate.report.formatting import span
-from ablate.tracking import records as R
 from ablate.tracking.results import label_of
 
 if TYPE_CHECKING:
-    from ablate.report.build import StudyReport
+    from ablate.report.model import StudyReport
     from ablate.report.scope import PlannedRun
 
 

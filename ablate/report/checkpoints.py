@@ -1,4 +1,6 @@
-"""Checkpoint rules: which evaluated epoch(s) of a run count as its result on a task.
+"""Checkpoint selections: the rows of the tidy results a checkpoint rule keeps per run and task.
+
+The rule itself (parsing, naming) is ``ablate.types.CheckpointRule``.
 
 Papers in this field disagree here and the choice moves numbers by several points: DP3 reports
 the mean of the best 5 evaluations over training, others a fixed epoch or the last one. The rule
@@ -14,67 +16,16 @@ Rules (string form):
 
 from __future__ import annotations
 
-import re
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
-from ablate.tracking import records as R
+from ablate import records as R
+from ablate.types import DEFAULT_RULE, CheckpointRule, CheckpointRuleError, RuleKind
 
 if TYPE_CHECKING:  # pandas is imported by the selections below, not by spec validation
     import pandas as pd
 
-RuleKind = Literal["last", "epoch", "best_k_mean"]
-DEFAULT_RULE = "last"
-_RULE_RE = re.compile(r"^\s*(last|epoch|best_k_mean)\s*(?::\s*(\d+)\s*)?$")
-
-
-class CheckpointRuleError(ValueError):
-    """A checkpoint rule string that cannot be parsed."""
-
-
-@dataclass(frozen=True)
-class CheckpointRule:
-    """A parsed checkpoint rule; ``str(rule)`` gives back its canonical string."""
-
-    kind: RuleKind
-    value: int | None = None
-
-    @classmethod
-    def parse(cls, text: str | CheckpointRule | None) -> CheckpointRule:
-        if isinstance(text, CheckpointRule):
-            return text
-        text = DEFAULT_RULE if text is None or not str(text).strip() else str(text)
-        m = _RULE_RE.match(text)
-        if not m:
-            raise CheckpointRuleError(
-                f"unknown checkpoint rule {text!r}; expected 'last', 'epoch:N' or 'best_k_mean:K'"
-            )
-        kind, value = m.group(1), m.group(2)
-        if kind == "last":
-            if value is not None:
-                raise CheckpointRuleError(f"'last' takes no value, got {text!r}")
-            return cls("last")
-        if value is None or int(value) < (1 if kind == "best_k_mean" else 0):
-            raise CheckpointRuleError(f"{kind} needs a positive integer, e.g. '{kind}:5'")
-        return cls(kind, int(value))  # type: ignore[arg-type]
-
-    def __str__(self) -> str:
-        return self.kind if self.value is None else f"{self.kind}:{self.value}"
-
-    def describe(self) -> str:
-        """The phrase every table caption carries, e.g. 'checkpoint: mean of best 5 evaluations'."""
-        if self.kind == "last":
-            return "checkpoint: last evaluation"
-        if self.kind == "epoch":
-            return f"checkpoint: epoch {self.value}"
-        return f"checkpoint: mean of best {self.value} evaluations"
-
-    @property
-    def needs_finished_run(self) -> bool:
-        """'last' and 'best of K' depend on the whole training history, so only finished runs
-        qualify; a fixed epoch is final once evaluated, even in a run still training."""
-        return self.kind != "epoch"
-
+__all__ = ["DEFAULT_RULE", "CheckpointRule", "CheckpointRuleError", "RuleKind",
+           "candidate_evaluations", "select_checkpoints"]  # fmt: skip
 
 # The tidy columns, reduced to one row per run and task, plus how many evaluations it had and
 # whether the run behind it is still unfinished (its latest evaluations, labelled interim).

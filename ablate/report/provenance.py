@@ -6,7 +6,9 @@ version and the git commit), every run key it aggregates, the plan it was restri
 of another configuration it left out, planned runs it lacks; ablate.report.scope), the exact
 commands (the `ablate run` the study was launched with and this `ablate report`), wall time
 (each `ablate run` invocation and the runs' own time), and the machines (this one and the
-hosts that trained the runs).
+hosts that trained the runs). It is published with the report, so every string in it passes
+through :func:`ablate.redact.redact_all`: a tracking URI's password, a presigned URL's signature
+in a command line or an environment variable never reaches a committed file.
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.code_identity import CODE_VERSION, LIBRARIES, git_state, numerics_digest
-from ablate.tracking import records as R
+from ablate.redact import redact_all
 
 if TYPE_CHECKING:
-    from ablate.report.build import SpecHints, StudyReport
+    from ablate.report.model import StudyReport
     from ablate.report.scope import Scope
+    from ablate.tracking.studies import SpecHints
 
 FILE_NAME = "provenance.json"
 # Environment variables that change what the commands above read or write.
@@ -96,6 +100,7 @@ def machine_info() -> dict[str, Any]:
 
 
 def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) -> dict[str, Any]:
+    """The record, credentials redacted (it is published: see the module docstring)."""
     from ablate.tracking.tracker import command_line
 
     client = MlflowClient(tracking_uri)
@@ -114,7 +119,7 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
     scope = report.scope
     digest_now = (hints.digest if hints else None) or (scope.digest if scope else None)
     run_keys = sorted(set(measured["run_key"]))
-    return {
+    record = {
         "study": report.study,
         "generated_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "spec": {
@@ -161,6 +166,7 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
         },
         "machine": machine_info(),
     }
+    return redact_all(record)
 
 
 def write_provenance(

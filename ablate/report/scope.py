@@ -21,13 +21,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
+from ablate import records as R
 from ablate.spec.files import SpecError
-from ablate.tracking import records as R
 from ablate.tracking.results import StudyInfo, latest_attempts, load_recorded_spec_text
 
 if TYPE_CHECKING:
-    from ablate.report.build import SpecHints
     from ablate.spec.models import StudySpec
+    from ablate.tracking.studies import SpecHints
 
 log = logging.getLogger(__name__)
 

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ablate.report.priors import DEFAULT_SEED_SD
 from ablate.report.run_draws import Evidence, RunEvidence, task_states
+from ablate.types import DEFAULT_SEED_SD
 
 
 @dataclass(frozen=True)

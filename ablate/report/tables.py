@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from ablate import records as R
 from ablate.report.formatting import (
     fmt_number,
     machine_number,
@@ -26,10 +27,8 @@ from ablate.report.formatting import (
     tex_escape,
     tex_table_end,
 )
-from ablate.tracking import records as R
 
-CATEGORY_AVG = "Category Avg."
-OVERALL = "Overall"
+CATEGORY_AVG, OVERALL = R.CATEGORY_AVG, R.OVERALL
 OVERALL_AVG = "Overall Average"
 MISSING_MD, MISSING_TEX = "–", "--"
 RowKind = Literal["task", "category", "overall"]

@@ -41,7 +41,6 @@ from functools import cached_property
 import numpy as np
 from scipy.stats import trim_mean
 
-from ablate.report.priors import DEFAULT_SEED_SD
 from ablate.report.run_draws import (
     Evaluation,
     Evidence,
@@ -53,6 +52,7 @@ from ablate.report.run_draws import (
 )
 from ablate.report.seed_variance import SeedVariance, estimate_seed_variance
 from ablate.report.stats import Interval, iqm, mean_score, poi_per_task
+from ablate.types import DEFAULT_SEED_SD
 
 __all__ = [
     "DEFAULT_SEED_SD",

@@ -11,22 +11,14 @@
 from __future__ import annotations
 
 import inspect
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from pydantic import ValidationError
 
-from ablate.spec.files import Provenance, SpecIssue
+from ablate.spec.files import Provenance, SpecIssue, has_key
 
 if TYPE_CHECKING:
     from ablate.spec.models import BenchmarkSpec, ResolvedVariant, StudySpec
-
-
-def _has(d: Any, path: tuple[Any, ...]) -> bool:
-    for part in path:
-        if not isinstance(d, dict) or part not in d:
-            return False
-        d = d[part]
-    return True
 
 
 def option_issues(bench: BenchmarkSpec, prov: Provenance) -> list[SpecIssue]:
@@ -80,7 +72,7 @@ def adapter_validation_issues(
     issues = []
     for err in error.errors():
         loc = tuple(err["loc"])
-        base = next((p for p in [(), *nested] if _has(bench.options, p + loc)), ())
+        base = next((p for p in [(), *nested] if has_key(bench.options, p + loc)), ())
         msg = str(err["msg"]).removeprefix("Value error, ")
         value = err.get("input", None)
         path = ("benchmark", "options", *base, *loc)

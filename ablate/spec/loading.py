@@ -15,7 +15,6 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
-from ablate.report.checkpoints import CheckpointRule
 from ablate.spec.checks import adapter_validation_issues, option_issues, seed_issues
 from ablate.spec.files import (
     Provenance,
@@ -35,6 +34,7 @@ from ablate.spec.models import (
     VariantSpec,
 )
 from ablate.spec.tuning import tuning_seed_issues
+from ablate.types import CheckpointRule
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.variants import deep_merge  # lists replaced, mappings merged
 
@@ -58,16 +58,74 @@ def benchmark_info(bench: BenchmarkSpec) -> BenchmarkInfo:
     )
 
 
-def load_spec(path: str | Path, overrides: Sequence[str] = ()) -> StudySpec:
-    """Load, merge, override and fully validate a spec file, or raise :class:`SpecError`."""
-    raw, prov = load_yaml_chain(Path(path))
+def load_spec(
+    path: str | Path, overrides: Sequence[str] = (), allow_extends_outside: bool | None = None
+) -> StudySpec:
+    """Load, merge, override and fully validate a spec file, or raise :class:`SpecError`.
+
+    Every problem is reported at once: when the study itself does not validate, the variants'
+    diffs are still checked against the models, so a typo in a diff is not hidden behind a
+    study-level error until that one is fixed. ``allow_extends_outside``: see
+    :func:`ablate.spec.files.load_yaml_chain` (None: the CLI's setting).
+    """
+    raw, prov = load_yaml_chain(Path(path), allow_outside=allow_extends_outside)
     raw = apply_overrides(raw, overrides, prov)
     try:
         spec = StudySpec.model_validate(raw)
     except ValidationError as e:
-        raise SpecError.from_validation(e, prov, StudySpec) from None
+        issues = SpecError.from_validation(e, prov, StudySpec).issues
+        raise SpecError(issues + _raw_diff_issues(raw, prov)) from None
     resolve_variants(spec, prov=prov)
     return spec
+
+
+_DIFF_MODELS: dict[str, Any] = {"policy": PolicyConfig, "train": TrainConfig, "data": DataSpec}
+
+
+def _diff_issues(
+    base: dict[str, Any], variants: Sequence[tuple[int, str, Any]], prov: Provenance
+) -> list[SpecIssue]:
+    """What the variants' diffs get wrong on their own: each diff merged over ``base`` and
+    validated, keeping only problems at a key the diff sets (the base's are reported by the
+    study's own validation). For specs whose study or benchmark fails, so that those problems
+    and the diffs' are reported in one pass."""
+    issues: list[SpecIssue] = []
+    for index, name, diff in variants:
+        if not isinstance(diff, dict):
+            continue
+        where = f"variants[{index}].diff."
+        for root, model in _DIFF_MODELS.items():
+            part = diff.get(root)
+            if not isinstance(part, dict) or not part:
+                continue
+            if root == "train":
+                issues += [
+                    prov.issue(f"{where}train.{field}", f"must not be set: {why}")
+                    for field, why in _AUTO_TRAIN.items()
+                    if field in part
+                ]
+            below = base.get(root) if isinstance(base.get(root), dict) else {}
+            try:
+                model.model_validate(deep_merge(below, part))
+            except ValidationError as e:
+                found = SpecError.from_validation(
+                    e, prov, model, root=root, variant=(index, name), diff=part
+                ).issues
+                issues += [i for i in found if i.path.startswith(where)]
+    return issues
+
+
+def _raw_diff_issues(raw: dict[str, Any], prov: Provenance) -> list[SpecIssue]:
+    """:func:`_diff_issues` of a spec that did not validate as a study (the raw mappings)."""
+    variants = raw.get("variants")
+    if not isinstance(variants, list):
+        return []
+    found = [
+        (i, str(v.get("name", f"#{i}")), v.get("diff"))
+        for i, v in enumerate(variants)
+        if isinstance(v, dict)
+    ]
+    return _diff_issues(raw, found, prov)
 
 
 def resolve_variants(
@@ -77,31 +135,71 @@ def resolve_variants(
     prov = prov or Provenance.unknown()
     issues = _structural_issues(spec, prov)
     if info is None:
+        # Without the benchmark the variants cannot be resolved, but their diffs can still be
+        # checked: reported with the benchmark's problems, in the same pass.
         bench_issues = option_issues(spec.benchmark, prov)
         if bench_issues:
-            raise SpecError(issues + bench_issues)
+            raise SpecError(issues + bench_issues + _spec_diff_issues(spec, prov))
         try:
             info = benchmark_info(spec.benchmark)
         except ValidationError as e:  # an option the adapter validates with its own model
-            raise SpecError(issues + adapter_validation_issues(spec.benchmark, e, prov)) from None
+            found = adapter_validation_issues(spec.benchmark, e, prov)
+            raise SpecError(issues + found + _spec_diff_issues(spec, prov)) from None
         except Exception as e:  # an adapter's own message is the most useful thing to show
             named = [k for k in spec.benchmark.options if re.search(rf"\b{re.escape(k)}\b", str(e))]
             where = f"benchmark.options.{named[0]}" if named else "benchmark"
             value = spec.benchmark.options[named[0]] if named else spec.benchmark.name
             msg = f"benchmark {spec.benchmark.name!r} refused its options: {e}"
-            raise SpecError([*issues, prov.issue(where, msg, value)]) from None
+            found = [prov.issue(where, msg, value), *_spec_diff_issues(spec, prov)]
+            raise SpecError(issues + found) from None
     issues += _task_issues(spec, info, prov)
     out: dict[str, ResolvedVariant] = {}
-    if not issues:
-        for i, v in enumerate(spec.variants):
-            resolved = _resolve_one(spec, i, v, info, prov, issues)
-            if resolved is not None:
-                out[v.name] = resolved
-    if not issues:
-        issues += seed_issues(spec, out, prov)
+    for i, v in enumerate(spec.variants):  # also after study-level problems: one pass
+        resolved = _resolve_one(spec, i, v, info, prov, issues)
+        if resolved is not None:
+            out[v.name] = resolved
+    issues += seed_issues(spec, out, prov)
+    issues += _volume_issues(spec, out, prov)
     if issues:
         raise SpecError(issues)
     return out
+
+
+def _spec_diff_issues(spec: StudySpec, prov: Provenance) -> list[SpecIssue]:
+    """:func:`_diff_issues` of a validated study (its base as the spec set it)."""
+    base = {
+        "policy": spec.policy.model_dump(mode="json", exclude_unset=True),
+        "train": spec.train.model_dump(mode="json", exclude_unset=True),
+        "data": spec.data.model_dump(mode="json", exclude_unset=True),
+    }
+    diffs = [(i, v.name, v.diff.model_dump(mode="json")) for i, v in enumerate(spec.variants)]
+    return _diff_issues(base, diffs, prov)
+
+
+# Evaluation episodes a study records in all (eval.episodes x eval.seeds x seeds x tasks x
+# evaluations, summed over its variants): what the driver logs, the store keeps and a report
+# holds in memory to pair variants episode by episode. Each factor has its own bound, their
+# product needs one too; 10 million is 600x the largest shipped study (16,200).
+MAX_EPISODE_RECORDS = 10_000_000
+
+
+def _volume_issues(
+    spec: StudySpec, resolved: dict[str, ResolvedVariant], prov: Provenance
+) -> list[SpecIssue]:
+    """A design recording more than MAX_EPISODE_RECORDS episodes is a spec error naming the
+    keys that multiply to it."""
+    per_eval = spec.eval.episodes * len(spec.eval.seeds) * len(spec.seeds) * len(spec.tasks)
+    evaluations = sum(len(spec.eval.eval_epochs(r.train.epochs)) for r in resolved.values())
+    if per_eval * evaluations <= MAX_EPISODE_RECORDS:
+        return []
+    msg = (
+        f"the study would record {per_eval * evaluations:,} evaluation episodes, more than "
+        f"{MAX_EPISODE_RECORDS:,}: eval.episodes ({spec.eval.episodes}) x eval.seeds "
+        f"({len(spec.eval.seeds)}) x seeds ({len(spec.seeds)}) x tasks ({len(spec.tasks)}) x "
+        f"evaluations ({evaluations} over {len(resolved)} variants, from train.epochs and "
+        f"eval.every_epochs); evaluate fewer episodes or less often"
+    )
+    return [prov.issue("eval.episodes", msg, spec.eval.episodes)]
 
 
 def _structural_issues(spec: StudySpec, prov: Provenance) -> list[SpecIssue]:

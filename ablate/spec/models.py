@@ -22,20 +22,18 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     field_validator,
     model_validator,
 )
 
-from ablate.report.checkpoints import CheckpointRule, CheckpointRuleError
 from ablate.spec.files import (
     SpecError,
     SpecIssue,
     check_name,
 )
 from ablate.spec.search import SearchSpec
+from ablate.types import CheckpointRule, CheckpointRuleError
 from core_policy.config import (
     MAX_EPOCHS,
     MAX_SEED,
@@ -44,6 +42,7 @@ from core_policy.config import (
     PolicyConfig,
     TrainConfig,
 )
+from core_policy.config import StrictModel as _Strict
 
 __all__ = [
     "BenchmarkInfo",
@@ -68,10 +67,6 @@ MAX_ENVS = 1_024
 Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
 # Fields the orchestrator sets per run; a spec that sets them would be silently overridden.
 _AUTO_TRAIN = {"seed": "set per run from `seeds`", "num_threads": "set from `resources.cpus`"}
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class BenchmarkSpec(_Strict):

@@ -34,16 +34,13 @@ import json
 from typing import Annotated, Any, Literal
 
 import optuna
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from core_policy.config import MAX_SEED
+from core_policy.config import StrictModel as _Strict
 
 # As many tuning eval seeds as a study may have eval seeds (ablate.spec.models.MAX_SEEDS).
 MAX_TUNING_SEEDS = 100
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class FloatRange(_Strict):

@@ -34,10 +34,9 @@ from pathlib import Path
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 
-from ablate.report.tables import CATEGORY_AVG, OVERALL
-from ablate.tracking import records as R
+from ablate import records as R
 from ablate.tracking import store as store
-from ablate.tracking.results import PUBLISHED_SUFFIX, quote, search_runs
+from ablate.tracking.results import PUBLISHED_SUFFIX, quote
 from core_policy.digest import sha256_of
 
 REFERENCE_EPOCH = 0
@@ -111,7 +110,7 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
             row = row + [""] * (len(header) - len(row))
             task = row[ti].strip()
             category = row[ci].strip() if ci is not None else ""
-            if task == CATEGORY_AVG or category == OVERALL or not task:
+            if task == R.CATEGORY_AVG or category == R.OVERALL or not task:
                 continue
             if not _TASK_NAME.fullmatch(task):
                 raise ReferenceImportError(
@@ -133,7 +132,7 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
 
 def _experiment_id(client: MlflowClient, study: str, artifact_location: str | None) -> str:
     """The experiment of the study's existing runs, else one named after the study."""
-    runs = search_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
+    runs = store.search_all_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
     if runs:
         return runs[0].info.experiment_id
     exp_id = store.get_or_create_experiment(client, study, artifact_location)
@@ -190,6 +189,6 @@ def import_reference(
 def _delete_previous(client: MlflowClient, study: str, systems: list[str]) -> None:
     """Soft-delete earlier imports of the same systems, so a re-import replaces them."""
     query = f"tags.`{R.TAG_STUDY}` = {quote(study)} and tags.`{R.TAG_KIND}` = 'reference'"
-    for run in search_runs(client, query):
+    for run in store.search_all_runs(client, query):
         if run.data.tags.get(R.TAG_VARIANT) in systems:
             client.delete_run(run.info.run_id)

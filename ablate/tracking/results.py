@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
-from ablate.tracking import records as R
+from ablate import records as R
 from ablate.tracking import store as store
 
 TASK_PREFIX = R.METRIC_TASK_SUCCESS.format(task="")
@@ -60,19 +61,14 @@ def quote(value: str) -> str:
     return "'" + value.replace("'", "\\'") + "'"
 
 
-def search_runs(client: MlflowClient, filter_string: str) -> list[Run]:
-    """All active runs of every experiment matching the filter, oldest first (all pages)."""
-    return store.search_runs(client, store.all_experiment_ids(client), filter_string)
-
-
 def list_studies(tracking_uri: str) -> list[str]:
     """Names of every study that has at least one ablate-tagged run."""
-    runs = search_runs(MlflowClient(tracking_uri), f"tags.`{R.TAG_STUDY}` LIKE '%'")
+    runs = store.search_all_runs(MlflowClient(tracking_uri), f"tags.`{R.TAG_STUDY}` LIKE '%'")
     return sorted({r.data.tags[R.TAG_STUDY] for r in runs})
 
 
 def _study_runs(client: MlflowClient, study: str) -> list[Run]:
-    return search_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
+    return store.search_all_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
 
 
 def load_study_info(tracking_uri: str, study: str) -> StudyInfo:
@@ -238,10 +234,47 @@ def study_tasks(records: Iterable[R.RunRecord]) -> list[str]:
 EpisodeOutcomes = dict[tuple[str, str, int], dict[tuple[int, int], bool]]
 
 
+def episode_artifacts(client: MlflowClient, run_id: str) -> list[str]:
+    """The run's episode tables, oldest layout first: the single ``episodes.json`` of runs
+    logged before per-evaluation tables, then ``episodes/<epoch>.json`` by epoch; [] if none."""
+    listed = {a.path: a for a in client.list_artifacts(run_id)}
+    names = [R.ARTIFACT_EPISODES] if R.ARTIFACT_EPISODES in listed else []
+    folder = listed.get(R.ARTIFACT_EPISODES_DIR)
+    if folder is not None and folder.is_dir:
+        tables = [
+            a.path
+            for a in client.list_artifacts(run_id, R.ARTIFACT_EPISODES_DIR)
+            if not a.is_dir and a.path.endswith(".json")
+        ]
+        names += sorted(tables, key=_epoch_of)
+    return names
+
+
+def _epoch_of(path: str) -> tuple[int, str]:
+    stem = Path(path).stem
+    return (int(stem), stem) if stem.isdigit() else (-1, stem)
+
+
+def read_episode_rows(
+    client: MlflowClient, run_id: str, dest: str | Path
+) -> Iterator[dict[str, Any]]:
+    """Every episode row the run logged (both layouts, see :func:`episode_artifacts`), one
+    table in memory at a time; ``dest`` is a scratch folder for the downloads."""
+    for name in episode_artifacts(client, run_id):
+        local = Path(client.download_artifacts(run_id, name, str(dest)))
+        table = json.loads(local.read_text())
+        if local.resolve().is_relative_to(Path(dest).resolve()):
+            local.unlink()  # a download (never the store's own file): one table on disk at a time
+        cols = table["columns"]
+        for values in table["data"]:
+            yield dict(zip(cols, values, strict=True))
+
+
 def load_episode_outcomes(tracking_uri: str, records: Iterable[R.RunRecord]) -> EpisodeOutcomes:
-    """Per-episode successes from each run's ``episodes.json``, the evidence that pairs two
-    variants episode by episode. A run without the artifact (imported, or not evaluated yet)
-    is skipped; an artifact that exists but cannot be read is an error, never silently lost.
+    """Per-episode successes from each run's episode tables (``episodes/<epoch>.json``, or the
+    ``episodes.json`` of older runs), the evidence that pairs two variants episode by episode.
+    A run without them (imported, or not evaluated yet) is skipped; a table that exists but
+    cannot be read is an error, never silently lost.
     """
     client = MlflowClient(tracking_uri)
     out: EpisodeOutcomes = {}
@@ -250,14 +283,8 @@ def load_episode_outcomes(tracking_uri: str, records: Iterable[R.RunRecord]) -> 
             if rec.imported or not rec.evals or rec.mlflow_run_id is None:
                 continue
             run_id = rec.mlflow_run_id
-            if R.ARTIFACT_EPISODES not in {a.path for a in client.list_artifacts(run_id)}:
-                continue
-            local = client.download_artifacts(run_id, R.ARTIFACT_EPISODES, f"{tmp}/{run_id}")
-            table = json.loads(Path(local).read_text())
-            cols = table["columns"]
-            for values in table["data"]:
-                row = dict(zip(cols, values, strict=True))
+            for row in read_episode_rows(client, run_id, f"{tmp}/{run_id}"):
                 key = (run_id, str(row["task"]), int(row["epoch"]))
                 episode = (int(row["eval_seed"]), int(row["seed"]))
-                out.setdefault(key, {})[episode] = bool(row["success"])
+                out.setdefault(key, {}).setdefault(episode, bool(row["success"]))
     return out

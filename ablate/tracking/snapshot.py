@@ -20,7 +20,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from urllib.parse import quote, unquote, urlparse
 
-from ablate.tracking import records as R
+from ablate import records as R
 
 Slot = tuple[str, str, int, str]  # (variant, task, seed, run_key), ray_exec.slot_of
 _SLOT_TAGS = (R.TAG_KIND, R.TAG_VARIANT, R.TAG_TASK, R.TAG_SEED, R.TAG_RUN_KEY, R.TAG_SPEC_DIGEST)

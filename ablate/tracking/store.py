@@ -1,6 +1,7 @@
 """The few MLflow store operations every part of ablate shares (one implementation each).
 
-- ``search_runs``: every page of a run search, oldest first;
+- ``search_runs`` / ``search_all_runs``: every page of a run search (in given experiments, or
+  in all of them), oldest first;
 - ``get_or_create_experiment``: a study's experiment, created tagged as a model-training
   experiment, so MLflow 3's UI opens it on its runs (not on the GenAI tracing page);
 - ``comparison_url``: the UI page that compares a study's runs side by side.
@@ -15,7 +16,7 @@ from urllib.parse import quote as url_quote
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
-from ablate.tracking import records as R
+from ablate import records as R
 
 # Artifact downloads (episode records, resume) would otherwise draw tqdm bars on the terminal.
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
@@ -41,6 +42,11 @@ def search_runs(client: MlflowClient, experiment_ids: list[str], filter_string: 
         token = page.token
         if not token:
             return sorted(runs, key=lambda r: (r.info.start_time or 0, r.info.run_id))
+
+
+def search_all_runs(client: MlflowClient, filter_string: str) -> list[Run]:
+    """``search_runs`` over every experiment of the store."""
+    return search_runs(client, all_experiment_ids(client), filter_string)
 
 
 def all_experiment_ids(client: MlflowClient) -> list[str]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from ablate.tracking import records as R
+from ablate import records as R
 from ablate.plan.throughput import MeasuredRun
 from ablate.workdir import Workdir
 

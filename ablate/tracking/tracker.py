@@ -6,6 +6,9 @@ Every tag and metric name comes from :mod:`ablate.records`, the contract with th
 
 Logging is idempotent per (metric, step): a resumed run replays its journal and re-sends
 epochs that were logged before the interruption; the first value logged for a step is kept.
+Episode rows likewise, one table per evaluation (``episodes/<epoch>.json``): an evaluation
+writes its own rows, never the run's whole history again. Every tag passes through
+:func:`ablate.redact.redact`: a tracking URI's password in a command line is never recorded.
 """
 
 from __future__ import annotations
@@ -24,13 +27,15 @@ import yaml
 from mlflow.entities import Metric, Param, Run, RunTag
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.plan.runs import RunSpec
+from ablate.redact import redact
 from ablate.spec.files import flatten_keys
 from ablate.spec.loading import dump_spec
 from ablate.spec.models import StudySpec
 from ablate.storage import fetch
-from ablate.tracking import records as R
 from ablate.tracking import store as store
+from ablate.tracking.results import episode_artifacts, read_episode_rows
 from ablate.workdir import Workdir
 
 _BATCH = 900  # MLflow accepts at most 1000 entities per log_batch
@@ -78,7 +83,8 @@ class Tracker:
         self.workdir = workdir
         self.client = MlflowClient(tracking_uri=workdir.tracking_uri)
         self._logged: dict[str, set[tuple[str, int]]] = {}
-        self._episodes: dict[str, dict[tuple, list[Any]]] = {}
+        # run id -> epoch -> (epoch, task, eval seed, env seed) -> row: what each table holds
+        self._episodes: dict[str, dict[int, dict[tuple, list[Any]]]] = {}
 
     @staticmethod
     def store_exists(workdir: Workdir) -> bool:
@@ -202,13 +208,22 @@ class Tracker:
         if success:
             metrics[R.METRIC_SUCCESS] = sum(success.values()) / len(success)
         self.log_metrics(run_id, metrics, epoch)
-        table = self._episodes.setdefault(run_id, {})
+        if run_id not in self._episodes:  # a run this tracker did not open: read what it holds
+            self._episodes[run_id] = self._logged_episodes(run_id)
+        tables = self._episodes[run_id]
+        changed: set[int] = set()
         for row in rows:
             key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
-            table.setdefault(key, [row.get(c) for c in R.EPISODE_COLUMNS])
-        if table:
-            data = {"columns": list(R.EPISODE_COLUMNS), "data": sorted(table.values(), key=_order)}
-            self.client.log_text(run_id, json.dumps(data), R.ARTIFACT_EPISODES)
+            table = tables.setdefault(int(row["epoch"]), {})
+            if key not in table:  # a replayed evaluation adds nothing: the first row is kept
+                table[key] = [row.get(c) for c in R.EPISODE_COLUMNS]
+                changed.add(int(row["epoch"]))
+        for e in sorted(changed):  # this evaluation's table only (and one a replay extended)
+            data = {
+                "columns": list(R.EPISODE_COLUMNS),
+                "data": sorted(tables[e].values(), key=_order),
+            }
+            self.client.log_text(run_id, json.dumps(data), episodes_artifact(e))
 
     def set_tags(self, run_id: str, tags: dict[str, str]) -> None:
         self._tags(run_id, tags)
@@ -237,10 +252,12 @@ class Tracker:
                     )
                 self.client.log_artifact(run_id, str(local), R.ARTIFACT_CHECKPOINT_DIR)
         self.client.set_terminated(run_id, status="FINISHED")
+        self._episodes.pop(run_id, None)  # a study's driver holds only its open runs' rows
 
     def fail_run(self, run_id: str, error: str, status: str = "FAILED") -> None:
         self._tags(run_id, {R.TAG_ERROR: error[-4000:]})
         self.client.set_terminated(run_id, status=status)
+        self._episodes.pop(run_id, None)
 
     def copy_run(
         self, exp_id: str, parent_id: str, run: RunSpec, source: Run, existing: Run | None
@@ -255,12 +272,14 @@ class Tracker:
             history = self.client.get_metric_history(src, key)
             self._log_points(run_id, [Metric(m.key, m.value, m.timestamp, m.step) for m in history])
         with tempfile.TemporaryDirectory() as tmp:
-            for artifact in (R.ARTIFACT_EPISODES,):
-                try:
-                    local = self.client.download_artifacts(src, artifact, tmp)
-                except Exception:  # the source may predate the artifact; metrics are what count
-                    continue
-                self.client.log_artifact(run_id, local)
+            try:  # the episode tables in the source's layout (old runs: one episodes.json)
+                names = episode_artifacts(self.client, src)
+            except Exception:  # the source may predate the artifact; metrics are what count
+                names = []
+            for name in names:
+                local = self.client.download_artifacts(src, name, tmp)
+                folder = str(Path(name).parent)
+                self.client.log_artifact(run_id, local, None if folder == "." else folder)
         carried = (R.TAG_RESUMED_FROM, R.TAG_HOST)
         self._tags(run_id, {
             tag: value for tag, value in source.data.tags.items()
@@ -310,7 +329,9 @@ class Tracker:
 
     # ---------------------------------------------------------------- helpers
     def _tags(self, run_id: str, tags: dict[str, str]) -> None:
-        self.client.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+        """Set tags, each value redacted: tags are what every reader of the store sees."""
+        batch = [RunTag(k, redact(str(v))) for k, v in tags.items()]
+        self.client.log_batch(run_id, tags=batch)
 
     def _load_logged(self, run: Run) -> None:
         """Remember what an existing run already holds, so replays do not duplicate it."""
@@ -321,31 +342,27 @@ class Tracker:
         self._logged[run_id] = done
         self._episodes[run_id] = self._logged_episodes(run_id)
 
-    def _logged_episodes(self, run_id: str) -> dict[tuple, list[Any]]:
-        """The run's episodes table as logged so far; {} only when it has none yet.
+    def _logged_episodes(self, run_id: str) -> dict[int, dict[tuple, list[Any]]]:
+        """The run's episode tables as logged so far, by epoch; {} only when it has none yet.
 
-        The next evaluation rewrites the whole table from this copy, so a table that exists
-        but cannot be read must stop the run (TrackingError) instead of being replaced by the
-        new rows alone.
+        A replay that extends an evaluation rewrites that evaluation's table from this copy, so
+        a table that exists but cannot be read must stop the run (TrackingError) instead of
+        being replaced by the new rows alone.
         """
-        table: dict[tuple, list[Any]] = {}
-        listed = {a.path for a in self.client.list_artifacts(run_id)}
-        if R.ARTIFACT_EPISODES not in listed:
-            return table  # no evaluation logged yet
+        tables: dict[int, dict[tuple, list[Any]]] = {}
         with tempfile.TemporaryDirectory() as tmp:
             try:
-                local = self.client.download_artifacts(run_id, R.ARTIFACT_EPISODES, tmp)
-                data = json.loads(Path(local).read_text())
-                cols = data["columns"]
-                for values in data["data"]:
-                    row = dict(zip(cols, values, strict=False))
-                    table[(row["epoch"], row["task"], row["eval_seed"], row["seed"])] = values
+                for row in read_episode_rows(self.client, run_id, tmp):
+                    key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
+                    values = [row.get(c) for c in R.EPISODE_COLUMNS]
+                    tables.setdefault(int(row["epoch"]), {}).setdefault(key, values)
             except Exception as e:  # any failure: never let the next write shrink the record
                 raise TrackingError(
-                    f"run {run_id}: its {R.ARTIFACT_EPISODES} exists but cannot be read "
-                    f"({type(e).__name__}: {e}); refusing to overwrite it with a partial table"
+                    f"run {run_id}: its episode tables exist but cannot be read "
+                    f"({type(e).__name__}: {redact(str(e))}); refusing to overwrite them with "
+                    f"partial tables"
                 ) from e
-        return table
+        return tables
 
     def _search(self, exp_ids: list[str], flt: str) -> list[Run]:
         return store.search_runs(self.client, exp_ids, flt)
@@ -356,8 +373,14 @@ def _order(values: list[Any]) -> tuple:
 
 
 def command_line() -> str:
-    """This process's command line as a user would type it (`ablate ...` for the CLI)."""
+    """This process's command line as a user would type it (`ablate ...` for the CLI), its
+    credentials redacted: it is recorded as a tag and published in provenance.json."""
     argv = list(sys.argv)
     if argv and Path(argv[0]).name in ("ablate", "__main__.py"):
         argv[0] = "ablate"
-    return shlex.join(argv)
+    return redact(shlex.join(argv))
+
+
+def episodes_artifact(epoch: int) -> str:
+    """Where the episode table of the evaluation at ``epoch`` is logged."""
+    return f"{R.ARTIFACT_EPISODES_DIR}/{epoch}.json"

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 from mlflow.tracking import MlflowClient
 
-from ablate.report.build import ReportError, resolve_study
+from ablate.redact import redact
 from ablate.tracking.results import UnknownStudyError, list_studies
 from ablate.tracking.store import comparison_url
+from ablate.tracking.studies import resolve_study
 from ablate.tracking.tracker import Tracker
+from ablate.types import ReportError
 from ablate.workdir import Workdir
 
 
 def study_page(workdir: Workdir, study_or_spec: str, base_url: str) -> str:
-    """The run-comparison URL of a study (name or spec file) in this work directory's store."""
+    """The run-comparison URL of a study (name or spec file) in this work directory's store,
+    to print: a tracking server's ``user:password@`` comes back redacted (the browser asks)."""
     if not Tracker.store_exists(workdir):
         raise ReportError(f"{workdir.root}: no tracking store yet (run a study first)")
     study, _ = resolve_study(study_or_spec, workdir.tracking_uri)
@@ -20,4 +23,4 @@ def study_page(workdir: Workdir, study_or_spec: str, base_url: str) -> str:
     if client.get_experiment_by_name(study) is None:
         raise UnknownStudyError(study, list_studies(workdir.tracking_uri))
     Tracker(workdir).experiment_id(study)  # tags an older experiment as model training
-    return comparison_url(client, base_url, study)
+    return redact(comparison_url(client, base_url, study))

@@ -11,6 +11,7 @@ import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from ablate import records as R
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import (
     BenchmarkSpec,
@@ -20,7 +21,6 @@ from ablate.spec.models import (
     StudySpec,
     VariantSpec,
 )
-from ablate.tracking import records as R
 from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
 from core_policy.config import PolicyConfig, TrainConfig

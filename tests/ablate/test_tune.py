@@ -13,14 +13,17 @@ from optuna.trial import TrialState, create_trial
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
+from ablate import records as R
 from ablate.cli import app
 from ablate.spec.loading import load_spec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff
-from ablate.tracking import records as R
-from ablate.tune import best_variant_yaml, open_study, tune
+from ablate.tune import TuneError, best_variant_yaml, open_study, tune
 from ablate.workdir import Workdir
 
 from .conftest import tiny_study
+
+# Tuning runs trials through the suite's one Ray (tests/conftest.py), on real MetaWorld.
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.usefixtures("ray_cluster")]
 
 SPACE = {"policy.trend.lambda_future": {"type": "categorical", "choices": [0.0, 1.0]}}
 
@@ -162,3 +165,15 @@ def test_report_of_a_tuning_study_adds_tuning_figures(
     assert "| trial-000 | trial-001 |" in md
     assert "and the tuning trials recorded at its latest `ablate tune`" in md
     assert "ours: 1 planned run(s) not started: drawer-open-v3 seed 0" in md
+
+
+def test_a_tuning_whose_every_trial_fails_stops_with_the_error(write_yaml, workdir, ray_cluster):
+    """A batch that completes nothing ends the search (it used to ask for trials forever)."""
+    spec = _spec(write_yaml, trials=3)
+    ray_cluster.arm(", ".join(f"trial-{n:03d}:1" for n in range(12)))
+    with pytest.raises(TuneError, match=r"every trial of the last batch failed \(trial-000"):
+        tune(spec, workdir, max_parallel=1)
+    ray_cluster.disarm()
+    study = open_study(spec, workdir, create=False)
+    assert {t.state for t in study.trials} == {TrialState.FAIL}
+    assert len(study.trials) <= 2  # one batch, not an endless stream of them

@@ -17,6 +17,8 @@ from core_policy.variants import ARCHITECTURE_VARIANTS, deep_merge
 
 from .conftest import tiny_config
 
+pytestmark = pytest.mark.fast
+
 # A tiny ACT: every part of the published model (CVAE encoder, encoder, decoder), one layer each.
 TINY_ACT: dict[str, Any] = {
     "act": {

@@ -27,6 +27,8 @@ from core_policy.unet import ConditionalUnet1D
 from .conftest import tiny_config
 from .test_act import _batch, act_config
 
+pytestmark = pytest.mark.fast
+
 
 class ChunkMLP(PolicyBackbone):
     """A third backbone, for the test only: an MLP from [frames; u_t] to the chunk, L2 loss."""

@@ -5,6 +5,8 @@ from pydantic import ValidationError
 
 from core_policy.config import PolicyConfig, TrainConfig, TrendConfig
 
+pytestmark = pytest.mark.fast
+
 
 @pytest.mark.parametrize(
     ("data", "field", "message"),

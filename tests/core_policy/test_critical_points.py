@@ -11,6 +11,8 @@ from torch import nn
 from core_policy.critical_points import frame_max, mlp_max_pool, supports
 from core_policy.encoders import PointNetEncoder
 
+pytestmark = pytest.mark.fast
+
 
 def _grads(encoder: PointNetEncoder, points: torch.Tensor, critical: bool) -> tuple:
     encoder = copy.deepcopy(encoder)

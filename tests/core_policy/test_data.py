@@ -8,6 +8,8 @@ import zarr
 
 from core_policy.data import ReplayBuffer, WindowSampler, clipped_fraction, write_replay_buffer
 
+pytestmark = pytest.mark.fast
+
 
 def _episode(length: int, start: float) -> dict[str, np.ndarray]:
     frames = np.arange(length, dtype=np.float32) + start  # frame value = global index

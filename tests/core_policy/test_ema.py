@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from diffusers.training_utils import EMAModel
 
 from core_policy.ema import LerpEMAModel
+
+pytestmark = pytest.mark.fast
 
 
 def test_lerp_update_equals_diffusers_and_state_is_interchangeable() -> None:

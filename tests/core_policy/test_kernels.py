@@ -21,6 +21,8 @@ from core_policy.variants import GUIDANCE_VARIANTS
 from .conftest import tiny_config
 from .test_critical_points import _graph_nodes
 
+pytestmark = pytest.mark.fast
+
 # The two paths differ by float32 summation order only (GEMM vs F.conv1d, critical-point vs
 # autograd backward): measured at most 7e-7 in actions and 2e-7 in gradients (of up to 0.4).
 LOSS_RTOL, GRAD_ATOL, ACTION_ATOL = 1e-5, 2e-6, 5e-6

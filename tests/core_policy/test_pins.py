@@ -14,6 +14,8 @@ import pytest
 
 from .pins import FIXTURE, PINNED, record
 
+pytestmark = pytest.mark.fast
+
 # The pins were written by one machine's CPU kernels; another ISA may round differently in the
 # last bits, while any reordering moves these numbers by far more than the tolerances.
 VALUE_REL, LOSS_REL, ACTION_ABS = 1e-6, 1e-5, 1e-5

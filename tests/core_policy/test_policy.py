@@ -24,6 +24,7 @@ def _batch(buffer_path: Path, cfg, n: int = 8) -> dict:
     return sampler.batch(np.arange(n))
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("variant", sorted(ALL_VARIANTS))
 def test_shapes_through_every_variant(variant: str, synthetic_zarr: Path) -> None:
     cfg = tiny_config(ALL_VARIANTS[variant])
@@ -38,7 +39,11 @@ def test_shapes_through_every_variant(variant: str, synthetic_zarr: Path) -> Non
     assert actions.shape == (2, cfg.horizon.n_action, cfg.action_dim)
 
 
-@pytest.mark.parametrize("variant", sorted(ALL_VARIANTS))
+@pytest.mark.parametrize(
+    "variant",
+    [pytest.param(v, marks=pytest.mark.fast) if v in ("dp3", "ours") else v
+     for v in sorted(ALL_VARIANTS)],
+)  # fmt: skip
 def test_loss_decreases_on_tiny_dataset(variant: str, synthetic_zarr: Path) -> None:
     torch.manual_seed(0)
     cfg = tiny_config(ALL_VARIANTS[variant])
@@ -55,6 +60,7 @@ def test_loss_decreases_on_tiny_dataset(variant: str, synthetic_zarr: Path) -> N
     assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:5]), losses
 
 
+@pytest.mark.fast
 def test_decoded_targets_are_never_used_at_inference(synthetic_zarr: Path) -> None:
     cfg = tiny_config()
     policy = fit_policy(cfg, ReplayBuffer.load(synthetic_zarr)).eval()
@@ -69,6 +75,7 @@ def test_decoded_targets_are_never_used_at_inference(synthetic_zarr: Path) -> No
     assert policy.predict_action(obs).shape == (2, 6, 4)
 
 
+@pytest.mark.fast
 def test_predict_action_is_deterministic_with_generator(synthetic_zarr: Path) -> None:
     cfg = tiny_config()
     policy = fit_policy(cfg, ReplayBuffer.load(synthetic_zarr)).eval()
@@ -78,6 +85,7 @@ def test_predict_action_is_deterministic_with_generator(synthetic_zarr: Path) ->
     torch.testing.assert_close(a, b)
 
 
+@pytest.mark.fast
 def test_parameter_matched_variants() -> None:
     for name in ("cpu_small", "robotwin_mixed"):
         ours = param_counts(preset(name))["total"]
@@ -95,6 +103,7 @@ def _predictor_params(cfg: PolicyConfig) -> tuple[int, int]:
     return own, width
 
 
+@pytest.mark.fast
 def test_diffusion_predictor_is_matched_as_a_whole_predictor() -> None:
     """The paper replaces the default MLP trend predictor (F_phi + G_omega): the diffusion one is
     matched as a whole, within a unit of width, and its denoiser is not a 20-unit sliver."""
@@ -107,6 +116,7 @@ def test_diffusion_predictor_is_matched_as_a_whole_predictor() -> None:
         assert width >= 100
 
 
+@pytest.mark.fast
 def test_paper_preset_overhead_is_small_and_from_trend_and_gate() -> None:
     rows = {r["variant"]: r for r in variant_table("robotwin_mixed")}
     dp3, ours = rows["dp3"], rows["ours"]
@@ -117,6 +127,7 @@ def test_paper_preset_overhead_is_small_and_from_trend_and_gate() -> None:
     assert rows["bottleneck"]["params"] == ours["params"]
 
 
+@pytest.mark.fast
 def test_mixed_training_conditions_the_trend_latent_on_the_task(synthetic_zarr: Path) -> None:
     """Mixed training: the shared task embedding enters F_phi, so z changes with the task id
     (and dp3 gets the same embedding in its global condition); per-task training is unchanged."""

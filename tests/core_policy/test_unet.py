@@ -9,6 +9,8 @@ from core_policy.config import UNetConfig
 from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
 from core_policy.unet import ConditionalUnet1D, GatedFiLM
 
+pytestmark = pytest.mark.fast
+
 CFG = UNetConfig(down_dims=(16, 32, 64), step_embed_dim=16, n_groups=4)
 
 

@@ -14,6 +14,8 @@ from core_policy.variants import ARCHITECTURE_VARIANTS, PRESETS, preset
 
 from .conftest import tiny_config
 
+pytestmark = pytest.mark.fast
+
 
 def test_simple_dp3_has_one_block_per_level_and_one_mid_block() -> None:
     cfg = preset("cpu_small", ARCHITECTURE_VARIANTS["simple_dp3"])

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate.tracking import records as R
+from ablate import records as R
 from tests.ablate.conftest import tiny_study
 from tests.plugins import POINT_REACH, ROOT, env_with, install, write_plugin
 

@@ -16,8 +16,8 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
+from ablate import records as R
 from ablate.cli import app
-from ablate.tracking import records as R
 from tests.ablate.conftest import tiny_study
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -65,13 +65,15 @@ def test_bad_spec_exits_2_with_a_message_not_a_traceback(write_yaml, tmp_path: P
 def test_status_without_a_store_and_ui_command(tmp_path: Path, monkeypatch) -> None:
     result = runner.invoke(app, ["status", "--workdir", str(tmp_path / "wd"), "--json"])
     assert result.exit_code == 0 and json.loads(result.stdout) == []
-    seen: list[list[str]] = []
-    monkeypatch.setattr("ablate.cli._exec", lambda cmd: seen.append(cmd))
+    seen: list[tuple[list[str], dict[str, str]]] = []
+    monkeypatch.setattr("ablate.cli._exec", lambda cmd, env: seen.append((cmd, env)))
     result = runner.invoke(app, ["ui", "--workdir", str(tmp_path / "wd"), "--port", "5123"])
     assert result.exit_code == 0
-    (cmd,) = seen
+    ((cmd, env),) = seen
     assert cmd[1:4] == ["-m", "mlflow", "ui"]
-    assert f"sqlite:///{tmp_path / 'wd' / 'mlflow.db'}" in cmd
+    # The store's URI travels in the environment, never in argv (a password would show in ps).
+    assert env["MLFLOW_BACKEND_STORE_URI"] == f"sqlite:///{tmp_path / 'wd' / 'mlflow.db'}"
+    assert "--backend-store-uri" not in cmd
     assert cmd[cmd.index("--host") + 1] == "127.0.0.1" and "5123" in cmd
 
 

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from ablate.cli import app
 from ablate.execution.scheduler import study_lock, study_locked
-from ablate.report.build import SpecHints, read_spec_hints
 from ablate.report.categories import DEFAULT_CATEGORY, resolve_categories
+from ablate.tracking.studies import SpecHints, read_spec_hints
 from ablate.workdir import Workdir
 from tests.ablate.cli.test_bad_input import FAKE
 

@@ -26,8 +26,8 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
+from ablate import records as R
 from ablate.cli import app
-from ablate.tracking import records as R
 from tests.ablate.cli.test_cli import _ablate, _wait_unlocked, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
 

@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
-from ablate.tracking import records as R
 from tests.ablate.cli.test_cli import _ablate
 from tests.ablate.conftest import tiny_study
 

@@ -26,12 +26,12 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.execution import ray_exec
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.storage import Store
-from ablate.tracking import records as R
 from ablate.workdir import Workdir
 from tests.ablate.conftest import tiny_study
 

@@ -9,7 +9,7 @@ import signal
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate.tracking import records as R
+from ablate import records as R
 from tests.ablate.cli.test_cli import _ablate, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
 

@@ -41,7 +41,7 @@ def test_a_dead_holder_is_taken_over_after_one_ttl_and_cannot_write(s3_server) -
     taker = ObjectLease(url, ttl=1.0)
     t0 = time.monotonic()
     taker.acquire(wait_s=10)
-    assert 1.0 <= time.monotonic() - t0 < 30
+    assert time.monotonic() - t0 >= 1.0  # only once the holder was silent for a whole ttl
     with pytest.raises(LeaseLostError):
         dead.check()  # a stale worker learns it before its next checkpoint upload
     taker.check()

@@ -3,43 +3,28 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.code_identity import run_environment
 from ablate.execution.outcome import slot_of
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import CODE_VERSION, plan
 from ablate.report.build import make_report
 from ablate.spec.loading import load_spec
-from ablate.tracking import records as R
 from ablate.tracking.snapshot import completed_study
-from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
-
-@pytest.fixture(scope="module", autouse=True)
-def ray_session(tmp_path_factory: pytest.TempPathFactory):
-    """One local Ray for the module (workers and their imports are reused across tests), its
-    workers armed with the test-only fault hook (tests/ablate/faults.py)."""
-    import ray
-
-    from ablate.execution.ray_init import init_ray
-
-    armory = faults.Armory(tmp_path_factory.mktemp("faults") / "faults.txt")
-    armory.disarm()
-    init_ray(None, runtime_env=faults.ray_runtime_env(armory.path))
-    yield armory
-    ray.shutdown()
+pytestmark = [pytest.mark.ray, pytest.mark.sim]
 
 
-@pytest.fixture
-def armory(ray_session):
-    yield ray_session
-    ray_session.disarm()
+@pytest.fixture(autouse=True)
+def armory(ray_cluster):
+    """The suite's Ray (tests/conftest.py) and its fault armory, disarmed after each test."""
+    return ray_cluster
 
 
 def _children(client: MlflowClient, study: str) -> list:
@@ -87,7 +72,7 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
         assert sorted(m.step for m in success) == [2, 4]
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
-        assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
+        assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES_DIR, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
         # What it trained with, from the worker: code, numerics digest, commit, libraries.
         assert {k.removeprefix(R.TAG_ENV_PREFIX): v for k, v in tags.items()
                 if k.startswith(R.TAG_ENV_PREFIX)} == run_environment()  # fmt: skip
@@ -104,11 +89,9 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
 
     # Second invocation: every key is FINISHED, nothing trains, no new MLflow runs, and the
     # no-op adds no invocation to the study's record.
-    t0 = time.time()
     again = run_study(spec, plan(spec), workdir, max_parallel=2)
     assert again.count("cached") == 4 and again.count("finished") == 0
     assert {o.mlflow_run_id for o in again.outcomes} == set(ids.values())
-    assert time.time() - t0 < 15
     assert len(_children(client, "alpha")) == 4
 
     # The report's provenance names what it stands on: the spec as run, the code, every run

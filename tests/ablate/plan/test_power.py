@@ -20,6 +20,7 @@ from tests.ablate.report.worlds import iid_study
 runner = CliRunner()
 
 
+@pytest.mark.fast
 def test_closed_form_per_task_and_mixed():
     a = Assumptions(success_rate=0.5, seed_sd=0.1)
     per_task = Design(tasks=6, seeds=3, episodes=10, training="per_task", checkpoint="last")
@@ -47,6 +48,8 @@ def test_planned_half_width_matches_the_report_intervals():
     assert np.mean(widths) == pytest.approx(planned, rel=0.15)
 
 
+@pytest.mark.sim
+@pytest.mark.subprocess  # the design's cost estimate calibrates a training and an evaluation step
 def test_cli_design_json_and_effect_warning(write_yaml, tmp_path: Path) -> None:
     spec = write_yaml("s.yaml", tiny_study())
     wd = ["--workdir", str(tmp_path / "wd")]
@@ -56,10 +59,14 @@ def test_cli_design_json_and_effect_warning(write_yaml, tmp_path: Path) -> None:
     assert {"min_detectable_effect_pp", "delta_half_width_pp", "variants"} <= set(design)
     assert design["min_detectable_effect_pp"] > design["delta_half_width_pp"] > 0
     assert "defaults" in design["assumptions"]["source"]
+    assert design["seed_sd_observable"]  # tiny_study has 2 seeds
     text = runner.invoke(app, ["plan", str(spec), "--design", "--effect", "5", *wd])
     assert text.exit_code == 0
     assert "minimum detectable effect" in text.output
     assert "warning: this design cannot resolve an effect of 5 pp" in text.output
+    one = runner.invoke(app, ["plan", str(spec), "--design", "--set", "seeds=[0]", *wd])
+    assert one.exit_code == 0, one.output
+    assert "one seed per cell" in one.output and "under-cover" in one.output
     big = ["--set", "seeds=[0,1,2,3,4,5,6,7,8,9]", "--set", "eval.episodes=200"]
     fine = runner.invoke(app, ["plan", str(spec), "--design", "--effect", "50", *big, *wd])
     assert fine.exit_code == 0, fine.output
@@ -67,6 +74,8 @@ def test_cli_design_json_and_effect_warning(write_yaml, tmp_path: Path) -> None:
     assert not (tmp_path / "wd" / "mlflow.db").exists()  # planning creates no store
 
 
+@pytest.mark.sim
+@pytest.mark.subprocess
 def test_design_uses_an_earlier_study_on_the_same_tasks(write_yaml, tmp_path: Path) -> None:
     raw = tiny_study()
     spec = write_yaml("s.yaml", raw)
@@ -82,5 +91,9 @@ def test_design_uses_an_earlier_study_on_the_same_tasks(write_yaml, tmp_path: Pa
     a = json.loads(result.stdout)["assumptions"]
     assert "measured in earlier" in a["source"]
     assert a["success_rate"] == pytest.approx(0.5)
-    # pooled variance 0.09 less the episodes' share, mean p(1-p)/(n-1) = 0.19/99
-    assert a["seed_sd"] == pytest.approx(np.sqrt(0.09 - np.mean([0.16, 0.25, 0.16]) / 99))
+    # Measured as the report measures it: the three runs met the same 100 states (their first
+    # 20, 50, 80 succeed), so the seeds x states residual is the runs' own luck.
+    table = np.array([np.arange(100) < 100 * r for r in (0.2, 0.5, 0.8)], dtype=float)
+    resid = table - table.mean(1, keepdims=True) - table.mean(0, keepdims=True) + table.mean()
+    own_luck = (resid**2).sum() / (2 * 99) / 100
+    assert a["seed_sd"] == pytest.approx(np.sqrt(table.mean(1).var(ddof=1) - own_luck))

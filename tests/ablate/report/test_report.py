@@ -87,6 +87,7 @@ Overall,Overall Average,45,54.5,40.6
 """
 
 
+@pytest.mark.fast
 def test_per_task_golden():
     """Checks, by hand: category/overall averages unweighted over tasks; std of an average is
     the sample std of per-seed averages (dp3 A: 47.5, 52.5, 50 -> 2.5); 48.25 rounds half-up
@@ -136,6 +137,7 @@ n1
 """
 
 
+@pytest.mark.fast
 def test_per_task_latex_golden():
     """booktabs table*, one multicolumn header per category, \\bestcell on ties, $m\\pm s$,
     daggers on partial cells, shaded average rows and the notes under the tabular."""
@@ -147,6 +149,7 @@ def test_per_task_latex_golden():
     assert "\n" + out[out.index("\\begin{table*}") :] == GOLDEN_TEX
 
 
+@pytest.mark.fast
 def test_single_category_has_no_category_rows_and_other_precision():
     table = build_per_task_table(hand_made(), COLUMNS, dict.fromkeys(CATS, "All"), digits=2)
     assert [r.task for r in table.rows] == [*CATS, "Overall Average"]
@@ -154,6 +157,7 @@ def test_single_category_has_no_category_rows_and_other_precision():
     assert fmt_number(ref.mean, 2) == "40.60"
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     ("value", "digits", "text"),
     [(48.25, 1, "48.3"), (0.4825 * 100, 1, "48.3"), (2.5, 0, "3"), (67.4285, 2, "67.43"),

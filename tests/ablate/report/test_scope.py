@@ -13,27 +13,18 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
+from ablate import records as R
 from ablate.cli import app
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.report.build import ReportOptions, build_report, make_report
 from ablate.spec.loading import dump_spec, load_recorded_spec, load_spec
-from ablate.tracking import records as R
 from tests.ablate._study_store import write_planned
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim]
+
 TASK = "drawer-open-v3"
-
-
-@pytest.fixture(scope="module")
-def ray_session():
-    import ray
-
-    from ablate.execution.ray_init import init_ray
-
-    init_ray(None)
-    yield
-    ray.shutdown()
 
 
 def _report(spec_or_study: str, uri: str, out: Path) -> tuple[dict, str, list[str]]:
@@ -56,7 +47,7 @@ def test_recorded_spec_plans_the_keys_it_was_run_with() -> None:
 
 
 def test_report_after_an_edited_spec_has_only_the_new_plan(
-    ray_session, write_yaml, workdir, tmp_path
+    ray_cluster, write_yaml, workdir, tmp_path
 ) -> None:
     old = load_spec(write_yaml("old.yaml", tiny_study(name="edited")))
     old_runs = plan(old)

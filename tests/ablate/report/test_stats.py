@@ -9,6 +9,8 @@ from scipy.stats import binomtest
 
 from ablate.report import stats
 
+pytestmark = pytest.mark.fast
+
 
 @pytest.fixture
 def matrices():

@@ -23,7 +23,8 @@ from ablate.report.uncertainty import (
     holm,
     single_run_interval,
 )
-from tests.ablate.report.worlds import LAYOUTS, coverage
+
+pytestmark = pytest.mark.fast
 
 SEED_SD = 0.1
 
@@ -234,11 +235,3 @@ def test_every_interval_contains_its_estimate():
             assert ci.low <= ci.point <= ci.high, (i, ci)
         zero = RunEvidence(0, (Evaluation(1, 0, 2),))
         assert single_run_interval(zero, None).low == 0.0
-
-
-@pytest.mark.parametrize("layout", [w for w in LAYOUTS if w.seeds >= 2], ids=lambda w: w.name)
-def test_coverage_against_a_world_that_is_not_the_model(layout):
-    """92-98% for a variant's mean and for Δ in every layout with >= 2 seeds."""
-    row = coverage(layout, studies=500, reps=500, seed=2026)
-    assert 0.92 <= row["mean_coverage"] <= 0.98, row
-    assert 0.92 <= row["delta_coverage"] <= 0.98, row

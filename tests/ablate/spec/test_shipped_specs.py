@@ -14,6 +14,8 @@ import yaml
 from ablate.spec.loading import load_spec
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS, OFFSET_SETS
 
+pytestmark = pytest.mark.fast
+
 SPECS = Path(__file__).resolve().parents[3] / "specs"
 
 

@@ -12,6 +12,8 @@ from ablate.spec.loading import load_spec, resolve_variants
 from ablate.spec.models import SpecError
 from tests.ablate.conftest import fake_study
 
+pytestmark = pytest.mark.fast
+
 BASE: dict[str, Any] = fake_study(
     policy={"unet": {"down_dims": [16, 32], "n_groups": 4}, "trend": {"offsets": [2, 4]}}
 )

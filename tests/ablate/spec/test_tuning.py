@@ -14,6 +14,8 @@ from ablate.tune import trial_spec, trial_variant
 from core_policy.envs.demos import demo_seed_block
 from tests.ablate.conftest import fake_study
 
+pytestmark = pytest.mark.fast
+
 SPACE = {"policy.trend.lambda_future": {"type": "categorical", "choices": [0.0, 1.0]}}
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from ablate import records as R
 from ablate.report.checkpoints import CheckpointRule, CheckpointRuleError, select_checkpoints
-from ablate.tracking import records as R
 from ablate.tracking.results import (
     TIDY_COLUMNS,
     UnknownStudyError,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ablate.tracking import records as R
+from ablate import records as R
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.timings import finished_runs, param_value

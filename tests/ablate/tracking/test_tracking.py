@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from ablate import records as R
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
-from ablate.tracking import records as R
-from ablate.tracking.tracker import Tracker, flatten
+from ablate.tracking.results import read_episode_rows
+from ablate.tracking.tracker import Tracker, episodes_artifact, flatten
 from ablate.workdir import Workdir
 
 SPEC = {
@@ -87,7 +88,7 @@ def test_metrics_are_logged_once_per_step_also_after_reopening(setup) -> None:
     assert _history(again, run_id, R.METRIC_TASK_EPISODES.format(task="reach-v3")) == [(1, 2.0)]
     assert _history(again, run_id, R.METRIC_SUCCESS) == [(1, 0.5)]
     table = json.loads(
-        Path(again.client.download_artifacts(run_id, R.ARTIFACT_EPISODES)).read_text()
+        Path(again.client.download_artifacts(run_id, episodes_artifact(1))).read_text()
     )
     assert table["columns"] == list(R.EPISODE_COLUMNS) and len(table["data"]) == 2
     assert again.client.get_run(run_id).info.status == "RUNNING"
@@ -160,8 +161,8 @@ def test_readers_see_what_the_writer_wrote(setup) -> None:
 
 
 def _episodes(tracker: Tracker, run_id: str, tmp: Path) -> list[list]:
-    local = tracker.client.download_artifacts(run_id, R.ARTIFACT_EPISODES, str(tmp))
-    return json.loads(Path(local).read_text())["data"]
+    rows = read_episode_rows(tracker.client, run_id, tmp)
+    return [[row[c] for c in R.EPISODE_COLUMNS] for row in rows]
 
 
 def _row(epoch: int, seed: int) -> dict:

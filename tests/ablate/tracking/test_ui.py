@@ -20,10 +20,10 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from ablate import records as R
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
-from ablate.tracking import records as R
 from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
 from tests.ablate.conftest import tiny_study
 
@@ -40,11 +40,9 @@ CHROMIUM_ARGS = [
 
 
 @pytest.fixture(scope="module")
-def finished_study(tmp_path_factory):
-    import ray
-
-    from ablate.execution.ray_init import init_ray
+def finished_study(tmp_path_factory, fault_armory):
     from ablate.workdir import Workdir
+    from tests.ablate._ray import ensure_ray
 
     root = tmp_path_factory.mktemp("ui") / "wd"
     root.mkdir()
@@ -54,11 +52,8 @@ def finished_study(tmp_path_factory):
     spec_path.write_text(yaml.safe_dump(tiny_study(name="uistudy", seeds=[0])))
     spec = load_spec(spec_path)
     wd = Workdir.resolve(root)
-    init_ray(None)
-    try:
-        assert run_study(spec, plan(spec), wd, max_parallel=2).ok
-    finally:
-        ray.shutdown()
+    ensure_ray(fault_armory.path)  # the suite's Ray (tests/conftest.py)
+    assert run_study(spec, plan(spec), wd, max_parallel=2).ok
     return wd
 
 

@@ -50,7 +50,11 @@ TAG_GIT_COMMIT = TAG_ENV_PREFIX + "git_commit"
 TAG_GIT_DIRTY = TAG_ENV_PREFIX + "git_dirty"
 
 # Artifacts of a child run.
-ARTIFACT_EPISODES = "episodes.json"  # MLflow table format {"columns": [...], "data": [[...]]}
+# One table per evaluation, episodes/<epoch>.json, in MLflow's table format {"columns": [...],
+# "data": [[...]]}: an evaluation writes its own rows, never the run's whole history again.
+ARTIFACT_EPISODES_DIR = "episodes"
+# The single table of every evaluation that runs logged before (same format); still read.
+ARTIFACT_EPISODES = "episodes.json"
 ARTIFACT_CONFIG = "config.yaml"  # the resolved RunSpec identity (what the run key hashes)
 ARTIFACT_CHECKPOINT_DIR = "checkpoint"  # final checkpoint file(s)
 ARTIFACT_SPEC = "spec.yaml"  # on the study parent: the merged, validated spec
@@ -70,6 +74,9 @@ METRIC_STUDY_WALL = "study/wall_s"  # on the parent: wall time of each `ablate r
 # Detail columns `ablate report` writes after the value columns of per_task.csv, named
 # "<column> <detail>"; the reference importer skips them, so that CSV imports again.
 PER_TASK_DETAILS = ("std", "ci_low", "ci_high", "interim")
+# Row labels of per_task.csv's averages, which the reference importer skips.
+CATEGORY_AVG = "Category Avg."
+OVERALL = "Overall"
 
 KIND_STUDY, KIND_RUN, KIND_REFERENCE = "study", "run", "reference"
 

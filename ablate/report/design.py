@@ -1,0 +1,105 @@
+"""`ablate plan --design` in a work directory: the design report and the cost estimate, with
+what earlier studies in the store measured (success, seed-to-seed SD, throughput).
+
+Here, above the planner, because it reads the tracking store and applies the report's own
+checkpoint rules and seed-variance estimate; the planner's models (:mod:`ablate.plan.power`,
+:mod:`ablate.plan.throughput`) stay pure functions of the spec and these measurements.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from ablate.plan.cost import CostReport
+from ablate.plan.power import Assumptions, DesignReport, design_report
+from ablate.plan.throughput import study_cost
+from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
+from ablate.report.evidence import best_k, build_evidence
+from ablate.report.seed_variance import estimate_seed_variance
+from ablate.spec.models import StudySpec
+from ablate.tracking.results import (
+    list_studies,
+    load_episode_outcomes,
+    load_study_info,
+    load_study_runs,
+    tidy_table,
+)
+from ablate.types import DEFAULT_SEED_SD
+from ablate.workdir import Workdir
+
+
+def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | None:
+    """Success rate and seed SD measured by the studies in this store on the same tasks.
+
+    Every study's runs on these tasks are read under its own checkpoint rule as recorded on
+    its parent run, with their per-episode records, so the seed variance is estimated as the
+    report estimates it (the runs' own luck on the shared states subtracted, nothing else).
+    None when the store holds no evaluation on any of the tasks.
+    """
+    wanted = set(tasks)
+    rates, between, episode, df, names = [], 0.0, 0.0, 0, []
+    for study in list_studies(tracking_uri):
+        rule = CheckpointRule.parse(load_study_info(tracking_uri, study).checkpoint_rule)
+        records = [r for r in load_study_runs(tracking_uri, study) if not r.imported]
+        tidy = tidy_table(records)
+        tidy = tidy[tidy["task"].isin(wanted)]
+        candidates = candidate_evaluations(tidy, rule)
+        candidates = candidates[~candidates["interim"]] if len(candidates) else candidates
+        if candidates.empty:
+            continue
+        evidence = build_evidence(candidates, load_episode_outcomes(tracking_uri, records))
+        sv = estimate_seed_variance(evidence, best_k(rule))
+        rates += [r.point(best_k(rule)) for t in evidence.values() for rs in t.values() for r in rs]
+        if sv.cell is not None:
+            between += sv.cell.between * sv.df
+            episode += sv.cell.episode_part * sv.df
+            df += sv.df
+        names.append(study)
+    if not rates:
+        return None
+    rate = min(max(sum(rates) / len(rates), 0.05), 0.95)
+    if df:
+        sd = math.sqrt(max(between / df - episode / df, 0.0))
+        source = f"measured in {', '.join(names)} ({df} seed df)"
+    else:
+        sd = DEFAULT_SEED_SD
+        source = f"success measured in {', '.join(names)}; seed SD 10 pp default (one seed)"
+    return Assumptions(rate, sd, 0.0, source)
+
+
+def design_report_in(spec: StudySpec, wd: Workdir, effect_pp: float | None) -> DesignReport:
+    """The design report of ``spec`` in work directory ``wd``: assumptions measured by its earlier
+    studies when there are any, clipped-target fractions from its demo cache or the benchmark's
+    expert-length table."""
+    from ablate.plan.clipping import clipped_fractions
+    from ablate.spec.loading import resolve_variants
+    from ablate.tracking.tracker import Tracker
+
+    measured = (
+        measured_assumptions(wd.tracking_uri, list(spec.tasks))
+        if Tracker.store_exists(wd)
+        else None
+    )
+    clipping = clipped_fractions(spec, resolve_variants(spec), wd.data_dir)
+    return design_report(spec, measured, effect_pp, clipping)
+
+
+def design_and_cost(
+    spec: StudySpec,
+    wd: Workdir,
+    effect_pp: float | None,
+    nodes: int | None,
+    note: Callable[[str], None] = print,
+) -> tuple[DesignReport, CostReport]:
+    """What `ablate plan SPEC --design` prints: the design report and the study's cost."""
+    from ablate.plan.runs import plan
+    from ablate.tracking.timings import finished_runs
+
+    report = design_report_in(spec, wd, effect_pp)
+    finished, measured = finished_runs(wd)
+    cost = study_cost(
+        spec, plan(spec), wd.data_dir, finished, measured, report.design, report.assumptions,
+        effect_pp, nodes, note=note,
+    )  # fmt: skip
+    return report, cost

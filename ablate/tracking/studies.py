@@ -1,0 +1,92 @@
+"""Which study a command means: a study name, a spec path, or the store's only study.
+
+A spec path also says how to present the study (rule, baseline, method, variant order) and
+what it planned (the validated spec); those hints travel with the name, so every command that
+takes a STUDY|SPEC argument reads them one way.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import yaml
+
+from ablate.tracking.results import list_studies
+from ablate.types import ReportError
+
+if TYPE_CHECKING:
+    from ablate.spec.models import StudySpec
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SpecHints:
+    """What a spec file says about presentation, when the tracker has not recorded it."""
+
+    name: str
+    checkpoint: str | None = None
+    baseline: str | None = None
+    method: str | None = None
+    variants: tuple[str, ...] = ()
+    path: str | None = None
+    digest: str | None = None  # of the validated spec, as `ablate run` tags the study with it
+    spec: StudySpec | None = None  # the validated spec: the report plans its run keys
+
+
+def read_spec_hints(path: Path) -> SpecHints:
+    """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order."""
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        raise ReportError(f"{path}: cannot read spec: {e}") from None
+    name = raw.get("name") if isinstance(raw, dict) else None
+    from ablate.spec.loading import load_spec
+    from ablate.spec.models import SpecError
+
+    try:
+        spec = load_spec(path)
+    except SpecError as e:
+        if not name:
+            raise ReportError(f"{path}: spec has no 'name:' field") from None
+        # The study's runs still carry their settings; say that the spec's are not used.
+        problems = "; ".join(str(i) for i in e.issues[:3])
+        log.warning(
+            "warning: %s does not load (%s); reporting study %r with the checkpoint rule and "
+            "variant order recorded in the tracking store instead",
+            path,
+            problems,
+            name,
+        )
+        return SpecHints(str(name), path=str(path))
+    from ablate.records import spec_digest
+
+    return SpecHints(
+        name or spec.name,
+        spec.eval.checkpoint,
+        spec.baseline,
+        spec.method,
+        tuple(v.name for v in spec.variants),
+        str(path),
+        spec_digest(spec),
+        spec,
+    )
+
+
+def resolve_study(study_or_spec: str | None, tracking_uri: str) -> tuple[str, SpecHints | None]:
+    """A study name, a spec path, or nothing (only valid when the store holds one study)."""
+    if study_or_spec and (
+        study_or_spec.endswith((".yaml", ".yml")) or Path(study_or_spec).is_file()
+    ):
+        hints = read_spec_hints(Path(study_or_spec))
+        return hints.name, hints
+    if study_or_spec:
+        return study_or_spec, None
+    studies = list_studies(tracking_uri)
+    if len(studies) == 1:
+        return studies[0], None
+    found = ", ".join(studies) if studies else "none"
+    raise ReportError(f"name a study or spec; studies in this tracking store: {found}")

@@ -1,0 +1,155 @@
+"""Test tiers by the real components a test starts, checked while the tests run.
+
+Every test module declares the heavy components its tests start (``pytestmark``): ``sim``
+(MuJoCo / MetaWorld environments), ``ray`` (a Ray instance), ``subprocess`` (another Python
+or CLI process), ``browser`` (Chromium), ``s3`` (moto's S3 server), ``server`` (an
+``mlflow server``). ``fast`` marks the one-minute tier (``python -m pytest -m fast``).
+
+The markers cannot drift from the truth: this file watches the entry points of those
+components (``ray.init``, ``gymnasium.make``, ``subprocess.Popen``, moto's server) and fails a
+test that starts one it does not declare, and a ``fast`` test that starts any. Ray is one
+instance for the whole suite (``ray_cluster``), started on first use, with the test-only
+fault hook installed in its workers.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+HEAVY = ("sim", "ray", "subprocess", "browser", "s3", "server")
+_touched: set[str] = set()
+_depth = {"ray.init": 0}
+
+
+def _record(component: str) -> None:
+    _touched.add(component)
+
+
+def _wrap(owner: object, name: str, component: str | Callable[..., str | None]) -> None:
+    original = getattr(owner, name)
+    if getattr(original, "_ablate_watched", False):
+        return
+
+    @functools.wraps(original)
+    def watched(*args, **kwargs):
+        which = component(*args, **kwargs) if callable(component) else component
+        if which:
+            _record(which)
+        if name == "init":
+            _depth["ray.init"] += 1
+            try:
+                return original(*args, **kwargs)
+            finally:
+                _depth["ray.init"] -= 1
+        return original(*args, **kwargs)
+
+    watched._ablate_watched = True  # type: ignore[attr-defined]
+    setattr(owner, name, watched)
+
+
+def _popen_component(self, args, *rest, **kwargs) -> str | None:
+    """What a new process is: nothing for git and Ray's own daemons (counted as ``ray``)."""
+    if _depth["ray.init"]:
+        return None
+    argv = [args] if isinstance(args, str | os.PathLike) else list(args)
+    text = " ".join(str(a) for a in argv)
+    head = Path(str(argv[0])).name if argv else ""
+    if head == "git":
+        return None
+    if "mlflow" in text and " server" in text:
+        _record("server")
+    if "chrom" in text or "playwright" in text:
+        return "browser"
+    return "subprocess"
+
+
+def _install_watchers() -> None:
+    import gymnasium
+    import ray
+
+    _wrap(ray, "init", "ray")
+    for name in ("get", "wait", "remote"):
+        _wrap(ray, name, "ray")
+    _wrap(gymnasium, "make", lambda *a, **k: "sim")
+    _wrap(subprocess.Popen, "__init__", _popen_component)
+    try:
+        from moto.server import ThreadedMotoServer
+    except ImportError:  # s3 tests skip themselves without moto
+        return
+    _wrap(ThreadedMotoServer, "start", "s3")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    _install_watchers()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    _touched.clear()
+    return (yield)
+
+
+RECORD = os.environ.get("ABLATE_TEST_TIERS_RECORD")  # a path: record, do not enforce
+_recorded: dict[str, dict] = {}
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    report = yield
+    if RECORD:
+        entry = _recorded.setdefault(item.nodeid, {"seconds": 0.0, "components": []})
+        entry["seconds"] += report.duration
+        entry["components"] = sorted(_touched)
+        return report
+    if call.when != "teardown" or not report.passed:
+        return report
+    declared = {m.name for m in item.iter_markers() if m.name in (*HEAVY, "fast")}
+    undeclared = sorted(_touched - declared)
+    if "fast" in declared and _touched:
+        undeclared = sorted(_touched)
+    if undeclared:
+        report.outcome = "failed"
+        report.longrepr = (
+            f"{item.nodeid} started {', '.join(undeclared)} without declaring it: add "
+            f"pytest.mark.{undeclared[0]} to the test or its module"
+            + (" and take it out of the fast tier" if "fast" in declared else "")
+        )
+    return report
+
+
+# ----------------------------------------------------------------------------- one Ray
+
+
+@pytest.fixture(scope="session")
+def fault_armory(tmp_path_factory: pytest.TempPathFactory):
+    """The file the suite's Ray workers read armed faults from (tests/ablate/faults.py)."""
+    from tests.ablate import faults
+
+    armory = faults.Armory(tmp_path_factory.mktemp("faults") / "faults.txt")
+    armory.disarm()
+    return armory
+
+
+@pytest.fixture(scope="session")
+def _ray_cleanup():
+    yield
+    import ray
+
+    ray.shutdown()
+
+
+@pytest.fixture
+def ray_cluster(fault_armory, _ray_cleanup):
+    """The suite's one local Ray (tests/ablate/_ray.py), with the fault hook in every worker
+    process; yields the fault armory, disarmed again after the test."""
+    from tests.ablate._ray import ensure_ray
+
+    ensure_ray(fault_armory.path)
+    yield fault_armory
+    fault_armory.disarm()
