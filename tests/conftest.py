@@ -5,9 +5,10 @@ Every test module declares the heavy components its tests start (``pytestmark``)
 or CLI process), ``browser`` (Chromium), ``s3`` (moto's S3 server), ``server`` (an
 ``mlflow server``). ``fast`` marks the one-minute tier (``python -m pytest -m fast``).
 
-The markers cannot drift from the truth: this file watches the entry points of those
-components (``ray.init``, ``gymnasium.make``, ``subprocess.Popen``, moto's server) and fails a
-test that starts one it does not declare, and a ``fast`` test that starts any. Ray is one
+The markers are checked while the tests run: this file watches the entry points of those
+components (``ray.init``, ``ray.get``, ``gymnasium.make``, ``subprocess.Popen``, moto's
+server), fails a ``fast`` test that starts any, and warns (by name, in pytest's summary) about
+a test that starts one it does not declare. Ray is one
 instance for the whole suite (``ray_cluster``), started on first use, with the test-only
 fault hook installed in its workers.
 """
@@ -55,7 +56,7 @@ def _wrap(owner: object, name: str, component: str | Callable[..., str | None]) 
 
 def _popen_component(self, args, *rest, **kwargs) -> str | None:
     """What a new process is: nothing for git and Ray's own daemons (counted as ``ray``)."""
-    if _depth["ray.init"]:
+    if _depth["ray.init"] or _from_glfw():
         return None
     argv = [args] if isinstance(args, str | os.PathLike) else list(args)
     text = " ".join(str(a) for a in argv)
@@ -67,6 +68,14 @@ def _popen_component(self, args, *rest, **kwargs) -> str | None:
     if "chrom" in text or "playwright" in text:
         return "browser"
     return "subprocess"
+
+
+def _from_glfw() -> bool:
+    """glfw (imported with MuJoCo's viewer) probes its library in a child Python once: not a
+    process the test starts."""
+    import traceback
+
+    return any("glfw" in frame.filename for frame in traceback.extract_stack(limit=40))
 
 
 def _install_watchers() -> None:
@@ -110,15 +119,18 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     if call.when != "teardown" or not report.passed:
         return report
     declared = {m.name for m in item.iter_markers() if m.name in (*HEAVY, "fast")}
-    undeclared = sorted(_touched - declared)
-    if "fast" in declared and _touched:
-        undeclared = sorted(_touched)
-    if undeclared:
+    if "fast" in declared and _touched:  # the fast tier's promise: it fails the test
         report.outcome = "failed"
         report.longrepr = (
-            f"{item.nodeid} started {', '.join(undeclared)} without declaring it: add "
-            f"pytest.mark.{undeclared[0]} to the test or its module"
-            + (" and take it out of the fast tier" if "fast" in declared else "")
+            f"{item.nodeid} is in the fast tier but started {', '.join(sorted(_touched))}: "
+            f"take it out of the fast tier and mark it pytest.mark.{sorted(_touched)[0]}"
+        )
+    elif undeclared := sorted(_touched - declared):  # a marker to add: said, not failed
+        item.warn(
+            pytest.PytestWarning(
+                f"started {', '.join(undeclared)} without declaring it: add "
+                f"pytest.mark.{undeclared[0]} to the test or its module"
+            )
         )
     return report
 

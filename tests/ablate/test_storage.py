@@ -9,6 +9,8 @@ import pytest
 from ablate.storage import StorageError, Store, check_storage, fetch, join
 from ablate.workdir import Workdir
 
+pytestmark = [pytest.mark.s3, pytest.mark.ray, pytest.mark.sim]
+
 
 def test_local_paths_are_made_absolute(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)

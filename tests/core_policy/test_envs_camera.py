@@ -9,6 +9,8 @@ from pydantic import ValidationError
 from core_policy.envs.camera import PointCloudConfig, farthest_point_sample, ray_directions
 from core_policy.envs.metaworld import MetaWorldEnv
 
+pytestmark = [pytest.mark.sim]
+
 SMALL = PointCloudConfig(width=64, height=64, n_points=256)
 
 

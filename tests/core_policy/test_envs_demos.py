@@ -15,6 +15,8 @@ from core_policy.envs import demos as demos_module
 from core_policy.envs.camera import PointCloudConfig
 from core_policy.envs.metaworld import MetaWorldBenchmark, MetaWorldEnv
 
+pytestmark = [pytest.mark.sim]
+
 TASKS = ["button-press-topdown-v3", "handle-press-v3"]
 SMALL = {"width": 48, "height": 48, "n_points": 64}
 

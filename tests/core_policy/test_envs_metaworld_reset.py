@@ -24,6 +24,8 @@ import numpy as np
 from core_policy.envs.camera import PointCloudConfig
 from core_policy.envs.metaworld import MetaWorldEnv
 
+pytestmark = [pytest.mark.sim, pytest.mark.subprocess]
+
 env = MetaWorldEnv(sys.argv[1], PointCloudConfig(width=32, height=32, n_points=32))
 out = []
 for seed in json.loads(sys.argv[2]):

@@ -15,6 +15,8 @@ import pytest
 
 from tests.plugins import POINT_REACH, ROOT, env_with, install, write_plugin
 
+pytestmark = [pytest.mark.sim, pytest.mark.subprocess]
+
 
 def probe(code: str, *sites: Path) -> subprocess.CompletedProcess:
     return subprocess.run(

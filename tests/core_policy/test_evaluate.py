@@ -22,6 +22,8 @@ from core_policy.evaluate import (
     torch_policy_fn,
 )
 
+pytestmark = [pytest.mark.sim]
+
 torch.set_num_threads(1)
 
 

@@ -13,6 +13,8 @@ from core_policy.train import UnsafeCheckpointError, load_policy, train
 
 from .conftest import tiny_config
 
+pytestmark = [pytest.mark.subprocess]
+
 TC = TrainConfig(epochs=3, batch_size=16, warmup_steps=2, seed=7)
 
 

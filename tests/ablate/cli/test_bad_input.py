@@ -19,6 +19,8 @@ from typer.testing import CliRunner
 from ablate.cli import app
 from core_policy.variants import deep_merge
 
+pytestmark = [pytest.mark.sim]
+
 runner = CliRunner()
 
 FAKE: dict[str, Any] = {

@@ -18,6 +18,8 @@ from ablate import records as R
 from tests.ablate.conftest import tiny_study
 from tests.plugins import POINT_REACH, ROOT, env_with, install, write_plugin
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess]
+
 
 def ablate(*args: str, sites: list[Path], timeout: float) -> subprocess.CompletedProcess:
     return subprocess.run(

@@ -20,6 +20,8 @@ from ablate import records as R
 from ablate.cli import app
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess]
+
 ROOT = Path(__file__).resolve().parents[3]
 runner = CliRunner()
 

@@ -31,6 +31,8 @@ from ablate.cli import app
 from tests.ablate.cli.test_cli import _ablate, _wait_unlocked, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess, pytest.mark.server]
+
 MLFLOW = str(Path(sys.executable).with_name("mlflow"))
 runner = CliRunner()
 

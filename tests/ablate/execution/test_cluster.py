@@ -23,6 +23,8 @@ from ablate.spec.loading import load_spec
 from tests.ablate.cli.test_cli import _ablate
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess]
+
 RAY = str(Path(sys.executable).with_name("ray"))
 
 

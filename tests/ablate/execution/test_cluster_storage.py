@@ -54,6 +54,10 @@ def _unshare_unavailable() -> str | None:
 
 pytestmark = [
     pytest.mark.slow,
+    pytest.mark.ray,
+    pytest.mark.sim,
+    pytest.mark.subprocess,
+    pytest.mark.s3,
     pytest.mark.skipif(_unshare_unavailable() is not None, reason=str(_unshare_unavailable())),
 ]
 

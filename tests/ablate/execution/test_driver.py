@@ -13,6 +13,8 @@ from ablate import records as R
 from tests.ablate.cli.test_cli import _ablate, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess]
+
 
 @pytest.mark.slow
 def test_second_driver_is_refused_and_ctrl_c_marks_runs_killed(write_yaml, workdir) -> None:

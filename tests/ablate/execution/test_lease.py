@@ -16,6 +16,8 @@ from ablate.storage import Store
 from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.s3, pytest.mark.sim, pytest.mark.subprocess]
+
 
 def test_a_live_lease_is_exclusive_and_released(s3_server) -> None:
     url = s3_server.uri("lease-a", "lease.json")

@@ -9,6 +9,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+import pytest
+
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess]
+
 ROOT = Path(__file__).resolve().parents[3]
 
 

@@ -11,6 +11,8 @@ from ablate.spec.loading import load_spec
 from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.sim]
+
 
 @pytest.fixture
 def tiny_run(write_yaml):

@@ -5,10 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from ablate.execution.worker import run_one
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from tests.ablate.conftest import TINY_STUDY
+
+pytestmark = [pytest.mark.sim]
 
 ACT_SPEC = Path(__file__).resolve().parents[3] / "specs" / "act.yaml"
 

@@ -27,6 +27,8 @@ from ablate.spec.loading import load_spec
 from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
 from tests.ablate.conftest import tiny_study
 
+pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess, pytest.mark.browser]
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 if not Path(CHROMIUM).exists() and os.environ.get("ABLATE_REQUIRE_BROWSER") != "1":
     pytest.skip(
