@@ -43,7 +43,11 @@ WorkdirOpt = Annotated[
 ]
 SetOpt = Annotated[
     list[str] | None,
-    typer.Option("--set", help="override a spec key after merging: key.path=value (repeatable)"),
+    typer.Option(
+        "--set",
+        help="override a spec key after merging: key.path=value, list items as [N] "
+        "(e.g. variants[1].diff.train.lr=1e-3; repeatable)",
+    ),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON instead of a table")]
 AddressOpt = Annotated[

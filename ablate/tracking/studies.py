@@ -12,8 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import yaml
-
 from ablate.tracking.results import list_studies
 from ablate.types import ReportError
 
@@ -38,14 +36,21 @@ class SpecHints:
 
 
 def read_spec_hints(path: Path) -> SpecHints:
-    """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order."""
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-        raise ReportError(f"{path}: cannot read spec: {e}") from None
-    name = raw.get("name") if isinstance(raw, dict) else None
+    """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order.
+    The file is read within the spec bounds (ablate.spec.files): a hostile file is one line."""
+    from ablate.spec.files import MAX_SPEC_BYTES, load_yaml_text
     from ablate.spec.loading import load_spec
     from ablate.spec.models import SpecError
+
+    try:
+        if path.is_file() and path.stat().st_size > MAX_SPEC_BYTES:
+            raise ReportError(f"{path}: cannot read spec: larger than {MAX_SPEC_BYTES} bytes")
+        raw = load_yaml_text(path.read_text(), str(path)) or {}
+    except (OSError, UnicodeDecodeError) as e:
+        raise ReportError(f"{path}: cannot read spec: {e}") from None
+    except SpecError as e:
+        raise ReportError(f"{path}: cannot read spec: {e.issues[0].message}") from None
+    name = raw.get("name") if isinstance(raw, dict) else None
 
     try:
         spec = load_spec(path)

@@ -269,3 +269,36 @@ def test_an_extends_fan_out_is_bounded(tmp_path: Path, monkeypatch) -> None:
     _write(tmp_path, files)
     line = _one_line_error(_plan(tmp_path, "f0.yaml"))
     assert f"extends reads more than {MAX_SPEC_FILES} files in all" in line, line
+
+
+@pytest.fixture(scope="module")
+def empty_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A work directory with an (empty) tracking store, for `ablate report`."""
+    from mlflow.tracking import MlflowClient
+
+    wd = tmp_path_factory.mktemp("store") / "wd"
+    wd.mkdir()
+    MlflowClient(f"sqlite:///{wd / 'mlflow.db'}").search_experiments()
+    return wd
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        (alias_bomb(), f"more than {MAX_NODES} values"),
+        ("name: deep\npolicy: " + "[" * 3000 + "]" * 3000 + "\n", "nested deeper than"),
+        ("name: big\ntrain: {epochs: " + "9" * 5000 + "}\n", "integer of 5000 characters"),
+    ],
+    ids=["alias bomb", "3000-deep", "5000 digits"],
+)
+def test_report_reads_a_spec_within_the_bounds(
+    empty_store: Path, tmp_path: Path, content: str, says: str
+) -> None:
+    """`ablate report SPEC` reads the spec's name before loading it: within the bounds too."""
+    _write(tmp_path, {"bad.yaml": content})
+    args = ["report", str(tmp_path / "bad.yaml"), "--workdir", str(empty_store)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bad.yaml: cannot read spec: YAML" in lines[0], lines
+    assert says in lines[0] and "Traceback" not in result.output

@@ -18,7 +18,8 @@ from ablate.tracking.tracker import Tracker, episodes_artifact
 from ablate.workdir import Workdir
 from tests.ablate.tracking.test_tracking import SPEC
 
-pytestmark = pytest.mark.fast
+# Starts no heavy component, but each test creates a sqlite MLflow store (seconds): not fast.
+pytestmark: list[pytest.MarkDecorator] = []
 
 
 def _rows(epoch: int, n: int = 2, task: str = "reach-v3", start: int = 0) -> list[dict]:
