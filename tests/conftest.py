@@ -61,7 +61,7 @@ def _popen_component(self, args, *rest, **kwargs) -> str | None:
     argv = [args] if isinstance(args, str | os.PathLike) else list(args)
     text = " ".join(str(a) for a in argv)
     head = Path(str(argv[0])).name if argv else ""
-    if head == "git":
+    if head in ("git", "uname"):  # version probes (MLflow's first import runs `uname -p`)
         return None
     if "mlflow" in text and " server" in text:
         _record("server")
