@@ -14,6 +14,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.sim, pytest.mark.subprocess]
 
 ROOT = Path(__file__).resolve().parents[2]
 TASK = "pick-place-v3"  # its reset_model rejects invalid layouts (a while loop over draws)
@@ -23,8 +26,6 @@ import hashlib, json, sys
 import numpy as np
 from core_policy.envs.camera import PointCloudConfig
 from core_policy.envs.metaworld import MetaWorldEnv
-
-pytestmark = [pytest.mark.sim, pytest.mark.subprocess]
 
 env = MetaWorldEnv(sys.argv[1], PointCloudConfig(width=32, height=32, n_points=32))
 out = []
