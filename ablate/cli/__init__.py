@@ -281,7 +281,7 @@ def ui(
         base = server or f"http://127.0.0.1:{port}"
         page = base
         if study is not None:
-            from ablate.spec.files import extends_anywhere
+            from ablate.spec.reading import extends_anywhere
             from ablate.tracking.ui import study_page
 
             with extends_anywhere(allow_extends_outside):

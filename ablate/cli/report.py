@@ -79,7 +79,7 @@ def report(
     latest `ablate run` recorded); runs of another configuration are left out and counted.
     """
     from ablate.report.build import ReportOptions, make_report_in, parse_formats
-    from ablate.spec.files import extends_anywhere
+    from ablate.spec.reading import extends_anywhere
 
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads the store

@@ -16,14 +16,7 @@ import yaml
 from pydantic import ValidationError
 
 from ablate.spec.checks import adapter_validation_issues, option_issues, seed_issues
-from ablate.spec.files import (
-    Provenance,
-    SpecError,
-    SpecIssue,
-    apply_overrides,
-    flatten_keys,
-    load_yaml_chain,
-)
+from ablate.spec.files import Provenance, SpecError, SpecIssue, flatten_keys
 from ablate.spec.models import (
     _AUTO_TRAIN,
     BenchmarkInfo,
@@ -33,6 +26,7 @@ from ablate.spec.models import (
     StudySpec,
     VariantSpec,
 )
+from ablate.spec.reading import apply_overrides, load_yaml_chain
 from ablate.spec.tuning import tuning_seed_issues
 from ablate.types import CheckpointRule
 from core_policy.config import PolicyConfig, TrainConfig
@@ -66,7 +60,7 @@ def load_spec(
     Every problem is reported at once: when the study itself does not validate, the variants'
     diffs are still checked against the models, so a typo in a diff is not hidden behind a
     study-level error until that one is fixed. ``allow_extends_outside``: see
-    :func:`ablate.spec.files.load_yaml_chain` (None: the CLI's setting).
+    :func:`ablate.spec.reading.load_yaml_chain` (None: the CLI's setting).
     """
     raw, prov = load_yaml_chain(Path(path), allow_outside=allow_extends_outside)
     raw = apply_overrides(raw, overrides, prov)

@@ -38,9 +38,9 @@ class SpecHints:
 def read_spec_hints(path: Path) -> SpecHints:
     """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order.
     The file is read within the spec bounds (ablate.spec.files): a hostile file is one line."""
-    from ablate.spec.files import MAX_SPEC_BYTES, load_yaml_text
     from ablate.spec.loading import load_spec
     from ablate.spec.models import SpecError
+    from ablate.spec.reading import MAX_SPEC_BYTES, load_yaml_text
 
     try:
         if path.is_file() and path.stat().st_size > MAX_SPEC_BYTES:

@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 import ablate.tracking.tracker  # noqa: F401  (MLflow's first import runs `uname -p`: at collection)
 from ablate.cli import app
-from ablate.spec.files import MAX_DEPTH, MAX_NODES, MAX_SPEC_BYTES, MAX_SPEC_FILES
+from ablate.spec.reading import MAX_DEPTH, MAX_NODES, MAX_SPEC_BYTES, MAX_SPEC_FILES
 from tests.ablate.cli.test_bad_input import FAKE
 
 pytestmark = pytest.mark.fast
