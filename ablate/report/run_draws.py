@@ -21,7 +21,8 @@ run, shared by its evaluations). A 0/n or n/n run is then not certainty, and a s
 posterior mean is (k + 1/2) / (n + 1), the Jeffreys posterior mean.
 
 Runs whose per-episode outcomes are unknown (no ``episodes/<epoch>.json``, nor an older
-run's ``episodes.json``) fall back to independent Jeffreys draws per evaluation: nothing pairs them, and the caption says which labels did.
+run's ``episodes.json``) fall back to independent Jeffreys draws per evaluation: nothing
+pairs them, and the caption says which labels did.
 """
 
 from __future__ import annotations

@@ -6,7 +6,6 @@ newer per-evaluation tables of a resumed run)."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
@@ -15,8 +14,7 @@ from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.results import episode_artifacts, load_episode_outcomes, load_study_runs
 from ablate.tracking.tracker import Tracker, episodes_artifact
-from ablate.workdir import Workdir
-from tests.ablate.tracking.test_tracking import SPEC
+from tests.ablate.tracking.conftest import SPEC
 
 # Starts no heavy component, but each test creates a sqlite MLflow store (seconds): not fast.
 pytestmark: list[pytest.MarkDecorator] = []
@@ -26,14 +24,6 @@ def _rows(epoch: int, n: int = 2, task: str = "reach-v3", start: int = 0) -> lis
     return [{"epoch": epoch, "task": task, "eval_seed": 100_000, "seed": 100_000 + i,
              "success": i % 2 == 0, "steps": 5, "first_success_step": 3 if i % 2 == 0 else None}
             for i in range(start, start + n)]  # fmt: skip
-
-
-@pytest.fixture
-def study(fake_benchmark, write_yaml, tmp_path: Path):
-    spec = load_spec(write_yaml("a.yaml", SPEC))
-    tracker = Tracker(Workdir.resolve(tmp_path / "wd"))
-    exp_id, parent_id = tracker.begin_study(spec)
-    return spec, plan(spec), tracker, exp_id, parent_id
 
 
 def _written(tracker: Tracker, monkeypatch) -> list[str]:
@@ -56,8 +46,8 @@ def _outcomes(tracker: Tracker, spec, run_id: str) -> dict[int, dict]:
     return {epoch: v for (_, _, epoch), v in sorted(out.items(), key=lambda kv: kv[0][2])}
 
 
-def test_each_evaluation_writes_its_own_table_only(study, monkeypatch) -> None:
-    spec, runs, tracker, exp_id, parent_id = study
+def test_each_evaluation_writes_its_own_table_only(tracked_study, monkeypatch) -> None:
+    spec, runs, tracker, exp_id, parent_id = tracked_study
     run_id = tracker.start_run(exp_id, parent_id, runs[0], None, attempt=1)
     written = _written(tracker, monkeypatch)
     for epoch in (1, 2, 3):
@@ -78,8 +68,10 @@ def test_each_evaluation_writes_its_own_table_only(study, monkeypatch) -> None:
                            (100_000, 100_002): True}  # fmt: skip
 
 
-def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(study, write_yaml) -> None:
-    spec, runs, tracker, exp_id, parent_id = study
+def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(
+    tracked_study, write_yaml
+) -> None:
+    spec, runs, tracker, exp_id, parent_id = tracked_study
     run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
     for epoch in (1, 2):
         tracker.log_metrics(run_id, {R.METRIC_TASK_SUCCESS.format(task="reach-v3"): 0.5}, epoch)

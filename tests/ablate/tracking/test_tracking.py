@@ -13,36 +13,15 @@ from ablate.spec.loading import load_spec
 from ablate.tracking.results import read_episode_rows
 from ablate.tracking.tracker import Tracker, episodes_artifact, flatten
 from ablate.workdir import Workdir
-
-SPEC = {
-    "name": "study-a",
-    "benchmark": {"name": "fake"},
-    "tasks": ["reach-v3"],
-    "seeds": [0],
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
-    "train": {"epochs": 2},
-    "eval": {"every_epochs": 1, "episodes": 2},
-    "variants": [
-        {"name": "dp3", "diff": {"policy": {"trend": {"enabled": False}}}},
-        {"name": "ours"},
-    ],
-}
-
-
-@pytest.fixture
-def setup(fake_benchmark, write_yaml, tmp_path: Path):
-    spec = load_spec(write_yaml("a.yaml", SPEC))
-    tracker = Tracker(Workdir.resolve(tmp_path / "wd"))
-    exp_id, parent_id = tracker.begin_study(spec)
-    return spec, plan(spec), tracker, exp_id, parent_id
+from tests.ablate.tracking.conftest import SPEC
 
 
 def _history(tracker: Tracker, run_id: str, key: str) -> list[tuple[int, float]]:
     return [(m.step, m.value) for m in tracker.client.get_metric_history(run_id, key)]
 
 
-def test_study_parent_and_child_tags(setup) -> None:
-    spec, runs, tracker, exp_id, parent_id = setup
+def test_study_parent_and_child_tags(tracked_study) -> None:
+    spec, runs, tracker, exp_id, parent_id = tracked_study
     assert tracker.begin_study(spec) == (exp_id, parent_id)  # reused, not duplicated
     parent = tracker.client.get_run(parent_id).data.tags
     assert parent[R.TAG_KIND] == R.KIND_STUDY and parent[R.TAG_BASELINE] == "dp3"
@@ -67,8 +46,8 @@ def test_study_parent_and_child_tags(setup) -> None:
     assert flatten({"a": {"b": [1, 2]}, "c": 3}) == {"a.b": "[1, 2]", "c": "3"}
 
 
-def test_metrics_are_logged_once_per_step_also_after_reopening(setup) -> None:
-    _, runs, tracker, exp_id, parent_id = setup
+def test_metrics_are_logged_once_per_step_also_after_reopening(tracked_study) -> None:
+    _, runs, tracker, exp_id, parent_id = tracked_study
     run_id = tracker.start_run(exp_id, parent_id, runs[0], None, attempt=1)
     tracker.log_metrics(run_id, {"loss": 1.0}, 1)
     tracker.log_metrics(run_id, {"loss": 9.0}, 1)  # a replay: ignored
@@ -94,16 +73,16 @@ def test_metrics_are_logged_once_per_step_also_after_reopening(setup) -> None:
     assert again.client.get_run(run_id).info.status == "RUNNING"
 
 
-def test_stale_running_runs_become_killed(setup) -> None:
-    _, runs, tracker, exp_id, parent_id = setup
+def test_stale_running_runs_become_killed(tracked_study) -> None:
+    _, runs, tracker, exp_id, parent_id = tracked_study
     run_id = tracker.start_run(exp_id, parent_id, runs[0], None, attempt=1)
     assert set(tracker.mark_stale(exp_id)) == {"study-a", runs[0].name}
     run = tracker.client.get_run(run_id)
     assert run.info.status == "KILLED" and "driver stopped" in run.data.tags[R.TAG_ERROR]
 
 
-def test_copy_into_another_study_and_statuses(setup, fake_benchmark, write_yaml) -> None:
-    spec, runs, tracker, exp_id, parent_id = setup
+def test_copy_into_another_study_and_statuses(tracked_study, fake_benchmark, write_yaml) -> None:
+    spec, runs, tracker, exp_id, parent_id = tracked_study
     assert tracker.statuses(spec.name, runs, live=False) == ["pending", "pending"]
     run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
     for epoch in (1, 2):
@@ -136,11 +115,11 @@ def test_copy_into_another_study_and_statuses(setup, fake_benchmark, write_yaml)
     assert summary["study-b"]["finished"] == 1
 
 
-def test_readers_see_what_the_writer_wrote(setup) -> None:
+def test_readers_see_what_the_writer_wrote(tracked_study) -> None:
     """The results reader (another module) parses our runs: the records.py contract holds."""
     from ablate.tracking.results import load_study_info, load_study_runs
 
-    spec, runs, tracker, exp_id, parent_id = setup
+    spec, runs, tracker, exp_id, parent_id = tracked_study
     run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
     tracker.log_eval(run_id, 2, {"reach-v3": 0.5}, {"reach-v3": 2})
     tracker.finish_run(run_id, None, 0)
@@ -170,10 +149,12 @@ def _row(epoch: int, seed: int) -> dict:
             "success": True, "steps": 5, "first_success_step": 3}  # fmt: skip
 
 
-def test_a_reopened_run_keeps_its_episodes_and_failures_surface(setup, tmp_path: Path) -> None:
+def test_a_reopened_run_keeps_its_episodes_and_failures_surface(
+    tracked_study, tmp_path: Path
+) -> None:
     from ablate.tracking.tracker import TrackingError
 
-    _spec, runs, _tracker, exp_id, parent_id = setup
+    _spec, runs, _tracker, exp_id, parent_id = tracked_study
     wd = Workdir.resolve(tmp_path / "wd")
     fresh = Tracker(wd).start_run(exp_id, parent_id, runs[0], None, attempt=1)
     again = Tracker(wd)  # a reopened run with no evaluation yet: "not there yet" is no error
