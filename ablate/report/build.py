@@ -75,7 +75,7 @@ from ablate.types import ReportError
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:
-    pass
+    from ablate.report.scope import PlannedRun
 
 log = logging.getLogger(__name__)
 
@@ -106,21 +106,34 @@ def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(items))
 
 
-def _columns(records: list[R.RunRecord], order: Sequence[str], base: str | None, meth: str | None):
+def _columns(
+    records: list[R.RunRecord],
+    order: Sequence[str],
+    base: str | None,
+    meth: str | None,
+    never_run: Sequence[PlannedRun] = (),
+):
     """Column order: the declared variant order, else baseline, method, then first-seen order;
-    published columns after all measured ones, in import order."""
+    published columns after all measured ones, in import order. A planned variant with no run
+    in the store yet (``never_run``) is an empty column on its planned axis, so an interim
+    report shows every variant of its spec, not only those that have started."""
     info: dict[str, list[R.RunRecord]] = {}
     for rec in records:
         info.setdefault(label_of(rec.variant, rec.imported), []).append(rec)
+    axis_of = {p.variant: p.axis for p in never_run if p.variant not in info}
     rank: dict[str, int] = {}
     for v in (*order, base, meth):
         if v:
             rank.setdefault(v, len(rank))
     measured = [lab for lab, recs in info.items() if not recs[0].imported]
+    measured += list(axis_of)
     measured.sort(key=lambda lab: rank.get(lab, len(rank)))
     published = [lab for lab, recs in info.items() if recs[0].imported]
     out = {}
     for lab in measured + published:
+        if lab in axis_of:
+            out[lab] = ColumnInfo(lab, lab, axis_of[lab], False, None)
+            continue
         recs = info[lab]
         params = Counter(r.params for r in recs if r.params).most_common(1)
         axis = Counter(r.axis for r in recs).most_common(1)[0][0]
@@ -156,13 +169,13 @@ def build_report(
     order = (hints.variants if hints else ()) or info.variant_order
     baseline = options.baseline or (hints and hints.baseline) or info.baseline or None
     method = options.method or (hints and hints.method) or info.method or None
-    columns = _columns(records, order, baseline, method)
-    if not columns and scope.left_out:
+    columns = _columns(records, order, baseline, method, scope.absent)
+    if not records and scope.left_out:
         raise ReportError(
             f"study {study!r} has no runs of this configuration yet "
             f"({scope.caption().removeprefix('Configuration: ').rstrip('.')})"
         )
-    if not columns:
+    if not records:
         raise ReportError(f"study {study!r} has no runs yet (only its parent run)")
     base_label = _resolve_label(baseline, columns) or next(iter(columns))
     method_label = _resolve_label(method, columns)
@@ -221,7 +234,8 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
             paths.append(path)
     if options.figure:
         s = report.summary
-        paths += save(ablation_figure(s), out_dir / "ablation", description=s.caption)
+        note = report.scope.progress() if report.scope is not None else None
+        paths += save(ablation_figure(s, note), out_dir / "ablation", description=s.caption)
         sections = [(axis, [r.info.label for r in rows]) for axis, rows in s.sections()]
         fig = checkpoint_figure(report.tidy, sections, _curve_title(report), s.baseline, s.method)
         paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)

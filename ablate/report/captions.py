@@ -44,8 +44,15 @@ def missing_lines(
     seeds = selected.groupby(["label", "task"])["seed"].nunique().to_dict() if len(selected) else {}
     extra = "" if rule.needs_finished_run else f"; a cell needs an evaluation at epoch {rule.value}"
     lines = []
+    never_started = {run.variant for run in never_run}
     for lab, col in columns.items():
         absent = [t for t in tasks if (lab, t) not in seeds]
+        if (
+            col.params is None
+            and lab in never_started
+            and not any(label_of(r.variant, r.imported) == lab for r in records)
+        ):
+            continue  # a variant with no run at all: its not-started line below says it
         if absent and col.imported:
             lines.append(f"{lab}: not reported for {len(absent)} task(s): {', '.join(absent)}")
         elif absent:
@@ -63,7 +70,12 @@ def missing_lines(
     for run in never_run:
         never.setdefault(run.variant, []).append(run.describe())
     for variant, runs in never.items():
-        lines.append(f"{variant}: {len(runs)} planned run(s) not started: {', '.join(runs)}")
+        text = f"{len(runs)} planned run(s) not started: {', '.join(runs)}"
+        at = next((i for i, line in enumerate(lines) if line.startswith(f"{variant}: ")), None)
+        if at is None:
+            lines.append(f"{variant}: {text}")
+        else:  # one line per variant: what is missing and what has not started
+            lines[at] += f"; {text}"
     return lines
 
 

@@ -33,14 +33,15 @@ def _style(ax) -> None:
     ax.grid(axis="y", linewidth=0.3, alpha=0.5)
 
 
-def ablation_figure(summary: Summary) -> Figure:
+def ablation_figure(summary: Summary, note: str | None = None) -> Figure:
     """Top row, one panel per axis: a point per variant with its 95% interval, horizontal
     lines at the baseline's and the full method's overall success. Bottom row: each variant's
     paired Δ with its interval, filled where the (family-adjusted) verdict is resolved, hollow
     where it is not. An ablation study (variants besides the baseline and the method) shows
     Δ vs the method, with the method at 0 and the baseline's own Δ vs the method as reference
     lines: the question an ablation asks is whether removing a part hurts the full model. A
-    study of the baseline and the method alone shows the method's Δ vs the baseline."""
+    study of the baseline and the method alone shows the method's Δ vs the baseline. ``note``
+    (an interim study's progress) is printed under the panels."""
     sections = summary.sections()
     panels = []
     for axis, rows in sections:
@@ -93,13 +94,18 @@ def ablation_figure(summary: Summary) -> Figure:
             handles, labels, loc="outside upper center", ncols=len(handles), frameon=False,
             fontsize=SMALL,
         )  # fmt: skip
+    if note:
+        fig.supxlabel(note, fontsize=SMALL, color="tab:red")
     return fig
 
 
 def _point(ax, x: int, ci, row, filled: bool) -> None:
     """A point with its 95% interval (percent); 'missing' where there is no estimate."""
     if not np.isfinite(ci.point):
-        ax.annotate("missing", (x, 0), ha="center", fontsize=6, color="0.5")
+        ax.annotate(
+            "no result", (x, 0.03), xycoords=("data", "axes fraction"), ha="center",
+            fontsize=6, color="0.5",
+        )  # fmt: skip
         return
     y = 100 * ci.point
     err = [[y - 100 * ci.low], [100 * ci.high - y]] if np.isfinite(ci.low) else None

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
@@ -113,6 +114,18 @@ class Scope:
         ]
         return kept
 
+    def progress(self) -> str | None:
+        """'Interim: k of n planned runs finished (...)' while the plan is unfinished."""
+        if self.planned is None or not self.unfinished:
+            return None
+        counts = Counter("not started" if s == "absent" else s for _, s in self.unfinished)
+        done = len(self.planned) - len(self.unfinished)
+        rest = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        return (
+            f"INTERIM: {done} of {len(self.planned)} planned runs finished ({rest}); "
+            f"every number here can change as the rest finish"
+        )
+
     def caption(self) -> str:
         """One sentence for every caption: which configuration, and what was left out."""
         if self.all_configs:
@@ -128,6 +141,9 @@ class Scope:
                 )
         else:
             parts = [f"Configuration: {self.description}"]
+        progress = self.progress()
+        if progress:
+            parts.append(progress)
         if self.left_out:
             n = len(self.left_out)
             parts.append(

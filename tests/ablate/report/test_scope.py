@@ -68,7 +68,7 @@ def test_report_after_an_edited_spec_has_only_the_new_plan(
     uri = workdir.tracking_uri
 
     prov, md, header = _report(str(new_path), uri, tmp_path / "new")
-    assert header[:3] == ["category", "task", "dp3"] and "ours" not in header
+    assert header[:4] == ["category", "task", "dp3", "ours"]  # ours: planned, an empty column
     assert prov["run_keys"] == [dp3.run_key]
     assert prov["left_out_runs"] == {"count": 4, "keys": sorted(old_keys)}
     assert prov["missing_runs"] == [
@@ -84,6 +84,7 @@ def test_report_after_an_edited_spec_has_only_the_new_plan(
     )
     assert f"ours: 1 planned run(s) not started: {TASK} seed 0" in md
     assert "seeds: 1;" in md
+    assert "INTERIM: 1 of 2 planned runs finished (1 not started)" in md
 
     # By study name: the spec the latest `ablate run` recorded, the same plan, said so.
     prov, md, _ = _report("edited", uri, tmp_path / "by-name")
