@@ -13,8 +13,11 @@ written last; a dataset that lacks them, whose shapes disagree or whose bytes ch
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import re
 import shutil
+import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -71,6 +74,83 @@ def array_checksum(arr: Any) -> str:
     for block in frame_blocks(arr):
         h.update(np.ascontiguousarray(block).data)
     return h.hexdigest()
+
+
+def tree_stamp(path: Path) -> str:
+    """sha256 of every file's relative path, size and modification time under ``path`` (a
+    directory store, or one file): any rewrite of a chunk through the filesystem changes it.
+    Re-checking it costs a stat per file, not a read of the data."""
+    path = Path(path)
+    entries: list[list[Any]] = []
+    if path.is_file():
+        st = path.stat()
+        entries.append(["", st.st_size, st.st_mtime_ns])
+    for folder, dirs, files in os.walk(path):
+        dirs.sort()
+        for name in sorted(files):
+            st = os.stat(os.path.join(folder, name))
+            rel = os.path.relpath(os.path.join(folder, name), path)
+            entries.append([rel, st.st_size, st.st_mtime_ns])
+    return sha256_of(entries)
+
+
+_CONTENT: dict[tuple[str, str], dict[str, str]] = {}  # (resolved path, tree_stamp) -> checksums
+
+
+def content_checksums(path: Path) -> dict[str, str]:
+    """array_checksum of every array of the zarr at ``path``, keyed like open_arrays.
+
+    Why remembered: a run key follows a dataset's content, and hashing a paper-scale dataset
+    means decompressing gigabytes at every plan and in every run. The result is kept per
+    (path, tree_stamp), in this process and in the per-user private cache (a file another user
+    could not have written), so a later call re-stats the files and re-reads them only after
+    they changed.
+    """
+    resolved = Path(path).resolve()
+    stamp = tree_stamp(resolved)
+    memo = (str(resolved), stamp)
+    if memo not in _CONTENT:
+        record = _content_record(resolved)
+        sums = _read_record(record, resolved, stamp)
+        if sums is None:
+            sums = {name: array_checksum(arr) for name, arr in open_arrays(resolved).items()}
+            if record is not None and tree_stamp(resolved) == stamp:  # unchanged while hashed
+                _write_record(record, {"path": str(resolved), "stamp": stamp, "checksums": sums})
+        _CONTENT[memo] = sums
+    return dict(_CONTENT[memo])
+
+
+def _content_record(resolved: Path) -> Path | None:
+    from core_policy.envs.private_cache import user_cache_dir
+
+    try:
+        return user_cache_dir("zarr-content") / f"{sha256_of(str(resolved))}.json"
+    except OSError:  # no private cache here (read-only home, unsafe directory): compute
+        return None
+
+
+def _read_record(record: Path | None, resolved: Path, stamp: str) -> dict[str, str] | None:
+    """The remembered checksums, only for this path at this stamp; unreadable = absent."""
+    if record is None:
+        return None
+    try:
+        saved = json.loads(record.read_text())
+        if saved["path"] == str(resolved) and saved["stamp"] == stamp:
+            return {str(k): str(v) for k, v in saved["checksums"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    return None
+
+
+def _write_record(record: Path, data: dict[str, Any]) -> None:
+    tmp = record.with_name(f".{record.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        tmp.write_text(json.dumps(data))
+        os.replace(tmp, record)
+    except OSError:
+        pass  # a cache: the next call hashes again
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_replay(
@@ -215,3 +295,47 @@ def build_cached(
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return final
+
+
+def tree_bytes(path: Path) -> int:
+    """Bytes of the files under ``path`` (or of the file), symlinks not followed."""
+    if not path.is_dir() or path.is_symlink():
+        return os.lstat(path).st_size
+    return sum(
+        os.lstat(os.path.join(folder, f)).st_size
+        for folder, _, files in os.walk(path)
+        for f in files
+    )
+
+
+_LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?:tmp-(?P<pid>\d+)-|stale-)[0-9a-f]{8}$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # someone else's process (EPERM): alive
+        return True
+    return True
+
+
+def build_leftovers(folder: Path, idle_s: float = 600.0) -> list[tuple[Path, str]]:
+    """(path, why) of what build_cached left in the demo cache ``folder`` when its process was
+    killed: stale copies it was deleting, and temporary copies whose writer (the pid in the
+    name) is gone on this machine and that nothing touched for ``idle_s`` (the folder may be
+    shared with other machines, whose pids mean nothing here). Nothing reads them."""
+    out: list[tuple[Path, str]] = []
+    for p in sorted(folder.glob(".*")) if folder.is_dir() else []:
+        m = _LEFTOVER.match(p.name)
+        if m is None:
+            continue
+        if m["pid"] is None:
+            out.append((p, "stale demo cache left by an interrupted rebuild"))
+            continue
+        newest = max((os.lstat(os.path.join(d, f)).st_mtime for d, _, fs in os.walk(p) for f in fs),
+                     default=os.lstat(p).st_mtime)  # fmt: skip
+        if not _pid_alive(int(m["pid"])) and time.time() - newest > idle_s:
+            out.append((p, f"partial demo cache of a dead writer (pid {m['pid']})"))
+    return out

@@ -18,15 +18,22 @@ import numpy as np
 import zarr
 
 from core_policy.envs.base import Benchmark, DatasetRef
+from core_policy.envs.replay_mmap import use_map_dir
 from core_policy.envs.replay_zarr import (
     DATA_KEYS,
     Episode,
     array_checksum,
     build_cached,
     check_layout,
+    content_checksums,
     digest_of,
     open_arrays,
 )
+
+
+class DatasetChangedError(ValueError):
+    """A zarr whose bytes no longer match the checksums recorded in it: its ``digest``
+    attribute names data it no longer holds, so no run key may be derived from it."""
 
 
 class ZarrBenchmark(Benchmark):
@@ -57,6 +64,7 @@ class ZarrBenchmark(Benchmark):
         if unknown:
             raise ValueError(f"categories name unknown tasks {sorted(unknown)}; has {self._tasks}")
         self._categories = {t: (categories or {}).get(t, "all") for t in self._tasks}
+        self.source_digest  # noqa: B018 -- an edited file is refused here, while a spec loads
 
     def tasks(self) -> list[str]:
         return list(self._tasks)
@@ -85,10 +93,31 @@ class ZarrBenchmark(Benchmark):
 
     @cached_property
     def source_digest(self) -> str:
-        """The file's own digest attribute, else a hash of its content."""
-        if self._attrs.get("digest"):
+        """What names the file's data in run keys: its ``digest`` attribute while the checksums
+        recorded beside it cover every array and match the bytes on disk now (a file written by
+        replay_zarr.write_replay keeps the keys it always had), else a hash of its content.
+
+        Why checked: a digest attribute is a claim the file makes about itself; data edited in
+        place without touching it would train under the old data's run keys (results cached,
+        copied or compared as if the data had not changed). The content hash is remembered per
+        version of the files (replay_zarr.content_checksums), so this re-reads them only after
+        they changed. Raises DatasetChangedError when recorded checksums disagree."""
+        content = content_checksums(self.path)
+        recorded = self._attrs.get("checksums") or {}
+        changed = sorted(n for n in content if n in recorded and recorded[n] != content[n])
+        if changed:
+            raise DatasetChangedError(
+                f"{self.path}: {', '.join(changed)} no longer match the checksums recorded in "
+                "the dataset's attributes (edited or damaged after it was written), so its "
+                "'digest' attribute no longer names this data. Rewrite the file "
+                "(core_policy.envs.replay_zarr.write_replay), or delete its 'digest' and "
+                "'checksums' attributes to key its runs by its content."
+            )
+        if self._attrs.get("digest") and set(content) <= set(recorded):
             return str(self._attrs["digest"])
-        return digest_of({name: array_checksum(arr) for name, arr in self._arrays.items()})
+        if "meta/episode_task" not in content:  # the implied one (_arrays): all task 0
+            content["meta/episode_task"] = array_checksum(self._arrays["meta/episode_task"])
+        return digest_of(content)
 
     def _episodes_per_task(self) -> dict[str, list[int]]:
         task_of = self._arrays["meta/episode_task"]
@@ -138,6 +167,7 @@ class ZarrBenchmark(Benchmark):
             raise ValueError(f"{self.path}: asked for {n_demos} demos per task, available {short}")
         digest = self.dataset_digest(names, n_demos, seed)
         if self._is_whole(names, n_demos):
+            use_map_dir(self.path, cache_dir)  # its memory maps go to the demo cache, not beside
             return DatasetRef(path=self.path, digest=digest)
         path = Path(cache_dir) / f"zarr-{digest[:16]}.zarr"
 
