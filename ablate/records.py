@@ -35,6 +35,7 @@ TAG_SOURCE_RUN = "ablate.source_run"  # run id a child was copied from (same key
 TAG_SOURCE_STUDY = "ablate.source_study"  # study of that source run
 TAG_RESUMED_FROM = "ablate.resumed_from_epoch"  # epoch of the checkpoint a resumed run started from
 TAG_ATTEMPTS = "ablate.attempts"  # how many times the driver launched this run
+TAG_CHECKPOINT_RECOVERY = "ablate.checkpoint_recovery"  # a damaged checkpoint set aside, how
 TAG_TRAINING = "ablate.training"  # per_task | mixed (on runs and the study parent)
 TAG_HOST = "ablate.host"  # machine that trained the run (checkpoints live in its run dir)
 TAG_TRIAL = "ablate.trial"  # Optuna trial number of a run made by `ablate tune`

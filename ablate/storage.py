@@ -12,13 +12,18 @@ accepted as long as runs can hold an exclusive lease there (:mod:`ablate.executi
   MLflow writer) reads back from storage to log it. Nothing needs a path both machines see.
 
 Other schemes (``gs://``, ``az://``, ...) are refused until their lease is written: fsspec can
-move their files, but without a conditional write two workers could own one run.
+move their files, but without a conditional write two workers could own one run. For the same
+reason a study refuses an object store that ignores ``If-None-Match`` / ``If-Match`` on PUT
+(:func:`probe_conditional_writes`, a probe object written and deleted once per process):
+S3-compatible stores differ there, and one that ignores them would let a second writer in.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +37,22 @@ _PACKAGES = {"s3": "s3fs"}
 
 class StorageError(ValueError):
     """A storage URI that cannot hold run state (a user mistake: one line, exit code 2)."""
+
+
+class PreconditionFailed(RuntimeError):
+    """A conditional write lost: the object is not (or no longer) what the writer last saw."""
+
+
+def precondition_failed(error: BaseException) -> bool:
+    """True for S3's 412 PreconditionFailed / 409 ConditionalRequestConflict (s3fs wraps them
+    as FileExistsError or OSError; the botocore error is the cause)."""
+    cause = error.__cause__ or error
+    response = getattr(cause, "response", None) or {}
+    code = response.get("Error", {}).get("Code")
+    status = response.get("ResponseMetadata", {}).get("HTTPStatusCode")
+    if code in ("PreconditionFailed", "ConditionalRequestConflict") or status in (409, 412):
+        return True
+    return isinstance(error, FileExistsError) and error.__cause__ is None
 
 
 def _scheme(uri: str) -> str:
@@ -124,6 +145,56 @@ class Store:
         os.replace(tmp, dest)
         return True
 
+    # ------------------------------------------------ object stores: conditional writes
+    def _object(self, name: str) -> tuple[Any, str, str]:
+        fs, root = self._fs()
+        bucket, _, prefix = root.partition("/")
+        return fs, bucket, "/".join(p for p in (prefix, name) if p)
+
+    def read(self, name: str) -> tuple[bytes, str] | None:
+        """An object's bytes and ETag (one GET: both of the same version); None if absent."""
+        from fsspec.asyn import sync
+
+        fs, bucket, key = self._object(name)
+
+        async def get() -> tuple[bytes, str]:
+            out = await fs._call_s3("get_object", Bucket=bucket, Key=key)
+            try:
+                return await out["Body"].read(), str(out["ETag"])
+            finally:
+                out["Body"].close()
+
+        try:
+            return sync(fs.loop, get)
+        except FileNotFoundError:
+            return None
+
+    def write(self, name: str, data: bytes, if_match: str | None) -> str:
+        """Put ``name`` only if it still has ETag ``if_match`` (None: only if it is absent);
+        its new ETag, or PreconditionFailed."""
+        fs, bucket, key = self._object(name)
+        condition = {"IfMatch": if_match} if if_match else {"IfNoneMatch": "*"}
+        try:
+            out = fs.call_s3("put_object", Bucket=bucket, Key=key, Body=data, **condition)
+        except (OSError, ValueError) as e:
+            if precondition_failed(e) or (if_match and isinstance(e, FileNotFoundError)):
+                raise PreconditionFailed(f"{self.url(name)} changed since it was read") from e
+            raise
+        return str(out["ETag"])
+
+    def names(self, under: str) -> list[str]:
+        """Names of the files below ``under`` (relative to this store)."""
+        fs, root = self._fs()
+        try:
+            found = fs.find(f"{root}/{under}")
+        except FileNotFoundError:
+            return []
+        return [f[len(root) + 1 :] for f in found]
+
+    def delete(self, name: str) -> None:
+        fs, root = self._fs()
+        fs.rm_file(f"{root}/{name}")
+
     def upload(self, src: Path, name: str) -> None:
         """Put ``src`` at ``name`` (object stores replace an object atomically)."""
         fs, root = self._fs()
@@ -137,12 +208,55 @@ class Store:
             fs.put_file(str(src), f"{root}/{name}")
 
 
+@functools.cache
+def probe_conditional_writes(uri: str) -> None:
+    """Refuse (StorageError) an object store that does not honour ``If-None-Match: *`` and
+    ``If-Match`` on PUT: the run lease and the journal's fencing rest on them. A probe object
+    is written, overwritten conditionally and deleted; local storage needs no probe."""
+    if is_local(uri):
+        return
+    store, name = Store(uri), f".ablate-probe-{uuid.uuid4().hex}"
+    shown = repr(redact(uri))
+
+    def refused(header: str) -> StorageError:
+        return StorageError(
+            f"storage {shown}: the object store ignores {header} on PUT, so two workers could "
+            f"own one run; use a store with S3 conditional writes (AWS S3, MinIO) or a local path"
+        )
+
+    etag = store.write(name, b"1", None)
+    try:
+        for header, condition in (("If-None-Match", None), ("If-Match", '"0-not-an-etag"')):
+            try:
+                store.write(name, b"2", condition)
+            except PreconditionFailed:
+                continue
+            raise refused(header)
+        try:
+            store.write(name, b"3", etag)
+        except PreconditionFailed:
+            raise refused("a matching If-Match") from None
+    finally:
+        store.delete(name)
+
+
 def fetch(url: str, dest_dir: Path) -> Path | None:
     """Download the file at ``url`` (a local path or a storage URI) into ``dest_dir``; its local
-    path, or None when it does not exist. The driver uses it to log a worker's checkpoint."""
+    path, or None when it does not exist. The driver uses it to log a worker's checkpoint.
+
+    ``url#sha256=<hex>`` also checks the download against that checksum (the one the run's
+    journal recorded): a damaged copy reads as missing, not as a checkpoint."""
+    url, _, fragment = url.partition("#sha256=")
     if is_local(url):
         path = Path(urlparse(url).path if url.startswith("file:") else url)
         return path if path.is_file() else None
     parent, _, name = url.rpartition("/")
     dest = dest_dir / name
-    return dest if Store(parent).download(name, dest) else None
+    if not Store(parent).download(name, dest):
+        return None
+    if fragment:
+        import hashlib
+
+        if hashlib.sha256(dest.read_bytes()).hexdigest() != fragment:
+            return None
+    return dest

@@ -22,6 +22,7 @@ from rich.progress import Progress
 from core_policy.checkpoint import (  # noqa: F401
     CHECKPOINT_NAME,
     Checkpointer,
+    RecordHook,
     UnsafeCheckpointError,
     load_checkpoint_state,
     module_device,
@@ -84,8 +85,13 @@ def train(
     device: str = "cpu",
     checkpoint_every: int = 1,
     on_checkpoint: CheckpointHook | None = None,
+    record_checkpoint: RecordHook | None = None,
 ) -> TrainResult:
-    """Train ``policy_cfg`` on the zarr at ``dataset_path``; resume from ``checkpoint_dir``."""
+    """Train ``policy_cfg`` on the zarr at ``dataset_path``; resume from ``checkpoint_dir``.
+
+    ``record_checkpoint(epoch, sha256)``: called once each new checkpoint is durable, before
+    it becomes the latest (the caller's journal).
+    """
     if train_cfg.num_threads:
         torch.set_num_threads(train_cfg.num_threads)
     _seed_everything(train_cfg.seed)
@@ -98,7 +104,7 @@ def train(
         policy, train_cfg, total_steps=steps_per_epoch * train_cfg.epochs, device=device
     )
     ema = step.ema
-    ckpt = Checkpointer(Path(checkpoint_dir) if checkpoint_dir else None)
+    ckpt = Checkpointer(Path(checkpoint_dir) if checkpoint_dir else None, record_checkpoint)
     start_epoch = _restore(ckpt.load(), policy, step)
 
     metrics: dict[str, float] = {}

@@ -13,13 +13,21 @@ trains a run first takes its lease, kept next to its state in storage:
   counter, so a live lease's ETag keeps changing. A waiter takes over only a lease whose ETag
   it has seen *unchanged for a whole ttl* on its own monotonic clock (no clock of another
   machine is trusted), again with ``If-Match`` on that stale ETag, so of several waiters one
-  wins. A holder whose renewal fails has lost the lease (it stalled for a ttl, or was taken
-  over): :meth:`ObjectLease.check`, called before every upload of a checkpoint, then raises
-  :class:`LeaseLostError` and the stale worker stops before overwriting anyone's state.
+  wins. The ttl is the one written in the lease's body by its holder, never the waiter's own
+  setting: two nodes configured differently still agree on when a lease expires.
+
+  The holder gives the lease up by itself: it notes (on its monotonic clock) when it sent its
+  last renewal that succeeded, and once that is ``ttl - margin`` ago, whatever the reason (a
+  partition, a pause, a slow store), it treats the lease as lost for good. A waiter can only
+  take over a full ttl after it saw that renewal land, so the holder always stops first.
+  :meth:`ObjectLease.check`, called before every upload, then raises :class:`LeaseLostError`
+  and the stale worker stops before overwriting anyone's state. An upload already in flight
+  when that happens is stopped by the data's own fencing (:mod:`ablate.execution.run_state`).
   Release deletes the object (``If-Match``); a killed holder's lease expires after one ttl.
 
-``$ABLATE_LEASE_TTL_S`` sets the ttl (default 60 s): the longest a retry waits for a killed
-worker's lease, and the longest a worker may go unable to reach storage before it is replaced.
+``$ABLATE_LEASE_TTL_S`` sets the ttl of the leases a node takes (default 60 s): the longest a
+retry waits for a killed worker's lease, and the longest a worker may go unable to reach
+storage before it is replaced.
 """
 
 from __future__ import annotations
@@ -38,9 +46,10 @@ from urllib.parse import urlparse
 
 from filelock import FileLock, Timeout
 
-from ablate.storage import is_local
+from ablate.storage import Store, is_local, precondition_failed
 
 DEFAULT_TTL_S = 60.0
+MARGIN_SHARE = 0.25  # the holder stops once its last good renewal is (1 - this) ttl old
 
 
 class RunBusyError(RuntimeError):
@@ -90,9 +99,8 @@ def hold_run(location: str, wait_s: float | None = None) -> Iterator[Lease]:
         finally:
             lock.release()
         return
-    ttl = lease_ttl()
-    lease = ObjectLease(location.rstrip("/") + "/lease.json", ttl)
-    lease.acquire(wait_s or max(60.0, 2 * ttl + 5))
+    lease = ObjectLease(location.rstrip("/") + "/lease.json", lease_ttl())
+    lease.acquire(wait_s)
     try:
         yield lease
     finally:
@@ -114,6 +122,7 @@ class ObjectLease:
         self.etag: str | None = None
         self.counter = 0
         self.lost: str | None = None
+        self.renewed = 0.0  # monotonic time the last successful write of the lease was sent
         self._mutex = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -127,54 +136,76 @@ class ObjectLease:
         )
         return str(out["ETag"])
 
-    def _current(self) -> str | None:
-        try:
-            return str(self.fs.call_s3("head_object", Bucket=self.bucket, Key=self.key)["ETag"])
-        except FileNotFoundError:
+    def _current(self) -> tuple[str, float] | None:
+        """The lease's ETag and the ttl its holder wrote in it (None: no lease)."""
+        got = Store(f"s3://{self.bucket}").read(self.key)
+        if got is None:
             return None
+        data, etag = got
+        try:
+            ttl = float(json.loads(data)["ttl_s"])
+        except (ValueError, KeyError, TypeError):
+            ttl = DEFAULT_TTL_S  # not a lease we wrote: wait the longest default
+        return etag, max(1.0, ttl)
 
     # -------------------------------------------------------------- lifecycle
-    def acquire(self, wait_s: float) -> None:
-        deadline = time.monotonic() + wait_s
-        seen: tuple[str | None, float] = (None, time.monotonic())
+    def acquire(self, wait_s: float | None = None) -> None:
+        """Take the lease, waiting ``wait_s`` (None: 60 s, or two of the holder's ttls)."""
+        start = time.monotonic()
+        seen: tuple[str | None, float] = (None, start)
         while True:
+            sent = time.monotonic()
             try:
                 self.etag = self._put(IfNoneMatch="*")
                 break
             except OSError as e:
-                if not _precondition_failed(e):
+                if not precondition_failed(e):
                     raise
             current = self._current()
             now = time.monotonic()
-            if current is not None and current != seen[0]:
-                seen = (current, now)  # alive (or newly seen): wait a whole ttl from here
-            elif current is not None and now - seen[1] >= self.ttl:
+            ttl = current[1] if current is not None else self.ttl
+            if current is not None and current[0] != seen[0]:
+                seen = (current[0], now)  # alive (or newly seen): wait a whole ttl from here
+            elif current is not None and now - seen[1] >= ttl:
+                sent = time.monotonic()
                 try:  # unchanged for a ttl: its holder is gone; take it over (one taker wins)
-                    self.etag = self._put(IfMatch=current)
+                    self.etag = self._put(IfMatch=current[0])
                     break
                 except OSError as e:  # another taker won, or the holder released it (404)
-                    if not (_precondition_failed(e) or isinstance(e, FileNotFoundError)):
+                    if not (precondition_failed(e) or isinstance(e, FileNotFoundError)):
                         raise
                     seen = (None, now)
-            if now > deadline:
+            limit = wait_s if wait_s is not None else max(60.0, 2 * ttl + 5)
+            if now - start > limit:
                 raise RunBusyError(
                     f"run {self.key.rsplit('/', 2)[-2]} is being trained by another process "
                     f"(its lease s3://{self.bucket}/{self.key} is held)"
                 )
             time.sleep(self.poll_s)
+        self.renewed = sent
         self._thread = threading.Thread(target=self._renew_loop, daemon=True, name="lease")
         self._thread.start()
 
+    def _expired(self) -> bool:
+        """True once the last good renewal was sent ``ttl - margin`` ago (marks it lost)."""
+        age = time.monotonic() - self.renewed
+        if self.lost is None and age > self.ttl * (1 - MARGIN_SHARE):
+            self.lost = f"no renewal reached storage for {age:.1f}s (ttl {self.ttl:g}s)"
+        return self.lost is not None
+
     def _renew(self) -> None:
         with self._mutex:
-            if self.lost is not None or self.etag is None:
+            if self.etag is None or self._expired():
                 return
+            sent = time.monotonic()
             try:
                 self.etag = self._put(IfMatch=self.etag)
-            except OSError as e:
-                if _precondition_failed(e) or isinstance(e, FileNotFoundError):
+                self.renewed = sent
+            except Exception as e:  # any failure to reach storage counts
+                if precondition_failed(e) or isinstance(e, FileNotFoundError):
                     self.lost = f"taken over or expired ({e})"
-                # a transient network error: keep the ETag and try again at the next tick
+                # else unreachable storage: keep the ETag and retry, until the age says lost
+            self._expired()
 
     def _renew_loop(self) -> None:
         while not self._stop.wait(self.ttl / 3):
@@ -196,15 +227,3 @@ class ObjectLease:
                         "delete_object", Bucket=self.bucket, Key=self.key, IfMatch=self.etag
                     )
             self.etag = None
-
-
-def _precondition_failed(error: BaseException) -> bool:
-    """True for S3's 412 PreconditionFailed / 409 ConditionalRequestConflict (s3fs wraps them
-    as FileExistsError or OSError; the botocore error is the cause)."""
-    cause = error.__cause__
-    response = getattr(cause, "response", None) or {}
-    code = response.get("Error", {}).get("Code")
-    status = response.get("ResponseMetadata", {}).get("HTTPStatusCode")
-    if code in ("PreconditionFailed", "ConditionalRequestConflict") or status in (409, 412):
-        return True
-    return isinstance(error, FileExistsError) and cause is None

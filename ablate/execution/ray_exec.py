@@ -274,6 +274,9 @@ class RayExecutor:
                 item.resumed_tagged = True
             loss = event["metrics"].get("loss")
             self.progress.update(item.run.run_key, epoch=event["step"], loss=loss)
+        elif kind == "recovered":  # a damaged checkpoint was set aside (worker's run state)
+            self.tracker.set_tags(run_id, {R.TAG_CHECKPOINT_RECOVERY: event["note"]})
+            self.progress.note(item.run, "recovered", event["note"])
         elif kind == "eval":
             self.tracker.log_eval(
                 run_id, event["step"], event["success"], event["episodes"], event["rows"]

@@ -11,7 +11,7 @@ the first value per (metric, step), ends up with exactly one complete history.
 from __future__ import annotations
 
 import functools
-import json
+import logging
 import os
 import socket
 import time
@@ -23,6 +23,7 @@ from typing import Any
 
 from ablate.code_identity import run_environment
 from ablate.execution.evaluators import POOL, Key, evaluator_key
+from ablate.execution.journal import Journal
 from ablate.execution.lease import RunBusyError
 from ablate.execution.run_state import node_cache, open_run_state
 from ablate.plan.runs import RunSpec
@@ -48,35 +49,6 @@ class RunResult:
     duration_s: float
     host: str = field(default_factory=socket.gethostname)
     phase_s: dict[str, float] = field(default_factory=dict)  # seconds per phase (see Phases)
-
-
-class Journal:
-    """Append-only JSON-lines copy of the events of the current run directory."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def append(self, event: Event) -> None:
-        with self.path.open("a") as f:
-            f.write(json.dumps(event) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-    def keep_until(self, epoch: int) -> list[Event]:
-        """Events of epochs <= ``epoch`` (those a checkpoint covers); later ones are dropped."""
-        events = []
-        if self.path.exists():
-            for line in self.path.read_text().splitlines():
-                try:
-                    event = json.loads(line)
-                except json.JSONDecodeError:  # a torn last line from a kill
-                    continue
-                if event.get("step", 0) <= epoch:
-                    events.append(event)
-        tmp = self.path.with_suffix(".tmp")
-        tmp.write_text("".join(json.dumps(e) + "\n" for e in events))
-        os.replace(tmp, self.path)
-        return events
 
 
 def run_device(gpus: float) -> str:
@@ -132,6 +104,9 @@ def run_one(
     bench = get_benchmark(run.benchmark.name, **run.benchmark.options)
     phases = Phases()
     with open_run_state(str(run_dir)) as state:
+        if state.recovery is not None:  # a damaged checkpoint: said in the log and as a tag
+            logging.getLogger(__name__).warning("run %s: %s", run.run_key, state.recovery)
+            send({"type": "recovered", "run_key": run.run_key, "note": state.recovery})
         with phases.timed("demos"):
             dataset = bench.make_dataset(
                 list(run.tasks), run.data.demos, run.data.seed, node_cache(cache_dir),
@@ -146,6 +121,7 @@ def run_one(
                 run.policy, train_cfg, dataset.path, checkpoint_dir=state.dir, log=session.log,
                 on_epoch_end=session.on_epoch_end, device=device,
                 checkpoint_every=run.eval.every_epochs, on_checkpoint=state.on_checkpoint,
+                record_checkpoint=state.record_checkpoint,
             )  # fmt: skip
             succeeded = True
         finally:

@@ -9,6 +9,7 @@ import pytest
 
 from ablate.execution import worker
 from ablate.execution.lease import LeaseLostError, ObjectLease, RunBusyError, hold_run
+from ablate.execution.run_state import stored_checkpoint
 from ablate.execution.worker import run_one
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
@@ -73,12 +74,14 @@ def test_run_state_in_s3_resumes_from_its_last_checkpoint(
         run_one(run, run_dir=location, cache_dir=workdir.data_dir)
     monkeypatch.setattr(worker, "EPOCH_HOOKS", [])
     store = Store(location)
-    assert store.exists("latest.ckpt") and store.exists("events.jsonl")
+    assert store.exists(stored_checkpoint(location)) and store.exists("events.jsonl")
     assert not store.exists("lease.json")  # released by the failed attempt
     assert not workdir.run_dir(run.run_key).exists()
     events: list[dict] = []
     result = run_one(run, run_dir=location, cache_dir=workdir.data_dir, emit=events.append)
     assert result.resumed_from_epoch == 2
-    assert result.checkpoint == f"{location}/latest.ckpt"
+    named = stored_checkpoint(location)
+    assert result.checkpoint.startswith(f"{location}/{named}#sha256=")
+    assert named.startswith("ckpt/000004-") and len(store.names("ckpt")) == 2  # two generations
     replayed = [(e["type"], e["step"]) for e in events if e.get("replayed")]
     assert replayed == [("train", 1), ("train", 2), ("eval", 2)]
