@@ -28,6 +28,7 @@ from mlflow.tracking import MlflowClient
 
 from ablate import records as R
 from ablate.execution import ray_exec
+from ablate.execution.run_state import stored_checkpoint
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
@@ -175,7 +176,8 @@ def _sees_workdir(root: Path) -> list[str]:
 def _checkpoint_epoch(store: Store, tmp: Path) -> int | None:
     import torch
 
-    if not store.download("latest.ckpt", tmp / "probe.ckpt"):
+    name = stored_checkpoint(store.uri)  # the generation the run's journal names
+    if name is None or not store.download(name, tmp / "probe.ckpt"):
         return None
     return int(torch.load(tmp / "probe.ckpt", map_location="cpu", weights_only=True)["epoch"])
 
