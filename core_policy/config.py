@@ -323,7 +323,21 @@ class PolicyConfig(_Versioned):
         return len(self.trend.offsets) * 2 * 4
 
 
-class TrainConfig(_Strict):
+Precision = Literal["fp32", "bf16"]
+
+
+class TrainConfig(_Versioned):
+    """Optimisation and data settings of one run.
+
+    ``precision`` (a late field, see _Versioned): ``bf16`` autocasts the training step to
+    bfloat16 on the run's device (meant for CUDA; parameters, gradients and optimizer stay fp32);
+    the default ``fp32`` stays out of the dump, so every run keyed before the field keeps its
+    key, and ``bf16`` is other numbers, keyed apart. ``bf16: true`` is the older spelling of the
+    same autocast (always dumped); ``autocast_bf16`` is what the step reads.
+    """
+
+    _LATE_FIELDS: ClassVar[tuple[str, ...]] = ("precision",)
+
     epochs: int = Field(100, ge=1, le=MAX_EPOCHS)
     batch_size: int = Field(128, ge=1, le=MAX_BATCH)
     lr: float = Field(1e-4, gt=0)
@@ -340,6 +354,12 @@ class TrainConfig(_Strict):
     )
     bf16: bool = False
     seed: int = Field(0, ge=0, le=MAX_SEED)
+    precision: Precision = "fp32"
+
+    @property
+    def autocast_bf16(self) -> bool:
+        """Whether the training step runs under bf16 autocast (either spelling)."""
+        return self.bf16 or self.precision == "bf16"
 
 
 class EvalConfig(_Strict):
@@ -350,3 +370,16 @@ class EvalConfig(_Strict):
     )
     max_steps: int = Field(300, ge=1, le=MAX_STEPS)
     n_envs: int = Field(10, ge=1, le=1024, description="environments stepped in lockstep per batch")
+
+
+class RecordConfig(_Strict):
+    """Which evaluated episodes are rendered to video (core_policy.record): the first
+    ``episodes`` of the first eval seed, per task, at the last evaluation or at every one.
+
+    Watching only: recording reads the simulator and never steps it, so it changes no evaluated
+    outcome and is never part of a run's identity (the spec's eval protocol leaves it out of
+    every dump, hence out of every run key).
+    """
+
+    episodes: int = Field(2, ge=0, le=1_000, description="episodes recorded per task; 0: none")
+    when: Literal["last", "every"] = "last"

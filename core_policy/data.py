@@ -4,12 +4,19 @@ Layout (README.md, "Benchmarks"): data/{point_cloud,state,action,ee_pose}, meta/
 episode_task}, root attrs {"tasks", ...}. The buffer is read into memory (embedded datasets are
 small, and vectorised numpy gathers make batching nearly free next to the model), except arrays
 too large to hold per run (paper-scale point clouds), which are memory-mapped (replay_mmap).
+
+``iterate_batches`` is the training loop's data path: the sampler's batches, assembled by a
+background thread up to ``prefetch`` batches ahead of the step (in pinned memory for a CUDA
+run), so a GPU is not left waiting on numpy gathers. The thread only moves the same gathers out
+of the step's way: the batches and their order are exactly ``WindowSampler.iterate``'s.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
+import queue
+import threading
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -204,10 +211,84 @@ class WindowSampler:
 
     def iterate(
         self, batch_size: int, rng: np.random.Generator, drop_last: bool = False
-    ) -> Iterator[dict[str, Any]]:
+    ) -> Generator[dict[str, Any], None, None]:
         order = rng.permutation(len(self))
         stop = len(order) - (len(order) % batch_size if drop_last else 0)
         for i in range(0, stop, batch_size):
             rows = order[i : i + batch_size]
             if len(rows):
                 yield self.batch(rows)
+
+
+Batch = dict[str, Any]
+
+
+def pin_batch(batch: Batch) -> Batch:
+    """The batch with every tensor in page-locked memory, so its host-to-GPU copy can run
+    asynchronously (``non_blocking=True``) while the GPU is still busy with the previous step."""
+    return {k: pin_batch(v) if isinstance(v, dict) else v.pin_memory() for k, v in batch.items()}
+
+
+def iterate_batches(
+    sampler: WindowSampler,
+    batch_size: int,
+    rng: np.random.Generator,
+    *,
+    prefetch: int = 0,
+    pin_memory: bool = False,
+) -> Generator[Batch, None, None]:
+    """``sampler.iterate(batch_size, rng)``, prepared ``prefetch`` batches ahead by one thread.
+
+    ``prefetch=0`` is the plain path (each batch gathered when the step asks for it). A thread
+    rather than DataLoader worker processes: the gathers are numpy fancy indexing, which
+    releases the GIL, so one thread overlaps them with the step at no copy cost, where workers
+    would send every batch through shared memory once more (bench/data_throughput.py measures
+    both). Close the iterator (or exhaust it) to stop the thread; an error in the thread is
+    raised here, at the batch it would have produced.
+    """
+    batches = sampler.iterate(batch_size, rng)
+    transform = pin_batch if pin_memory else None
+    if prefetch <= 0:
+        return batches if transform is None else (transform(b) for b in batches)
+    return _prefetched(batches, prefetch, transform)
+
+
+_DONE = object()
+
+
+def _prefetched(
+    source: Iterator[Batch], depth: int, transform: Callable[[Batch], Batch] | None
+) -> Generator[Batch, None, None]:
+    """Yield ``source``'s items in order, produced by a daemon thread at most ``depth`` ahead."""
+    ready: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: Any) -> bool:
+        while not stop.is_set():
+            try:
+                ready.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for batch in source:
+                if not put(batch if transform is None else transform(batch)):
+                    return
+        except BaseException as err:  # handed to the consumer, raised there
+            put(err)
+            return
+        put(_DONE)
+
+    worker = threading.Thread(target=produce, name="batch-prefetch", daemon=True)
+    worker.start()
+    try:
+        while (item := ready.get()) is not _DONE:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        worker.join()

@@ -29,7 +29,7 @@ from core_policy.checkpoint import (  # noqa: F401
     restore_rng_state,
 )
 from core_policy.config import PolicyConfig, TrainConfig
-from core_policy.data import ReplayBuffer, WindowSampler
+from core_policy.data import ReplayBuffer, WindowSampler, iterate_batches
 from core_policy.ema import LerpEMAModel
 from core_policy.policy import MTGPolicy
 
@@ -38,6 +38,18 @@ EpochHook = Callable[[int, MTGPolicy], dict[str, float] | None]
 # Called as hook(epoch, path) right after the checkpoint of ``epoch`` is written at ``path``:
 # a caller keeping run state elsewhere (an object store) copies it out from here.
 CheckpointHook = Callable[[int, Path], None]
+
+# Batches the data path prepares ahead of the step (core_policy.data.iterate_batches) when
+# train() is not told: two on a GPU (pinned, copied asynchronously), none on the CPU, where the
+# step already keeps every core busy and a gathering thread only competes with it
+# (bench/data_throughput.py measured both). Either way the batches are the same.
+PREFETCH_CUDA = 2
+PREFETCH_CPU = 0
+
+
+def default_prefetch(device: str) -> int:
+    """How many batches ``train()`` prepares ahead on ``device`` by default."""
+    return PREFETCH_CUDA if torch.device(device).type == "cuda" else PREFETCH_CPU
 
 
 @dataclass
@@ -85,13 +97,18 @@ def train(
     device: str = "cpu",
     checkpoint_every: int = 1,
     on_checkpoint: CheckpointHook | None = None,
+    prefetch: int | None = None,
     record_checkpoint: RecordHook | None = None,
 ) -> TrainResult:
     """Train ``policy_cfg`` on the zarr at ``dataset_path``; resume from ``checkpoint_dir``.
 
-    ``record_checkpoint(epoch, sha256)``: called once each new checkpoint is durable, before
-    it becomes the latest (the caller's journal).
+    ``prefetch``: batches prepared ahead of the step by a background thread (None: the
+    device's default, ``default_prefetch``; 0: the plain path). It changes no number: the same
+    batches reach the step in the same order. ``record_checkpoint(epoch, sha256)``: called
+    once each new checkpoint is durable, before it becomes the latest (the caller's journal).
     """
+    if prefetch is None:
+        prefetch = default_prefetch(device)
     if train_cfg.num_threads:
         torch.set_num_threads(train_cfg.num_threads)
     _seed_everything(train_cfg.seed)
@@ -112,7 +129,7 @@ def train(
     task = bar.add_task("train", total=train_cfg.epochs, completed=start_epoch)
     with bar:
         for epoch in range(start_epoch + 1, train_cfg.epochs + 1):
-            metrics = _train_epoch(step, sampler, train_cfg, epoch, device)
+            metrics = _train_epoch(step, sampler, train_cfg, epoch, device, prefetch)
             if log is not None:
                 log(metrics, epoch)
             if on_epoch_end is not None:
@@ -161,7 +178,12 @@ def _state(policy: MTGPolicy, step: TrainStep, policy_cfg: PolicyConfig) -> dict
 
 
 def _train_epoch(
-    step: TrainStep, sampler: WindowSampler, cfg: TrainConfig, epoch: int, device: str
+    step: TrainStep,
+    sampler: WindowSampler,
+    cfg: TrainConfig,
+    epoch: int,
+    device: str,
+    prefetch: int = 0,
 ) -> dict[str, float]:
     """One pass over the windows; the mean of each step metric, and the learning rate."""
     step.policy.train()
@@ -169,14 +191,19 @@ def _train_epoch(
     rng = np.random.default_rng([cfg.seed, epoch])
     sums: dict[str, float] = {}
     n_batches = 0
-    for batch in sampler.iterate(cfg.batch_size, rng):
-        try:
-            batch_metrics = step(_to_device(batch, device))
-        except FloatingPointError as err:
-            raise FloatingPointError(f"{err} at epoch {epoch}") from None
-        for k, v in batch_metrics.items():
-            sums[k] = sums.get(k, 0.0) + v
-        n_batches += 1
+    on_cuda = torch.device(device).type == "cuda"
+    batches = iterate_batches(
+        sampler, cfg.batch_size, rng, prefetch=prefetch, pin_memory=on_cuda
+    )  # fmt: skip
+    with contextlib.closing(batches):  # stops the prefetch thread, even on an error
+        for batch in batches:
+            try:
+                batch_metrics = step(batch_to_device(batch, device))
+            except FloatingPointError as err:
+                raise FloatingPointError(f"{err} at epoch {epoch}") from None
+            for k, v in batch_metrics.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n_batches += 1
     metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
     metrics["lr"] = step.lr_scheduler.get_last_lr()[0]
     return metrics
@@ -229,9 +256,11 @@ class TrainStep:
             if train_cfg.use_ema
             else None
         )
+        # bf16 autocast on the run's device type (train.precision: bf16, or the older
+        # train.bf16 switch): matmuls and convolutions in bf16, parameters and optimizer in fp32.
         self.autocast = (
-            torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16)
-            if train_cfg.bf16
+            torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+            if train_cfg.autocast_bf16
             else contextlib.nullcontext()
         )
 
@@ -277,11 +306,13 @@ def _eval_copy(policy: MTGPolicy, ema_policy: MTGPolicy | None, ema: EMAModel | 
     return ema_policy.eval()
 
 
-def _to_device(batch: dict[str, Any], device: str) -> dict[str, Any]:
+def batch_to_device(batch: dict[str, Any], device: str) -> dict[str, Any]:
+    """The batch on ``device``; from pinned memory the copy is asynchronous (``non_blocking``),
+    ordered on the current stream before the step's kernels that read it."""
     if device == "cpu":
         return batch
     return {
-        k: _to_device(v, device) if isinstance(v, dict) else v.to(device, non_blocking=True)
+        k: batch_to_device(v, device) if isinstance(v, dict) else v.to(device, non_blocking=True)
         for k, v in batch.items()
     }
 
