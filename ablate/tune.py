@@ -176,6 +176,8 @@ def tune(
     t0 = time.time()
     search = search_of(spec)
     target = trials or search.trials
+    if (points := search.grid_points()) is not None:  # a grid tries each point once
+        target = min(target, points)
     width = max_parallel or max(1, int((os.cpu_count() or 1) // spec.resources.cpus))
     added = 0
     with study_lock(workdir, f"{spec.name}.tune"):

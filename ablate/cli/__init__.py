@@ -17,8 +17,14 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from ablate.cli.diff import diff
 from ablate.cli.errors import err, user_errors
-from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption
+from ablate.cli.options import (
+    AllowExtendsOutsideOption,
+    SpecOrStudyArg,
+    TrackingUriOption,
+    load_study_spec,
+)
 from ablate.cli.report import import_results, report
 from ablate.redact import redact
 from ablate.workdir import Workdir
@@ -36,8 +42,9 @@ app = typer.Typer(
 )
 app.command("report")(report)
 app.command("import-results")(import_results)
+app.command("diff")(diff)
 
-SpecArg = Annotated[Path, typer.Argument(help="study spec (YAML)", show_default=False)]
+SpecArg = SpecOrStudyArg  # a spec file, or a study's name (ablate.tracking.named)
 WorkdirOpt = Annotated[
     Path | None, typer.Option("--workdir", help="work directory (default ./.ablate)")
 ]
@@ -65,12 +72,6 @@ StorageOpt = Annotated[
         "(default: $ABLATE_STORAGE, else the work directory)",
     ),
 ]
-
-
-def _load(spec: Path, overrides: list[str] | None, allow_extends_outside: bool) -> StudySpec:
-    from ablate.spec.loading import load_spec
-
-    return load_spec(spec, overrides or [], allow_extends_outside=allow_extends_outside)
 
 
 @app.command()
@@ -113,7 +114,7 @@ def plan(
     from ablate.plan.runs import plan as make_plan
 
     with user_errors():
-        study = _load(spec, set_, allow_extends_outside)
+        study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         if design:
             _print_design(study, Workdir.resolve(workdir, tracking_uri), effect, nodes, json_)
             return
@@ -159,7 +160,7 @@ def run(
     from ablate.plan.runs import plan as make_plan
 
     with user_errors(resume_hint="run `ablate run` again to resume"):
-        study = _load(spec, set_, allow_extends_outside)
+        study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         runs = make_plan(study)
         wd = Workdir.resolve(workdir, tracking_uri, storage=storage)
         display = StudyProgress(len(runs), enabled=progress and sys.stdout.isatty())
@@ -182,7 +183,7 @@ def run(
 
 @app.command()
 def status(
-    spec: Annotated[Path | None, typer.Argument(help="study spec; omit for all studies")] = None,
+    spec: Annotated[str | None, typer.Argument(help="study spec or name; omit for all")] = None,
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
     set_: SetOpt = None,
@@ -198,7 +199,7 @@ def status(
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri, create=False)  # status only reads
         if spec is not None:
-            study = _load(spec, set_, allow_extends_outside)
+            study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
             rows = plan_rows(study, make_plan(study), wd)
             columns, title = PLAN_COLUMNS, f"study {study.name}"
         else:
@@ -236,7 +237,7 @@ def tune(
     from ablate.tune import tune as run_tune
 
     with user_errors(resume_hint="run `ablate tune` again to resume"):
-        study = _load(spec, set_, allow_extends_outside)
+        study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         search_of(study)  # a spec that cannot be tuned writes nothing
         wd = Workdir.resolve(workdir, tracking_uri, create=not best, storage=storage)
         if best:

@@ -1,10 +1,21 @@
-"""Command-line options shared by the commands of several modules (one definition each)."""
+"""Command-line options shared by the commands of several modules (one definition each), and
+the one way a command turns its STUDY|SPEC argument into a spec (:func:`load_study_spec`)."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.markup import escape
+
+from ablate.cli.errors import err
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from ablate.spec.models import StudySpec
+    from ablate.workdir import Workdir
 
 TrackingUriOption = Annotated[
     str | None,
@@ -24,3 +35,43 @@ AllowExtendsOutsideOption = Annotated[
         "specs/ (refused by default: a spec from elsewhere must not make ablate read any file)",
     ),
 ]
+
+SpecOrStudyArg = Annotated[
+    str,
+    typer.Argument(
+        help="study spec (YAML), or the name of a study in the store: the spec its latest "
+        "invocation recorded",
+        show_default=False,
+    ),
+]
+
+
+def load_study_spec(
+    arg: str,
+    workdir: Path | None,
+    tracking_uri: str | None,
+    overrides: Sequence[str] | None,
+    allow_extends_outside: bool,
+) -> StudySpec:
+    """The spec a STUDY|SPEC argument stands for (ablate.tracking.named.load_named_spec), read
+    with the command's --workdir/--tracking-uri and writing nothing; a study's recorded spec is
+    announced first, on stderr (stdout stays what --json promises)."""
+    from ablate.tracking.named import load_named_spec
+    from ablate.workdir import Workdir
+
+    wd = Workdir.resolve(workdir, tracking_uri, create=False)
+    uri = wd.tracking_uri if wd.store_exists else None
+    named = load_named_spec(arg, uri, overrides or (), allow_extends_outside)
+    if named.note:
+        err.print(escape(named.note), highlight=False)
+    return named.spec
+
+
+def announce_study(arg: str | None, workdir: Workdir) -> None:
+    """For a command that resolves STUDY|SPEC itself (`ablate report`): the first line, on
+    stderr, when ``arg`` names a study (a name that is also a file is refused here)."""
+    from ablate.tracking.named import names_study, recorded_note
+
+    uri = workdir.tracking_uri if workdir.store_exists else None
+    if arg and uri is not None and names_study(arg, uri):
+        err.print(escape(recorded_note(arg, uri)), highlight=False)

@@ -13,7 +13,7 @@ from typing import Annotated
 import typer
 
 from ablate.cli.errors import fail, user_errors
-from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption
+from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption, announce_study
 from ablate.records import DEFAULT_REFERENCE_AXIS
 from ablate.types import DEFAULT_SEED_SD
 from ablate.workdir import Workdir
@@ -83,6 +83,7 @@ def report(
 
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads the store
+        announce_study(study_or_spec, wd)
         options = ReportOptions(
             formats=parse_formats(format),
             figure=figure,

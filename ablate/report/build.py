@@ -27,6 +27,7 @@ from mlflow.tracking import MlflowClient
 from ablate import records as R
 from ablate.report.captions import interim_notes, missing_lines, write_captions
 from ablate.report.categories import resolve_categories
+from ablate.report.changes import write_changes
 from ablate.report.checkpoints import (
     CheckpointRule,
     CheckpointRuleError,
@@ -239,7 +240,8 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
         sections = [(axis, [r.info.label for r in rows]) for axis, rows in s.sections()]
         fig = checkpoint_figure(report.tidy, sections, _curve_title(report), s.baseline, s.method)
         paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)
-    return paths
+    spec = report.scope.spec if report.scope is not None else None
+    return paths + write_changes(spec, report.summary.method, out_dir, options.formats)
 
 
 def _curve_title(report: StudyReport) -> str:

@@ -68,6 +68,7 @@ class Scope:
     absent: list[PlannedRun] = field(default_factory=list)  # planned, no run in the store
     unfinished: list[tuple[PlannedRun, str]] = field(default_factory=list)  # with its status
     outside: list[str] = field(default_factory=list)  # --all-configs: shown keys not planned
+    spec: StudySpec | None = None  # the spec the plan comes from (changes.md reads its variants)
 
     @property
     def restricts(self) -> bool:
@@ -204,7 +205,7 @@ def resolve_scope(
                 tasks = list(dict.fromkeys([*tasks, *trial_tasks]))
                 what += " and the tuning trials recorded at its latest `ablate tune`"
         digest = hints.digest if hints else None
-        return Scope(study, "spec", what, planned, tasks, digest, all_configs)
+        return Scope(study, "spec", what, planned, tasks, digest, all_configs, spec=spec)
     recorded, why = _recorded(tracking_uri, info)
     if recorded is not None:
         try:
@@ -214,5 +215,7 @@ def resolve_scope(
             why = "the spec recorded at its latest `ablate run` does not plan here"
         else:
             digest = R.spec_digest(recorded)
-            return Scope(study, "recorded", RECORDED, planned, tasks, digest, all_configs)
+            return Scope(
+                study, "recorded", RECORDED, planned, tasks, digest, all_configs, spec=recorded
+            )
     return Scope(study, "all", f"all runs of the study ({why})", all_configs=all_configs)

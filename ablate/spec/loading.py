@@ -27,6 +27,7 @@ from ablate.spec.models import (
     VariantSpec,
 )
 from ablate.spec.reading import apply_overrides, load_yaml_chain
+from ablate.spec.sweeps import expand_sweeps
 from ablate.spec.tuning import tuning_seed_issues
 from ablate.types import CheckpointRule
 from core_policy.config import PolicyConfig, TrainConfig
@@ -64,11 +65,14 @@ def load_spec(
     """
     raw, prov = load_yaml_chain(Path(path), allow_outside=allow_extends_outside)
     raw = apply_overrides(raw, overrides, prov)
+    raw, sweep_issues = expand_sweeps(raw, prov)  # `sweeps:` -> variants (ablate.spec.sweeps)
     try:
         spec = StudySpec.model_validate(raw)
     except ValidationError as e:
         issues = SpecError.from_validation(e, prov, StudySpec).issues
-        raise SpecError(issues + _raw_diff_issues(raw, prov)) from None
+        raise SpecError(sweep_issues + issues + _raw_diff_issues(raw, prov)) from None
+    if sweep_issues:
+        raise SpecError(sweep_issues)
     resolve_variants(spec, prov=prov)
     return spec
 
@@ -339,7 +343,9 @@ def dump_spec(spec: StudySpec) -> str:
 _AUTO_POLICY = ("state_dim", "action_dim", "n_points", "task_embedding.n_tasks")
 
 
-def load_recorded_spec(text: str, source: str = "recorded spec.yaml") -> StudySpec:
+def load_recorded_spec(
+    text: str, source: str = "recorded spec.yaml", overrides: Sequence[str] = ()
+) -> StudySpec:
     """The inverse of :func:`dump_spec`: the StudySpec a study was run with, as its parent run
     recorded it, so a report can plan the same run keys without the spec file.
 
@@ -347,6 +353,7 @@ def load_recorded_spec(text: str, source: str = "recorded spec.yaml") -> StudySp
     ``train.num_threads``, the benchmark-derived policy dims) which a spec may not set; they are
     dropped again, and everything else validates as written. Raises SpecError (naming
     ``source``) when the text is no spec this code can validate, e.g. one from an older version.
+    ``overrides`` are ``--set`` strings, applied as :func:`load_spec` applies them.
     """
     try:
         raw = yaml.safe_load(text)
@@ -363,6 +370,7 @@ def load_recorded_spec(text: str, source: str = "recorded spec.yaml") -> StudySp
             if isinstance(node, dict):
                 node.pop(leaf, None)
     prov = Provenance(default=source)
+    raw = apply_overrides(raw, overrides, prov)
     try:
         return StudySpec.model_validate(raw)
     except ValidationError as e:

@@ -7,7 +7,7 @@ Example::
       trials: 8
       direction: maximize
       objective: success          # aggregated success under eval.checkpoint, or `metric: NAME`
-      sampler: {name: tpe, seed: 0}
+      sampler: {name: tpe, seed: 0}  # or random, or grid (every point once; see SamplerSpec)
       pruner: {name: median, warmup_evals: 1}
       eval_seeds: [110000]        # optional; trials are scored on these, never on eval.seeds
       space:
@@ -31,16 +31,20 @@ seed s is env seed s + i) must not overlap the report's: loading the spec says s
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 import optuna
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from core_policy.config import MAX_SEED
 from core_policy.config import StrictModel as _Strict
 
 # As many tuning eval seeds as a study may have eval seeds (ablate.spec.models.MAX_SEEDS).
 MAX_TUNING_SEEDS = 100
+# A grid search tries every point once: as many as `ablate tune` may run trials.
+MAX_GRID_POINTS = 10_000
 
 
 class FloatRange(_Strict):
@@ -82,7 +86,10 @@ Dimension = Annotated[FloatRange | IntRange | Categorical, Field(discriminator="
 
 
 class SamplerSpec(_Strict):
-    name: Literal["tpe", "random"] = "tpe"
+    """``grid`` tries every point of the space once (Optuna's GridSampler): categorical choices,
+    int ranges and float ranges with a ``step``; a continuous float range has no grid."""
+
+    name: Literal["tpe", "random", "grid"] = "tpe"
     seed: int = 0
     n_startup_trials: int = Field(3, ge=0, le=10_000)
 
@@ -138,7 +145,27 @@ class SearchSpec(_Strict):
             raise ValueError("objective: metric needs `metric: NAME`")
         return self
 
+    @field_validator("space")
+    @classmethod
+    def _grid(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        sampler = info.data.get("sampler")
+        if sampler is not None and sampler.name == "grid":
+            grid_of(v)  # a dimension without listed values, or too many points: said here
+        return v
+
+    def grid(self) -> dict[str, list[Any]]:
+        """{key path: the values a grid search tries} (see :func:`grid_of`)."""
+        return grid_of(self.space)
+
+    def grid_points(self) -> int | None:
+        """How many points a grid search has (None: another sampler)."""
+        if self.sampler.name != "grid":
+            return None
+        return math.prod(len(v) for v in self.grid().values())
+
     def make_sampler(self) -> optuna.samplers.BaseSampler:
+        if self.sampler.name == "grid":
+            return AskTellGridSampler(self.grid(), seed=self.sampler.seed)
         if self.sampler.name == "random":
             return optuna.samplers.RandomSampler(seed=self.sampler.seed)
         return optuna.samplers.TPESampler(
@@ -152,6 +179,72 @@ class SearchSpec(_Strict):
             n_startup_trials=self.pruner.startup_trials,
             n_warmup_steps=0,
             n_min_trials=1,
+        )
+
+
+class AskTellGridSampler(optuna.samplers.GridSampler):
+    """Optuna's GridSampler for an ask/tell loop: its ``after_trial`` calls ``study.stop()``
+    once the grid is done, which raises outside ``study.optimize``; `ablate tune` stops at the
+    grid's size itself (ablate.tune.tune)."""
+
+    def after_trial(
+        self,
+        study: optuna.Study,
+        trial: optuna.trial.FrozenTrial,
+        state: optuna.trial.TrialState,
+        values: Sequence[float] | None,
+    ) -> None:
+        return None
+
+
+def grid_of(space: dict[str, Dimension]) -> dict[str, list[Any]]:
+    """{key path: the values a grid tries}: categorical choices (Optuna's labels), int ranges
+    and stepped float ranges value by value; a continuous float range, or a grid of more than
+    MAX_GRID_POINTS points, is a ValueError naming the dimension."""
+    out: dict[str, list[Any]] = {}
+    for path, dim in space.items():
+        if isinstance(dim, Categorical):
+            out[path] = [_label(c) for c in dim.choices]
+        elif isinstance(dim, IntRange):
+            out[path] = _int_values(path, dim)
+        elif dim.step is None:
+            raise ValueError(
+                f"sampler grid: {path} is a continuous range ({dim.low} to {dim.high}) "
+                f"without listed values; give it a `step:`, or make it `type: categorical` "
+                f"with `choices:`"
+            )
+        else:
+            out[path] = _float_values(path, dim, dim.step)
+    points = math.prod(len(v) for v in out.values())
+    if points > MAX_GRID_POINTS:
+        sizes = " x ".join(f"{len(v)} ({p})" for p, v in out.items())
+        raise ValueError(
+            f"sampler grid: the space has {points:,} points ({sizes}), more than "
+            f"{MAX_GRID_POINTS:,}; list fewer values"
+        )
+    return out
+
+
+def _int_values(path: str, dim: IntRange) -> list[int]:
+    """An int range's grid: low, low + step, ... up to high (log ranges: every integer)."""
+    step = 1 if dim.log else dim.step
+    _check_count(path, dim, step, (dim.high - dim.low) // step + 1)
+    return list(range(dim.low, dim.high + 1, step))
+
+
+def _float_values(path: str, dim: FloatRange, step: float) -> list[float]:
+    """A stepped float range's grid: low, low + step, ... up to high, as Optuna's ``step``
+    discretises it (rounded, so 0.1 + 2 x 0.1 is 0.3)."""
+    n = math.floor((dim.high - dim.low) / step + 1e-9) + 1
+    _check_count(path, dim, step, n)
+    return [round(dim.low + k * step, 12) for k in range(n)]
+
+
+def _check_count(path: str, dim: FloatRange | IntRange, step: float, n: int) -> None:
+    if n > MAX_GRID_POINTS:
+        raise ValueError(
+            f"sampler grid: {path} has {n:,} values ({dim.low} to {dim.high}, step "
+            f"{step}), more than {MAX_GRID_POINTS:,}; give a larger `step:` or `choices:`"
         )
 
 

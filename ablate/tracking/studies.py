@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ablate.tracking.named import SPEC_SUFFIXES, names_study
 from ablate.tracking.results import list_studies
 from ablate.types import ReportError
 
@@ -82,9 +83,11 @@ def read_spec_hints(path: Path) -> SpecHints:
 
 
 def resolve_study(study_or_spec: str | None, tracking_uri: str) -> tuple[str, SpecHints | None]:
-    """A study name, a spec path, or nothing (only valid when the store holds one study)."""
+    """A study name, a spec path, or nothing (only valid when the store holds one study).
+    A name that is both a file and a study is refused (:func:`names_study`)."""
     if study_or_spec and (
-        study_or_spec.endswith((".yaml", ".yml")) or Path(study_or_spec).is_file()
+        study_or_spec.endswith(SPEC_SUFFIXES)
+        or (Path(study_or_spec).is_file() and not names_study(study_or_spec, tracking_uri))
     ):
         hints = read_spec_hints(Path(study_or_spec))
         return hints.name, hints
