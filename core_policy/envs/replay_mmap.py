@@ -208,9 +208,9 @@ def _why_stale(file: Path) -> str | None:
     except (OSError, ValueError, KeyError, TypeError):
         return "map without a record (older version or unfinished)"
     if not source.exists():
-        return f"map of a deleted dataset {source}"
+        return f"map of a deleted dataset ({source.name})"
     if _array_stamp(source, name) != saved.get("stamp"):
-        return f"map of a rebuilt or changed dataset {source}"
+        return f"map of a rebuilt or changed dataset ({source.name})"
     return None
 
 
