@@ -2,14 +2,25 @@
 
 With a tracking URI (an MLflow tracking server, or any other MLflow store) the runs, metrics and
 artifacts live there instead; the work directory keeps what only the driver's machine needs:
-the study locks, the per-run checkpoints and journals while runs train, and the demo caches.
+the per-run checkpoints and journals while runs train, the demo caches, and the local half of
+each study's lock.
+
+A study's lock has two halves. The file lock here (``locks/<study>.lock``) refuses a second
+driver in the same work directory at once, without touching the store. The store's lease
+(:mod:`ablate.tracking.study_lease`) refuses a driver on another machine or in another work
+directory against the same tracking store: the runs live there, so the lock must too.
 """
 
 from __future__ import annotations
 
+import fcntl
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+
+from filelock import FileLock, Timeout
 
 from ablate.storage import check_storage, join
 
@@ -18,6 +29,10 @@ DEFAULT_WORKDIR = Path(".ablate")
 
 class WorkdirError(ValueError):
     """A --workdir (or $ABLATE_WORKDIR) that cannot be used; a user mistake (exit code 2)."""
+
+
+class StudyBusyError(RuntimeError):
+    """Another driver holds this study (in this work directory, or in the tracking store)."""
 
 
 @dataclass(frozen=True)
@@ -108,3 +123,47 @@ class Workdir:
     def existing_optuna_storage(self) -> str | None:
         """The Optuna storage if `ablate tune` ever ran here (readers must not create it)."""
         return self.optuna_storage if (self.root / "optuna.db").exists() else None
+
+
+def _lock_path(workdir: Workdir, study: str) -> Path:
+    return workdir.root / "locks" / f"{study}.lock"
+
+
+@contextmanager
+def study_lock(workdir: Workdir, study: str) -> Iterator[None]:
+    """Exclusive right to drive ``study`` from this work directory; the lock file names the
+    holder's pid (informational). The store's lease is taken by the tracker, beside it."""
+    path = _lock_path(workdir, study)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(path, timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise StudyBusyError(
+            f"study {study!r} is being run by another ablate process in {workdir.root}"
+        ) from None
+    try:
+        with path.open("w") as f:
+            f.write(str(os.getpid()))
+        yield
+    finally:
+        lock.release()
+
+
+def study_locked(workdir: Workdir, study: str) -> bool:
+    """True while some driver in this work directory runs ``study``.
+
+    Read-only: probes the lock with a shared, non-blocking flock on a read-only handle, so
+    ``ablate status`` never creates or rewrites the lock file of a running study.
+    """
+    try:
+        f = _lock_path(workdir, study).open("rb")
+    except FileNotFoundError:
+        return False
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f, fcntl.LOCK_UN)
+        return False

@@ -27,6 +27,7 @@ from ablate.cli.options import (
     load_study_spec,
 )
 from ablate.cli.report import import_results, report
+from ablate.cli.status import status
 from ablate.redact import redact
 from ablate.workdir import Workdir
 
@@ -44,6 +45,7 @@ app = typer.Typer(
 app.command("report")(report)
 app.command("import-results")(import_results)
 app.command("gc")(gc)
+app.command("status")(status)
 app.command("diff")(diff)
 
 SpecArg = SpecOrStudyArg  # a spec file, or a study's name (ablate.tracking.named)
@@ -181,37 +183,6 @@ def run(
     )
     if not outcome.ok:
         raise typer.Exit(1)
-
-
-@app.command()
-def status(
-    spec: Annotated[str | None, typer.Argument(help="study spec or name; omit for all")] = None,
-    workdir: WorkdirOpt = None,
-    tracking_uri: TrackingUriOption = None,
-    set_: SetOpt = None,
-    allow_extends_outside: AllowExtendsOutsideOption = False,
-    json_: JsonOpt = False,
-) -> None:
-    """Status of a study's runs (with SPEC) or a summary of every study in the work directory."""
-    from ablate.execution.progress import print_rows
-    from ablate.execution.scheduler import PLAN_COLUMNS, plan_rows
-    from ablate.plan.runs import plan as make_plan
-    from ablate.tracking.tracker import Tracker
-
-    with user_errors():
-        wd = Workdir.resolve(workdir, tracking_uri, create=False)  # status only reads
-        if spec is not None:
-            study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
-            rows = plan_rows(study, make_plan(study), wd)
-            columns, title = PLAN_COLUMNS, f"study {study.name}"
-        else:
-            rows = Tracker(wd).study_summaries() if Tracker.store_exists(wd) else []
-            columns = ("study", "runs", "finished", "running", "failed", "killed")
-            title = f"studies in {wd.root}"
-    if json_:
-        typer.echo(json.dumps(rows, indent=2))
-    else:
-        print_rows(rows, columns, title=title)
 
 
 @app.command()

@@ -8,10 +8,13 @@ The driver is the single writer of MLflow state. For every planned run it decide
 A task that raises, hits a NaN loss or whose worker dies becomes a FAILED run (after
 ``retries`` relaunches, each resuming from the last checkpoint) while the others continue.
 
-A file lock per study makes "RUNNING in MLflow but no driver holds the lock" mean "stale": the
-next invocation marks such runs KILLED, then resumes them from their checkpoints.
+A study lock makes "RUNNING in MLflow but no driver holds the lock" mean "stale": the next
+invocation marks such runs KILLED, then resumes them from their checkpoints. It has two halves
+(:mod:`ablate.workdir`): a file lock in the work directory, and a lease in the tracking store
+(:mod:`ablate.tracking.study_lease`) that refuses a driver on another machine or in another
+work directory against the same store, naming the holder.
 
-That lock and the MLflow store belong to the driver's machine. What workers share is the
+The MLflow store belongs to the driver. What workers share is the
 storage (``--storage``, :mod:`ablate.storage`): each run's checkpoint and journal, and the
 run's exclusive lease beside them (:mod:`ablate.execution.lease`: a file lock on a path, a
 conditional-write lease object on S3), so two drivers of studies that share a run key, or a
@@ -20,16 +23,10 @@ retry racing a lost attempt, never train the same run state at once.
 
 from __future__ import annotations
 
-import fcntl
-import os
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-from filelock import FileLock, Timeout
 
 from ablate import records as R
 from ablate.execution.outcome import Outcome, slot_of
@@ -37,57 +34,12 @@ from ablate.execution.progress import StudyProgress
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import StudySpec
 from ablate.tracking.snapshot import completed_study
-from ablate.workdir import Workdir
+from ablate.workdir import StudyBusyError, Workdir, study_lock, study_locked
+
+__all__ = ["StudyBusyError", "plan_rows", "run_study", "study_lock", "study_locked"]
 
 if TYPE_CHECKING:
     from ablate.execution.ray_exec import RunMonitor
-
-
-class StudyBusyError(RuntimeError):
-    """Another ``ablate run`` holds this study in this work directory."""
-
-
-def _lock_path(workdir: Workdir, study: str) -> Path:
-    return workdir.root / "locks" / f"{study}.lock"
-
-
-@contextmanager
-def study_lock(workdir: Workdir, study: str) -> Iterator[None]:
-    """Exclusive right to drive ``study``; the lock file names the holder's pid (informational)."""
-    path = _lock_path(workdir, study)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(path, timeout=0)
-    try:
-        lock.acquire()
-    except Timeout:
-        raise StudyBusyError(
-            f"study {study!r} is being run by another ablate process in {workdir.root}"
-        ) from None
-    try:
-        with path.open("w") as f:
-            f.write(str(os.getpid()))
-        yield
-    finally:
-        lock.release()
-
-
-def study_locked(workdir: Workdir, study: str) -> bool:
-    """True while some driver runs ``study`` (its RUNNING runs are live, not stale).
-
-    Read-only: probes the lock with a shared, non-blocking flock on a read-only handle, so
-    ``ablate status`` never creates or rewrites the lock file of a running study.
-    """
-    try:
-        f = _lock_path(workdir, study).open("rb")
-    except FileNotFoundError:
-        return False
-    with f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
-        fcntl.flock(f, fcntl.LOCK_UN)
-        return False
 
 
 PLAN_COLUMNS = ("variant", "axis", "task", "seed", "params", "run_key", "status")
@@ -139,7 +91,7 @@ def run_study(
     """
     t0 = time.time()
     progress = progress or StudyProgress(len(runs), enabled=False)
-    with study_lock(workdir, spec.name):
+    with study_lock(workdir, spec.name), ExitStack() as held:
         done = completed_study(
             workdir.tracking_uri, spec.name, [slot_of(r) for r in runs], R.spec_digest(spec)
         )
@@ -152,6 +104,7 @@ def run_study(
         from ablate.tracking.tracker import Tracker
 
         tracker = Tracker(workdir)
+        held.enter_context(tracker.hold(spec.name))  # refuses a second driver, naming the first
         exp_id = tracker.experiment_id(spec.name, create=True)
         assert exp_id is not None
         for name in tracker.mark_stale(exp_id):

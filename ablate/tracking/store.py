@@ -3,7 +3,8 @@
 - ``search_runs`` / ``search_all_runs``: every page of a run search (in given experiments, or
   in all of them), oldest first;
 - ``get_or_create_experiment``: a study's experiment, created tagged as a model-training
-  experiment, so MLflow 3's UI opens it on its runs (not on the GenAI tracing page);
+  experiment, so MLflow 3's UI opens it on its runs (not on the GenAI tracing page); read-only
+  for readers (``create=False``);
 - ``comparison_url``: the UI page that compares a study's runs side by side.
 """
 
@@ -14,6 +15,7 @@ import os
 from urllib.parse import quote as url_quote
 
 from mlflow.entities import Run
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from ablate import records as R
@@ -56,19 +58,32 @@ def all_experiment_ids(client: MlflowClient) -> list[str]:
 def get_or_create_experiment(
     client: MlflowClient, study: str, artifact_location: str | None, create: bool = True
 ) -> str | None:
-    """The study's experiment (restored if deleted), else a new one when ``create``."""
+    """The study's experiment id.
+
+    With ``create`` (a driver, or ``ablate ui``): a deleted experiment is restored, an older
+    one tagged as model training, a missing one created (a driver that loses the race to
+    create it uses the winner's). Without: only read, and a deleted experiment is no study
+    (``ablate status`` and ``ablate plan`` never write to the store).
+    """
     exp = client.get_experiment_by_name(study)
-    if exp is not None:
-        if exp.lifecycle_stage == "deleted":
-            client.restore_experiment(exp.experiment_id)
-        if exp.tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
-            client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
-        return exp.experiment_id
     if not create:
-        return None
-    return client.create_experiment(
-        study, artifact_location=artifact_location, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
-    )
+        return exp.experiment_id if exp is not None and exp.lifecycle_stage == "active" else None
+    if exp is None:
+        try:
+            return client.create_experiment(
+                study, artifact_location=artifact_location,
+                tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND},
+            )  # fmt: skip
+        except MlflowException as e:
+            if e.error_code != "RESOURCE_ALREADY_EXISTS":
+                raise
+            exp = client.get_experiment_by_name(study)
+            assert exp is not None
+    if exp.lifecycle_stage == "deleted":
+        client.restore_experiment(exp.experiment_id)
+    if exp.tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
+        client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+    return exp.experiment_id
 
 
 def comparison_url(client: MlflowClient, base_url: str, study: str) -> str:

@@ -9,6 +9,11 @@ epochs that were logged before the interruption; the first value logged for a st
 Episode rows likewise, one table per evaluation (``episodes/<epoch>.json``): an evaluation
 writes its own rows, never the run's whole history again. Every tag passes through
 :func:`ablate.redact.redact`: a tracking URI's password in a command line is never recorded.
+
+A driver writes only while it holds its study's lease in the store (:meth:`Tracker.hold`,
+:mod:`ablate.tracking.study_lease`): every write checks it first, so a driver that was paused
+or cut off past the lease's ttl, and may have been taken over, stops instead of writing into
+runs another driver now owns.
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +42,7 @@ from ablate.spec.models import StudySpec
 from ablate.storage import fetch
 from ablate.tracking import store as store
 from ablate.tracking.results import episode_artifacts, read_episode_rows
+from ablate.tracking.study_lease import StudyLease, study_holder
 from ablate.workdir import Workdir
 
 _BATCH = 900  # MLflow accepts at most 1000 entities per log_batch
@@ -85,6 +92,7 @@ class Tracker:
         self._logged: dict[str, set[tuple[str, int]]] = {}
         # run id -> epoch -> (epoch, task, eval seed, env seed) -> row: what each table holds
         self._episodes: dict[str, dict[int, dict[tuple, list[Any]]]] = {}
+        self._lease: StudyLease | None = None
 
     @staticmethod
     def store_exists(workdir: Workdir) -> bool:
@@ -98,8 +106,27 @@ class Tracker:
             location = (self.workdir.artifact_root / study).as_uri()
         return store.get_or_create_experiment(self.client, study, location, create=create)
 
+    @contextmanager
+    def hold(self, study: str) -> Iterator[StudyLease]:
+        """Hold the study's lease in the store while driving it: raises StudyBusyError naming
+        the holder when another live driver holds it; from here on every write checks it."""
+        exp_id = self.experiment_id(study, create=True)
+        assert exp_id is not None
+        with StudyLease(self.client, study, exp_id, self.workdir.root) as lease:
+            self._lease = lease
+            try:
+                yield lease
+            finally:
+                self._lease = None
+
+    def held_elsewhere(self, study: str) -> bool:
+        """True while a live driver holds ``study`` in the store (read-only)."""
+        holder = study_holder(self.client, study)
+        return holder is not None and holder.live()
+
     def begin_study(self, spec: StudySpec) -> tuple[str, str]:
         """(experiment id, parent run id); the parent is reused across invocations."""
+        self._guard()
         exp_id = self.experiment_id(spec.name, create=True)
         assert exp_id is not None
         tags = {
@@ -129,12 +156,14 @@ class Tracker:
     def end_study(self, parent_id: str, status: str, wall_s: float | None = None) -> None:
         """Close the parent; wall_s (this invocation's wall time) adds one point to its
         study/wall_s history, so a resumed study's provenance sums every invocation."""
+        self._guard()
         if wall_s is not None:
             self.client.log_metric(parent_id, R.METRIC_STUDY_WALL, wall_s, step=0)
         self.client.set_terminated(parent_id, status=status)
 
     def mark_stale(self, exp_id: str) -> list[str]:
         """RUNNING runs left by a driver that died: mark them KILLED (the caller holds the lock)."""
+        self._guard()
         stale = self._search([exp_id], "attributes.status = 'RUNNING'")
         for run in stale:
             if run.data.tags.get(R.TAG_KIND) == R.KIND_RUN:
@@ -167,6 +196,7 @@ class Tracker:
         self, exp_id: str, parent_id: str, run: RunSpec, existing: Run | None, attempt: int
     ) -> str:
         """Create the child run, or re-open an interrupted one so its history continues."""
+        self._guard()
         if existing is not None:
             run_id = existing.info.run_id
             self.client.update_run(run_id, status="RUNNING")
@@ -190,6 +220,7 @@ class Tracker:
 
     def _log_points(self, run_id: str, points: list[Metric]) -> None:
         """Log the points whose (key, step) the run does not hold yet; the first value wins."""
+        self._guard()
         done = self._logged.setdefault(run_id, set())
         new = [m for m in points if (m.key, m.step) not in done]
         done.update((m.key, m.step) for m in new)
@@ -219,6 +250,7 @@ class Tracker:
                 table[key] = [row.get(c) for c in R.EPISODE_COLUMNS]
                 changed.add(int(row["epoch"]))
         for e in sorted(changed):  # this evaluation's table only (and one a replay extended)
+            self._guard()
             data = {
                 "columns": list(R.EPISODE_COLUMNS),
                 "data": sorted(tables[e].values(), key=_order),
@@ -245,17 +277,20 @@ class Tracker:
         if checkpoint:
             with tempfile.TemporaryDirectory() as tmp:
                 local = fetch(checkpoint, Path(tmp))
+                self._guard()
                 if local is None:
                     raise CheckpointMissingError(
                         f"the final checkpoint {checkpoint} cannot be read from the driver; "
                         f"give every node and the driver one --storage (e.g. s3://bucket/dir)"
                     )
                 self.client.log_artifact(run_id, str(local), R.ARTIFACT_CHECKPOINT_DIR)
+        self._guard()
         self.client.set_terminated(run_id, status="FINISHED")
         self._episodes.pop(run_id, None)  # a study's driver holds only its open runs' rows
 
     def fail_run(self, run_id: str, error: str, status: str = "FAILED") -> None:
         self._tags(run_id, {R.TAG_ERROR: error[-4000:]})
+        self._guard()
         self.client.set_terminated(run_id, status=status)
         self._episodes.pop(run_id, None)
 
@@ -279,12 +314,14 @@ class Tracker:
             for name in names:
                 local = self.client.download_artifacts(src, name, tmp)
                 folder = str(Path(name).parent)
+                self._guard()
                 self.client.log_artifact(run_id, local, None if folder == "." else folder)
         carried = (R.TAG_RESUMED_FROM, R.TAG_HOST)
         self._tags(run_id, {
             tag: value for tag, value in source.data.tags.items()
             if tag in carried or tag.startswith(R.TAG_ENV_PREFIX)
         })  # fmt: skip
+        self._guard()
         self.client.set_terminated(run_id, status="FINISHED")
         return run_id
 
@@ -293,10 +330,12 @@ class Tracker:
         """Per planned run: finished | running | failed | killed | cached | pending.
 
         ``cached``: finished in another study or by a same-config variant (copied, not
-        trained); ``killed``: interrupted (also a RUNNING run whose driver is gone, i.e. not
-        ``live``); both kinds resume or copy on the next ``ablate run``.
+        trained); ``killed``: interrupted (also a RUNNING run whose driver is gone: not
+        ``live`` here, and no live driver holds the study's lease in the store); both kinds
+        resume or copy on the next ``ablate run``. Reads only.
         """
         exp_id = self.experiment_id(study)
+        live = live or (exp_id is not None and self.held_elsewhere(study))
         existing = self.study_runs(exp_id) if exp_id else {}
         finished = self.finished_by_key()
         out = []
@@ -312,24 +351,15 @@ class Tracker:
                 out.append("cached" if run.run_key in finished else "pending")
         return out
 
-    def study_summaries(self) -> list[dict[str, Any]]:
-        """One row per study in the store: run counts by MLflow status."""
-        rows = []
-        for exp in self.client.search_experiments():
-            kinds = self._search([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
-            parents = self._search([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
-            if not parents:
-                continue
-            counts = {s: 0 for s in ("finished", "running", "failed", "killed")}
-            for run in kinds:
-                status = _STATUS.get(run.info.status, "running")
-                counts[status] = counts.get(status, 0) + 1
-            rows.append({"study": exp.name, "runs": len(kinds), **counts})
-        return rows
-
     # ---------------------------------------------------------------- helpers
+    def _guard(self) -> None:
+        """Before every write: StudyLeaseLost once this driver no longer holds its study."""
+        if self._lease is not None:
+            self._lease.check()
+
     def _tags(self, run_id: str, tags: dict[str, str]) -> None:
         """Set tags, each value redacted: tags are what every reader of the store sees."""
+        self._guard()
         batch = [RunTag(k, redact(str(v))) for k, v in tags.items()]
         self.client.log_batch(run_id, tags=batch)
 

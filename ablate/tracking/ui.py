@@ -22,5 +22,5 @@ def study_page(workdir: Workdir, study_or_spec: str, base_url: str) -> str:
     client = MlflowClient(workdir.tracking_uri)
     if client.get_experiment_by_name(study) is None:
         raise UnknownStudyError(study, list_studies(workdir.tracking_uri))
-    Tracker(workdir).experiment_id(study)  # tags an older experiment as model training
+    Tracker(workdir).experiment_id(study, create=True)  # tags an older one as model training
     return redact(comparison_url(client, base_url, study))

@@ -109,7 +109,9 @@ def test_copy_into_another_study_and_statuses(tracked_study, fake_benchmark, wri
     assert _history(tracker, copy_id, key) == _history(tracker, run_id, key) == [(1, 0.5), (2, 1.0)]
     # Copies are never preferred as a source: the original is named.
     assert tracker.finished_by_key()[runs[1].run_key].info.run_id == run_id
-    summary = {row["study"]: row for row in tracker.study_summaries()}
+    from ablate.tracking.watch import study_summaries
+
+    summary = {row["study"]: row for row in study_summaries(tracker.workdir)}
     assert summary["study-a"] == {"study": "study-a", "runs": 1, "finished": 1, "running": 0,
                                   "failed": 0, "killed": 0}  # fmt: skip
     assert summary["study-b"]["finished"] == 1
