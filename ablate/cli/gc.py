@@ -66,7 +66,8 @@ def gc(
     table.add_column("why")
     for item in result.freed:
         table.add_row(_shown(item.path, wd.root), _size(item.bytes), item.why)
-    Console(width=None if sys.stdout.isatty() else 200).print(table)
+    if result.freed:
+        Console(width=None if sys.stdout.isatty() else 200).print(table)
     verb = "would free" if dry_run else "freed"
     typer.echo(
         f"{verb} {_size(result.total)} ({result.total:,} bytes) in {len(result.freed)} items"
