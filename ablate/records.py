@@ -80,6 +80,13 @@ CATEGORY_AVG = "Category Avg."
 OVERALL = "Overall"
 
 KIND_STUDY, KIND_RUN, KIND_REFERENCE = "study", "run", "reference"
+# `ablate eval`: a finished run's checkpoint evaluated again, stored as an MLflow child of that
+# run, tagged with what it evaluated; reports leave it out unless --include-extra-evals.
+KIND_EXTRA_EVAL = "extra_eval"
+TAG_EVAL_OF = "ablate.eval_of"  # the MLflow run id whose checkpoint was evaluated
+TAG_EVAL_EPOCH = "ablate.eval_epoch"  # the checkpoint's epoch
+TAG_EVAL_SEED = "ablate.eval_seed"  # first env seed of the episodes (episode i: seed + i)
+TAG_EVAL_EPISODES = "ablate.eval_episodes"  # episodes per task
 
 # Columns of the tidy results table (one row per run x task x evaluated epoch).
 TIDY_COLUMNS = [

@@ -82,6 +82,21 @@ class EpisodeRecord:
     first_success_step: int | None  # 1-based step after which success was first reported
 
 
+class RolloutObserver(Protocol):
+    """Watches a rollout without touching it (core_policy.record renders episodes to video).
+
+    Called with the env of the episode's slot after its reset and after each of its steps; an
+    observer may read the env (render it) but never step or reset it, so observing changes no
+    action, no frame and no outcome.
+    """
+
+    def on_reset(self, env: EpisodeEnv, index: int, seed: int, frame: Frame) -> None: ...
+
+    def on_step(self, env: EpisodeEnv, index: int, frame: Frame, success: bool) -> None: ...
+
+    def on_done(self, index: int, record: EpisodeRecord) -> None: ...
+
+
 def success_rate(records: list[EpisodeRecord]) -> float:
     """Fraction of successful episodes (0.0 for no episodes)."""
     return float(np.mean([r.success for r in records])) if records else 0.0
@@ -122,7 +137,11 @@ def _accepts_observe(env: EpisodeEnv) -> bool:
 
 
 def _execute(
-    envs: list[EpisodeEnv], slots: dict[int, _Slot], actions: np.ndarray, max_steps: int
+    envs: list[EpisodeEnv],
+    slots: dict[int, _Slot],
+    actions: np.ndarray,
+    max_steps: int,
+    observer: RolloutObserver | None = None,
 ) -> None:
     """Step every slot through its (n_a, A) action chunk, stopping at success or max_steps.
 
@@ -144,6 +163,8 @@ def _execute(
             if success and s.first_success is None:
                 s.first_success = s.steps
             s.done = success or s.steps >= max_steps
+            if observer is not None:
+                observer.on_step(envs[i], s.index, frame, success)
 
 
 def rollout(
@@ -159,11 +180,13 @@ def rollout(
     task_id: int | None = None,
     progress: bool = False,
     envs: list[EpisodeEnv] | None = None,
+    observer: RolloutObserver | None = None,
 ) -> list[EpisodeRecord]:
     """Run `episodes` episodes (seeds seed..seed+episodes-1) on up to n_envs envs in lockstep.
 
     envs: already built envs to reuse (at least min(n_envs, episodes)); the caller keeps and
     closes them. Without it, envs are built with make_env and closed at the end.
+    observer: told of every reset, step and finished episode (RolloutObserver); it reads only.
     """
     if n_obs < 1 or episodes < 1 or max_steps < 1 or n_envs < 1:
         raise ValueError("n_obs, episodes, max_steps and n_envs must all be >= 1")
@@ -187,6 +210,8 @@ def rollout(
                         idx = pending.popleft()
                         first = envs[i].reset(seed + idx)
                         running[i] = _Slot(seed + idx, idx, deque([first] * n_obs, maxlen=n_obs))
+                        if observer is not None:
+                            observer.on_reset(envs[i], idx, seed + idx, first)
                 running = dict(sorted(running.items()))
                 batch = list(running.values())
                 actions = np.asarray(policy_fn(_stack_obs(batch, task_id, raw)))  # (B, n_a, A)
@@ -195,12 +220,14 @@ def rollout(
                         f"policy must return (B={len(batch)}, n_a>=1, A) actions, "
                         f"got shape {actions.shape}"
                     )
-                _execute(envs, running, actions, max_steps)
+                _execute(envs, running, actions, max_steps, observer)
                 for i, s in list(running.items()):
                     if s.done:
                         records[s.index] = EpisodeRecord(
                             task, s.seed, s.first_success is not None, s.steps, s.first_success
                         )
+                        if observer is not None:
+                            observer.on_done(s.index, records[s.index])
                         del running[i]
                         bar.advance(job)
         finally:
@@ -227,6 +254,10 @@ class Evaluator:
             env.close()
         self._envs = []
 
+    def make_env(self) -> EpisodeEnv:
+        """A new env of this task, owned by the caller (core_policy.envs.as_gym wraps one)."""
+        return self._make_env()
+
     def evaluate(
         self,
         policy_fn: PolicyFn,
@@ -235,6 +266,7 @@ class Evaluator:
         cfg: EvalConfig = EvalConfig(),
         task_id: int | None = None,
         progress: bool = False,
+        observer: RolloutObserver | None = None,
     ) -> list[EpisodeRecord]:
         """cfg.episodes episodes from seed cfg.seed on cfg.n_envs lockstep envs (see module doc)."""
         while len(self._envs) < min(cfg.n_envs, cfg.episodes):
@@ -251,6 +283,7 @@ class Evaluator:
             task_id=task_id,
             progress=progress,
             envs=self._envs,
+            observer=observer,
         )
 
 
@@ -316,12 +349,16 @@ def evaluate(
     task_id: int | None = None,
     n_obs: int | None = None,
     progress: bool = False,
+    observer: RolloutObserver | None = None,
 ) -> list[EpisodeRecord]:
     """Evaluate a PolicyFn or a torch policy (anything with predict_action) on one task.
 
     n_obs defaults to the policy's own window (`.n_obs` or `.cfg.horizon.n_obs`). A torch
-    policy samples its diffusion noise from a generator seeded with cfg.seed.
+    policy samples its diffusion noise from a generator seeded with cfg.seed. observer: see
+    RolloutObserver (core_policy.record.EpisodeRecorder renders episodes to video).
     """
     window = n_obs if n_obs is not None else _n_obs_of(policy)
     fn = torch_policy_fn(policy, cfg.seed) if hasattr(policy, "predict_action") else policy
-    return evaluator.evaluate(fn, n_obs=window, cfg=cfg, task_id=task_id, progress=progress)
+    return evaluator.evaluate(
+        fn, n_obs=window, cfg=cfg, task_id=task_id, progress=progress, observer=observer
+    )

@@ -19,6 +19,7 @@ import typer
 
 from ablate.cli.diff import diff
 from ablate.cli.errors import err, user_errors
+from ablate.cli.eval import eval_command
 from ablate.cli.gc import gc
 from ablate.cli.options import (
     AllowExtendsOutsideOption,
@@ -46,6 +47,7 @@ app.command("report")(report)
 app.command("import-results")(import_results)
 app.command("gc")(gc)
 app.command("status")(status)
+app.command("eval")(eval_command)
 app.command("diff")(diff)
 
 SpecArg = SpecOrStudyArg  # a spec file, or a study's name (ablate.tracking.named)

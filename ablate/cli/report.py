@@ -71,6 +71,14 @@ def report(
             "whatever its run key) instead of exactly the spec's planned runs",
         ),
     ] = False,
+    include_extra_evals: Annotated[
+        bool,
+        typer.Option(
+            "--include-extra-evals",
+            help="also list the `ablate eval` re-evaluations of the study's runs "
+            "(extra_evals.md; never pooled into the estimates)",
+        ),
+    ] = False,
     allow_extends_outside: AllowExtendsOutsideOption = False,
 ) -> None:
     """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure.
@@ -95,6 +103,7 @@ def report(
             resample_tasks=resample_tasks,
             optuna_storage=wd.existing_optuna_storage,
             all_configs=all_configs,
+            include_extra_evals=include_extra_evals,
         )
         with extends_anywhere(allow_extends_outside):  # for SPEC, loaded deep in the report
             result = make_report_in(wd, study_or_spec, out, options)

@@ -282,6 +282,10 @@ class RayExecutor:
                 run_id, event["step"], event["success"], event["episodes"], event["rows"]
             )
             self.progress.update(item.run.run_key, success=event["mean"])
+            if event.get("media"):  # rollout videos the worker recorded (eval.record)
+                from ablate.tracking.rollouts import log_rollouts
+
+                log_rollouts(self.tracker.client, run_id, event["media"])
             if self.monitor is not None:
                 self.monitor.on_eval(item.run, int(event["step"]), float(event["mean"]))
 

@@ -25,6 +25,7 @@ from ablate.code_identity import run_environment
 from ablate.execution.evaluators import POOL, Key, evaluator_key
 from ablate.execution.journal import Journal
 from ablate.execution.lease import RunBusyError
+from ablate.execution.rollouts import publish, recorder, records_at
 from ablate.execution.run_state import node_cache, open_run_state
 from ablate.plan.runs import RunSpec
 
@@ -112,7 +113,8 @@ def run_one(
                 list(run.tasks), run.data.demos, run.data.seed, node_cache(cache_dir),
                 progress=False,
             )  # fmt: skip
-        session = _Session(run, Journal(state.journal_path), send, _Evaluation(run, bench))
+        evaluation = _Evaluation(run, bench, state, last_epoch=train_cfg.epochs)
+        session = _Session(run, Journal(state.journal_path), send, evaluation)
         session.eval_epochs = set(run.eval.eval_epochs(train_cfg.epochs))
         session.phases = phases
         succeeded = False
@@ -208,10 +210,11 @@ class _Evaluation:
     Its evaluators come from, and go back to, the process's EvaluatorPool (envs outlive a run).
     """
 
-    def __init__(self, run: RunSpec, bench: Any) -> None:
+    def __init__(self, run: RunSpec, bench: Any, state: Any = None, last_epoch: int = 0) -> None:
         self.run = run
         self.bench = bench
         self.evaluators: dict[str, Any] = {}
+        self.state, self.last_epoch = state, last_epoch  # where rollout media go; final epoch
 
     def _key(self, task: str) -> Key:
         return evaluator_key(self.run.benchmark.name, dict(self.run.benchmark.options), task)
@@ -220,6 +223,8 @@ class _Evaluation:
         success: dict[str, float] = {}
         episodes: dict[str, int] = {}
         rows: list[dict[str, Any]] = []
+        media: dict[str, str] = {}
+        record = self.state is not None and records_at(self.run.eval.record, epoch, self.last_epoch)
         for task_id, task in enumerate(self.run.tasks):
             if task not in self.evaluators:
                 build = functools.partial(self.bench.make_evaluator, task)
@@ -230,11 +235,16 @@ class _Evaluation:
             from core_policy.evaluate import evaluate
 
             records = []
-            for cfg in self.run.eval.configs():
+            for i, cfg in enumerate(self.run.eval.configs()):
                 tid = task_id if self.run.policy.task_embedding.n_tasks else None
-                for r in evaluate(env, policy, cfg, task_id=tid):
+                n = self.run.eval.record.episodes if record and i == 0 else 0
+                tape = recorder(task, n, self.state.dir, epoch) if n else None
+                for r in evaluate(env, policy, cfg, task_id=tid, observer=tape):
                     records.append(r)
                     rows.append(_row(epoch, task, cfg.seed, r))
+                if tape is not None and tape.written:
+                    st = self.state
+                    media.update(publish(st.location, st.dir, tape.written, st.remote))
             episodes[task] = len(records)
             success[task] = sum(bool(r.success) for r in records) / max(1, len(records))
         if not success:
@@ -248,6 +258,7 @@ class _Evaluation:
             "episodes": episodes,
             "mean": mean,
             "rows": rows,
+            **({"media": media} if media else {}),
         }
 
     def close(self, succeeded: bool) -> None:

@@ -35,6 +35,7 @@ from ablate.report.checkpoints import (
     select_checkpoints,
 )
 from ablate.report.evidence import best_k, build_evidence
+from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.model import StudyReport
 from ablate.report.provenance import write_provenance
@@ -97,6 +98,7 @@ class ReportOptions:
     resample_tasks: bool = False  # also resample tasks within categories (claims about tasks)
     optuna_storage: str | None = None  # with figure: add the tuning figures of a tuned study
     all_configs: bool = False  # every configuration of the study, not only the spec's run keys
+    include_extra_evals: bool = False  # also list `ablate eval` results (extra_evals.md)
 
 
 def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
@@ -300,6 +302,7 @@ def make_report(
     report = build_report(tracking_uri, study, options, hints)
     out_dir = out or Path("reports") / re.sub(r"[^\w.-]+", "_", study)
     paths = write_report(report, out_dir, options)
+    paths += write_extras(tracking_uri, study, report.tidy, out_dir, options.include_extra_evals)
     if options.figure:
         paths += tuning_figures(options.optuna_storage, study, out_dir)
     paths.append(write_provenance(tracking_uri, report, hints, out_dir))

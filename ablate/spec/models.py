@@ -40,6 +40,7 @@ from core_policy.config import (
     MAX_STEPS,
     EvalConfig,
     PolicyConfig,
+    RecordConfig,
     TrainConfig,
 )
 from core_policy.config import StrictModel as _Strict
@@ -101,6 +102,8 @@ class EvalProtocol(_Strict):
     max_steps: int = Field(300, ge=1, le=MAX_STEPS)
     n_envs: int = Field(10, ge=1, le=MAX_ENVS)
     checkpoint: str = "last"
+    # Rollout videos (core_policy.config.RecordConfig): never dumped, so never in a run key.
+    record: RecordConfig = Field(RecordConfig(), exclude=True)
 
     @field_validator("seeds")
     @classmethod

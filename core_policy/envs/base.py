@@ -122,6 +122,7 @@ _OWN_DISTRIBUTION = "ablate"  # the distribution that ships core_policy and its 
 _BUILTIN: dict[str, str] = {
     "metaworld": "core_policy.envs.metaworld:MetaWorldBenchmark",
     "zarr": "core_policy.envs.zarr_benchmark:ZarrBenchmark",
+    "gym": "core_policy.envs.gym_door:GymBenchmark",  # no entry point needed: built-in table
 }
 _BUILTIN_SOURCE = "core_policy's built-in table"
 

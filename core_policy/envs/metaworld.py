@@ -37,6 +37,7 @@ from core_policy.envs.camera import PointCloudConfig, RayCastCamera
 from core_policy.envs.demos import GENERATOR_VERSION, collect_demos
 from core_policy.envs.metaworld_lengths import demo_lengths
 from core_policy.envs.metaworld_tasks import ALL_V3_TASKS, DIFFICULTY
+from core_policy.envs.render import OffscreenView, look_at_camera, prefer_headless_gl
 from core_policy.envs.replay_zarr import build_cached, digest_of, open_arrays
 from core_policy.evaluate import RAW_OBS_KEY, Evaluator, Frame
 
@@ -46,6 +47,7 @@ if TYPE_CHECKING:
 # gymnasium, metaworld and mujoco are imported where an environment or expert is built, so that
 # the benchmark's metadata (tasks, dimensions, dataset digests) costs no simulator import: that
 # is what `ablate plan` and spec validation ask for.
+prefer_headless_gl()  # MuJoCo, imported later, then renders offscreen through EGL (videos)
 
 STATE_DIM = 9
 ACTION_DIM = 4
@@ -71,6 +73,7 @@ class MetaWorldEnv:
         self._camera: RayCastCamera | None = None
         self._steps = 0
         self._started = False
+        self._view: OffscreenView | None = None
 
     @property
     def sim(self) -> Any:
@@ -119,7 +122,25 @@ class MetaWorldEnv:
         self._steps += 1
         return self._frame(obs, observe), bool(info["success"])
 
+    @property
+    def action_space(self) -> Any:
+        """MetaWorld's own action space, Box(-1, 1, (4,)) (the gymnasium door reads it)."""
+        return self._build().action_space
+
+    def render_rgb(self, width: int, height: int) -> np.ndarray:
+        """(height, width, 3) uint8 colour view of the current state from the point-cloud
+        camera's pose (for rollout videos; reads the simulator, never steps it). Raises
+        core_policy.envs.render.RenderUnavailable where no offscreen renderer can be built."""
+        model = self.sim.model
+        if self._view is None:
+            camera = look_at_camera(self.point_cloud.position, self.point_cloud.look_at)
+            self._view = OffscreenView(model, camera, width, height)
+        return self._view.frame(self.sim.data)
+
     def close(self) -> None:
+        if self._view is not None:
+            self._view.close()
+            self._view = None
         if self._env is not None:
             self._env.close()
         self._env = None

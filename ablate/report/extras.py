@@ -1,0 +1,111 @@
+"""What a report links beside its tables: rollout videos (rollouts.md) and, when asked, the
+extra evaluations made by `ablate eval` (extra_evals.md), each rate with its Jeffreys interval.
+
+Neither changes a number of the report: the videos are watched, and the extra evaluations are
+other episodes of the same checkpoints, listed apart, never pooled into the study's estimates.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+from mlflow.tracking import MlflowClient
+
+from ablate.report.stats import jeffreys_interval
+from ablate.tracking.extra_evals import ExtraEval, load_extra_evals
+from ablate.tracking.rollouts import VIDEO_SUFFIXES, rollout_artifacts
+
+ROLLOUTS_MD = "rollouts.md"
+EXTRA_EVALS_MD = "extra_evals.md"
+
+
+def rate_with_interval(k: int, n: int) -> str:
+    """``k/n  x.x% [lo, hi]`` with the 95% Jeffreys interval, in percent."""
+    ci = jeffreys_interval(k, n)
+    return f"{k}/{n}  {100 * ci.point:.1f}% [{100 * ci.low:.1f}, {100 * ci.high:.1f}]"
+
+
+def extra_eval_lines(extra: ExtraEval) -> list[str]:
+    """What `ablate eval` prints: one line per task, then the pooled rate over the tasks."""
+    lines = [
+        f"{extra.name} (run key {extra.run_key[:12]}, checkpoint epoch {extra.epoch}), "
+        f"episodes from seed {extra.eval_seed}; stored as MLflow run {extra.run_id}"
+    ]
+    width = max(len(t) for t in extra.outcomes)
+    for task, (k, n) in extra.outcomes.items():
+        lines.append(f"  {task:<{width}}  {rate_with_interval(k, n)}")
+    if len(extra.outcomes) > 1:
+        k = sum(k for k, _ in extra.outcomes.values())
+        n = sum(n for _, n in extra.outcomes.values())
+        lines.append(f"  {'all tasks':<{width}}  {rate_with_interval(k, n)}")
+    lines += [f"  video: {m}" for m in extra.media if m.endswith(VIDEO_SUFFIXES)]
+    lines.append("  95% Jeffreys intervals over these episodes")
+    return lines
+
+
+def _artifact_location(client: MlflowClient, run_id: str, path: str) -> str:
+    """Where the artifact is: a file path for a local store, else its artifact URI."""
+    root = client.get_run(run_id).info.artifact_uri.rstrip("/")
+    location = f"{root}/{path}"
+    return location.removeprefix("file://")
+
+
+def write_extras(
+    tracking_uri: str, study: str, tidy: pd.DataFrame, out_dir: Path, include_extra_evals: bool
+) -> list[Path]:
+    """rollouts.md when some reported run logged videos; extra_evals.md when asked."""
+    client = MlflowClient(tracking_uri)
+    paths: list[Path] = []
+    rows = tidy.drop_duplicates("run_id") if "run_id" in tidy else tidy.iloc[0:0]
+    lines: list[str] = []
+    for _, r in rows.sort_values(["task", "variant", "seed"]).iterrows():
+        if not isinstance(r["run_id"], str) or not r["run_id"]:
+            continue
+        for path in rollout_artifacts(client, r["run_id"]):
+            where = _artifact_location(client, r["run_id"], path)
+            kind = "video" if path.endswith(VIDEO_SUFFIXES) else "point clouds"
+            episode = Path(path).stem.removesuffix("_cloud")
+            lines.append(
+                f"| {r['task']} | {r['variant']} | {r['seed']} | {episode} | {kind} | "
+                f"[{path}]({where}) |"
+            )
+    if lines:
+        head = [
+            f"# Rollouts of {study}",
+            "",
+            "Recorded evaluation episodes (`eval.record`), logged as MLflow artifacts of each "
+            "run (open the run in `ablate ui` to watch them).",
+            "",
+            "| task | variant | seed | episode | what | artifact |",
+            "|---|---|---|---|---|---|",
+        ]
+        paths.append(out_dir / ROLLOUTS_MD)
+        paths[-1].write_text("\n".join(head + lines) + "\n", encoding="utf-8")
+    if include_extra_evals:
+        paths += _extra_evals_md(tracking_uri, study, out_dir)
+    return paths
+
+
+def _extra_evals_md(tracking_uri: str, study: str, out_dir: Path) -> list[Path]:
+    extras = load_extra_evals(tracking_uri, study)
+    if not extras:
+        return []
+    lines = [
+        f"# Extra evaluations of {study}",
+        "",
+        "Checkpoints evaluated again with `ablate eval` on the episodes named here; listed "
+        "apart, never pooled into the report's estimates. 95% Jeffreys intervals.",
+        "",
+        "| run | checkpoint epoch | eval seed | task | success | MLflow run |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in extras:
+        for task, (k, n) in e.outcomes.items():
+            lines.append(
+                f"| {e.name} | {e.epoch} | {e.eval_seed} | {task} | {rate_with_interval(k, n)} "
+                f"| {e.run_id} |"
+            )
+    path = out_dir / EXTRA_EVALS_MD
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return [path]
