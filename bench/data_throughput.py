@@ -125,6 +125,9 @@ def _rate(n_samples: int, seconds: float) -> float:
 def data_alone(sampler: WindowSampler, batch_size: int, n: int, device: str) -> dict[str, float]:
     """Samples/s of each data path with nothing else running (copy to the device included)."""
     pin = torch.device(device).type == "cuda"
+    b = sampler.buffer
+    for name in ("point_cloud", "state", "action", "ee_pose"):  # every mode on a warm page cache
+        np.asarray(getattr(b, name)).sum()
     out = {}
     for mode in MODES:
         it = batches(mode, sampler, batch_size, np.random.default_rng(0), pin)
