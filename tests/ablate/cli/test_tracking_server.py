@@ -13,12 +13,8 @@ import contextlib
 import http.server
 import os
 import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,60 +26,20 @@ from ablate import records as R
 from ablate.cli import app
 from tests.ablate.cli.test_cli import _ablate, _wait_unlocked, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
+from tests.ablate.tracking._stores import free_port as _free_port
+from tests.ablate.tracking._stores import mlflow_server as served
 
 pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess, pytest.mark.server]
 
-MLFLOW = str(Path(sys.executable).with_name("mlflow"))
 runner = CliRunner()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _healthy(uri: str) -> bool:
-    try:
-        with urllib.request.urlopen(f"{uri}/health", timeout=2) as r:
-            return r.read().strip() == b"OK"
-    except OSError:
-        return False
 
 
 @pytest.fixture(scope="module")
 def mlflow_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
-    """(URI, artifacts destination) of a tracking server serving artifacts itself."""
+    """(URI, artifacts destination) of a tracking server over sqlite serving artifacts itself."""
     root = tmp_path_factory.mktemp("mlflow-server")
-    artifacts = root / "artifacts"
-    port = _free_port()
-    uri = f"http://127.0.0.1:{port}"
-    # The server's job runner (a pool of huey consumers for GenAI jobs) is not needed here and
-    # takes seconds of CPU to start.
-    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
-    env.pop("MLFLOW_TRACKING_URI", None)
-    log = (root / "server.log").open("w")
-    server = subprocess.Popen(
-        [MLFLOW, "server", "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}",
-         "--artifacts-destination", str(artifacts), "--serve-artifacts",
-         "--host", "127.0.0.1", "--port", str(port), "--workers", "1"],
-        env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=root,
-    )  # fmt: skip
-    try:
-        deadline = time.time() + 480  # ~5-15 s on an idle machine; minutes on a starved one
-        while not _healthy(uri):
-            assert server.poll() is None, (root / "server.log").read_text()[-2000:]
-            assert time.time() < deadline, "the MLflow server did not become healthy"
-            time.sleep(0.5)
-        yield uri, artifacts
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(server.pid, signal.SIGTERM)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            server.wait(timeout=20)
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(server.pid, signal.SIGKILL)
-        log.close()
+    with served(f"sqlite:///{root / 'mlflow.db'}", root) as uri:
+        yield uri, root / "artifacts"
 
 
 def _one_line_error(result, uri: str, expected: str) -> None:

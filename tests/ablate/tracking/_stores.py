@@ -7,7 +7,7 @@ tests that need it are skipped with the reason, unless ``$ABLATE_REQUIRE_POSTGRE
 (``.ci/run`` sets it): then they fail.
 
 ``mlflow_server(backend)`` is an `mlflow server` over that backend (or a sqlite file) that
-serves artifacts itself, as ``tests/ablate/cli/test_tracking_server.py`` starts it.
+serves artifacts itself (also the one ``tests/ablate/cli/test_tracking_server.py`` uses).
 """
 
 from __future__ import annotations
