@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import http.client
+import http.server
+import threading
 from pathlib import Path
+from urllib.parse import urlparse
 
 import pytest
 
-from ablate.storage import StorageError, Store, check_storage, fetch, join
+from ablate.storage import (
+    StorageError,
+    Store,
+    check_storage,
+    fetch,
+    join,
+    probe_conditional_writes,
+)
 from ablate.workdir import Workdir
 
 pytestmark = [pytest.mark.s3, pytest.mark.ray, pytest.mark.sim]
@@ -86,3 +97,57 @@ def test_run_state_names_the_checkpoint_core_policy_writes() -> None:
     from core_policy.checkpoint import CHECKPOINT_NAME
 
     assert CHECKPOINT == CHECKPOINT_NAME
+
+
+class _IgnoresConditions(http.server.BaseHTTPRequestHandler):
+    """A proxy to moto that drops If-Match / If-None-Match: a store that does not honour them
+    (as some S3-compatible stores do not)."""
+
+    upstream = ""
+    protocol_version = "HTTP/1.1"  # answers botocore's Expect: 100-continue
+
+    def _forward(self) -> None:
+        length = int(self.headers.get("Content-Length") or 0)
+        body = self.rfile.read(length) if length else None
+        dropped = {"if-match", "if-none-match", "expect"}
+        headers = {k: v for k, v in self.headers.items() if k.lower() not in dropped}
+        conn = http.client.HTTPConnection(urlparse(self.upstream).netloc, timeout=30)
+        conn.request(self.command, self.path, body=body, headers=headers)
+        reply = conn.getresponse()
+        data = reply.read()
+        conn.close()
+        self.send_response(reply.status)
+        for k, v in reply.getheaders():
+            if k.lower() not in ("transfer-encoding", "content-length", "connection"):
+                self.send_header(k, v)
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+    do_GET = do_PUT = do_HEAD = do_DELETE = do_POST = _forward
+
+    def log_message(self, *args: object) -> None:
+        return None
+
+
+def test_a_store_must_honour_conditional_writes(s3_server, monkeypatch) -> None:
+    import s3fs
+
+    probe_conditional_writes(s3_server.uri("probe", "ok"))  # moto honours both
+    handler = type("Proxy", (_IgnoresConditions,), {"upstream": s3_server.endpoint})
+    proxy = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    proxy.daemon_threads = True
+    threading.Thread(target=proxy.serve_forever, daemon=True).start()
+    monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{proxy.server_address[1]}")
+    s3fs.S3FileSystem.clear_instance_cache()
+    uri = s3_server.uri("probe", "ignored")
+    try:
+        with pytest.raises(StorageError) as info:
+            probe_conditional_writes(uri)
+        assert f"storage {uri!r}: the object store ignores If-None-Match on PUT" in str(info.value)
+        assert not Store(uri).names("")  # the probe object is gone
+    finally:
+        proxy.shutdown()
+        proxy.server_close()
+        monkeypatch.undo()
+        s3fs.S3FileSystem.clear_instance_cache()
