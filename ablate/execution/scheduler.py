@@ -33,6 +33,7 @@ from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import StudySpec
+from ablate.storage import probe_conditional_writes
 from ablate.tracking.snapshot import completed_study
 from ablate.workdir import StudyBusyError, Workdir, study_lock, study_locked
 
@@ -129,6 +130,7 @@ def run_study(
         status = "FINISHED"
         try:
             if todo:
+                probe_conditional_writes(workdir.storage)  # S3: If-Match honoured?
                 pool = RayExecutor(
                     workdir, tracker, exp_id, parent_id, existing, progress, address, monitor
                 )
