@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ablate import records as R
+from ablate.execution.failures import INFRA_RETRIES, is_infrastructure, stored_events
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.execution.ray_init import init_ray
@@ -51,6 +52,7 @@ class _Item:
     mlflow_run_id: str | None = None
     resumed_tagged: bool = False
     errors: list[str] = field(default_factory=list)
+    infra_retries: int = 0  # relaunches after machine failures (ablate.execution.failures)
 
     @property
     def run(self) -> RunSpec:
@@ -132,7 +134,11 @@ class RayExecutor:
             here = NodeAffinitySchedulingStrategy(
                 ray.get_runtime_context().get_node_id(), soft=False
             )
-            self.sink = ray.remote(num_cpus=0, scheduling_strategy=here)(_Sink).remote()
+            # Restarted if killed (Ray's memory monitor picks actors too); the events it held
+            # are replayed from each run's journal when the run finishes (``_finished``).
+            self.sink = ray.remote(
+                num_cpus=0, scheduling_strategy=here, max_restarts=-1, max_task_retries=-1
+            )(_Sink).remote()
             self.task = ray.remote(max_retries=0)(_execute_remote)
             prepare = ray.remote(max_retries=0)(_prepare_remote)
             # One dataset task per distinct demo request. Runs are launched by the driver once
@@ -186,10 +192,13 @@ class RayExecutor:
                         result: RunResult = ray.get(ref)
                     except Exception as e:  # the task raised, or its worker died
                         error = describe(e)
-                        if item.attempt <= retries:
-                            self.progress.note(item.run, "retry", error.splitlines()[0][:160])
+                        machine = is_infrastructure(e) and item.infra_retries < INFRA_RETRIES
+                        if machine or item.attempt - item.infra_retries <= retries:
+                            why = "retry (machine failure)" if machine else "retry"
+                            self.progress.note(item.run, why, error.splitlines()[0][:160])
                             item.errors.append(error)
                             item.attempt += 1
+                            item.infra_retries += machine
                             pending.appendleft(item)
                         else:
                             outcomes += self._failed(item, error)
@@ -251,7 +260,12 @@ class RayExecutor:
         import ray
 
         by_key = {item.run.run_key: item for item in active.values()}
-        for event in ray.get(self.sink.drain.remote()):
+        try:
+            events = ray.get(self.sink.drain.remote())
+        except ray.exceptions.RayError as e:  # the actor is restarting; journals keep the events
+            self.progress.line(f"event actor lost ({type(e).__name__}); it restarts")
+            return
+        for event in events:
             item = by_key.get(event.get("run_key", ""))
             if item is not None:
                 self._handle(item, event)
@@ -313,6 +327,8 @@ class RayExecutor:
 
     def _finished(self, item: _Item, result: RunResult) -> list[Outcome]:
         run_id = self._ensure_run(item) if item.mlflow_run_id is None else item.mlflow_run_id
+        for event in stored_events(self.workdir.run_location(item.run.run_key)):
+            self._handle(item, {**event, "media": None})  # idempotent: only what was lost
         phases = {f"{R.METRIC_PHASE_PREFIX}{k}_s": v for k, v in result.phase_s.items()}
         self.tracker.log_metrics(run_id, {**phases, R.METRIC_RUN_SECONDS: result.duration_s}, 0)
         try:

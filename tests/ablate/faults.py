@@ -3,7 +3,8 @@
 A fault is ``variant[:epoch[:mode]]``: mode ``once`` raises once (then disarms itself: a
 transient failure a retry gets past), ``raise`` (default) raises in the training loop at
 the end of ``epoch`` (default 1); ``exit`` kills the worker process abruptly (a crashed or
-OOM-killed worker). Faults reach code through ``ablate.execution.worker.EPOCH_HOOKS``:
+OOM-killed worker), every time; ``exit-once`` kills it once (a machine failure a relaunch
+gets past). Faults reach code through ``ablate.execution.worker.EPOCH_HOOKS``:
 
 - in process, a test appends ``hook(Fault(...))`` (monkeypatched list);
 - in Ray workers, ``ray_runtime_env(path)`` makes every worker process run :func:`install` at
@@ -63,8 +64,13 @@ def _from_file(run: Any, epoch: int) -> None:
     except FileNotFoundError:
         return
     fault = parse(text, run.variant)
-    if fault is not None and fault.epoch == epoch and fault.mode == "once":
-        Path(path).write_text("")  # a transient fault: the retry finds nothing armed
+    if fault is not None and fault.epoch == epoch and fault.mode in ("once", "exit-once"):
+        rest = [
+            t for t in text.replace("\n", ",").split(",") if t.strip().split(":")[0] != run.variant
+        ]
+        Path(path).write_text(",".join(rest))  # transient: the retry finds it disarmed
+        if fault.mode == "exit-once":
+            os._exit(17)
         raise RuntimeError(f"transient fault injected at epoch {epoch} (tests/ablate/faults.py)")
     if fault is not None:
         fault.trigger(epoch)

@@ -178,13 +178,24 @@ def test_retries_resume_from_the_last_checkpoint(write_yaml, workdir, armory) ->
     assert sorted(loss) == [1, 2, 3, 4]  # every epoch exactly once across both attempts
 
 
-def test_a_crashed_worker_is_a_failed_run(write_yaml, workdir, armory) -> None:
+def test_a_crashed_worker_is_relaunched_then_a_failed_run(write_yaml, workdir, armory) -> None:
+    """A worker process that dies (an OOM kill, a crash) is the machine's failure: the run is
+    relaunched from its checkpoint without --retries, up to INFRA_RETRIES times (dp3 dies once,
+    then finishes, its metrics logged once each); one that dies every time then fails (ours)."""
+    from ablate.execution.failures import INFRA_RETRIES
+
     spec = load_spec(write_yaml("c.yaml", tiny_study(name="crash", seeds=[0])), ["train.epochs=2"])
-    armory.arm("ours:1:exit")
+    armory.arm("ours:1:exit, dp3:1:exit-once")
     out = run_study(spec, plan(spec), workdir)
     status = {o.run.variant: (o.status, o.detail) for o in out.outcomes}
     assert status["dp3"][0] == "finished"
     assert status["ours"][0] == "failed" and "worker died" in status["ours"][1]
+    client = MlflowClient(workdir.tracking_uri)
+    runs = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "crash")}
+    assert runs["ours"].data.tags[R.TAG_ATTEMPTS] == str(1 + INFRA_RETRIES)
+    assert runs["dp3"].data.tags[R.TAG_ATTEMPTS] == "2"
+    history = client.get_metric_history(runs["dp3"].info.run_id, "loss")
+    assert sorted(m.step for m in history) == [1, 2]
 
 
 def test_dataset_errors_fail_the_runs_that_need_it(write_yaml, workdir, tmp_path: Path) -> None:
