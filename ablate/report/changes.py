@@ -55,7 +55,7 @@ def changes_markdown(table: ChangesTable) -> str:
     m = md_escape(table.method)
     lines = [
         f"**Table.** What each variant changes vs the method ({m}): the keys of its resolved "
-        f"config that differ from {m}'s, and its parameters against {m}'s.",
+        f"config that differ from the method's, and its parameter count against the method's.",
         "",
         f"| Variant | Axis | Changes vs {m} | Params vs {m} |",
         "|:--|:--|:--|--:|",
