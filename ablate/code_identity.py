@@ -37,7 +37,7 @@ import core_policy
 CODE_VERSION = "2026.12-5"
 
 # Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed.
-NUMERICS_DIGEST = "1e8d8deb3a599463"
+NUMERICS_DIGEST = "446ccbc754a4d974"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -2,8 +2,8 @@
 
 An :class:`EpisodeRecorder` is a RolloutObserver (core_policy.evaluate): for the first K
 episodes of an evaluation it renders the episode's env every ``FRAME_EVERY`` steps at
-``FRAME_SIZE`` pixels (MuJoCo's offscreen renderer costs ~0.17 s a frame on one busy core here,
-so a 150-step episode costs ~6 s instead of ~30 s at every step), stamps the step and the
+``FRAME_SIZE`` pixels (MuJoCo's software EGL renderer, without shadows, reflections and
+multisampling, takes ~25 ms a frame on one busy core here, ~0.15 s with them), stamps the step and the
 episode's outcome in the corner, and writes ``<out>/<task>/<name>.mp4`` (H.264 through PyAV,
 in-process; an animated ``.webp`` through Pillow where PyAV is missing) and
 ``<name>_cloud.png``: the point cloud the policy saw at a few steps.

@@ -60,12 +60,16 @@ class OffscreenView:
         self._size = (width, height)
         self._renderer: Any = None
         self._cam: Any = None
+        self._mujoco: Any = None
 
     def frame(self, data: Any) -> np.ndarray:
         """(H, W, 3) uint8 picture of ``data`` (read only); RenderUnavailable if none can be."""
         if self._renderer is None:
             self._open()
         self._renderer.update_scene(data, camera=self._cam)
+        flags = self._renderer.scene.flags  # no shadows or reflections: ~6x faster in software
+        flags[self._mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        flags[self._mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         return np.asarray(self._renderer.render(), dtype=np.uint8).copy()
 
     def _open(self) -> None:
@@ -73,7 +77,12 @@ class OffscreenView:
             import mujoco
 
             width, height = self._size
-            self._renderer = mujoco.Renderer(self._model, height, width)
+            quality = self._model.vis.quality
+            samples, quality.offsamples = quality.offsamples, 0  # no multisampling: the context
+            try:  # reads it once, here; the model gets its own value back at once
+                self._renderer = mujoco.Renderer(self._model, height, width)
+            finally:
+                quality.offsamples = samples
         except Exception as e:  # the GL backend's own error: no display, no libEGL, ...
             backend = os.environ.get("MUJOCO_GL", "glfw (default)")
             raise RenderUnavailable(
@@ -81,6 +90,7 @@ class OffscreenView:
                 f"{type(e).__name__}: {e}. Install Debian's libegl1 and libegl-mesa0 and set "
                 f"MUJOCO_GL=egl (or osmesa with libosmesa6) before MuJoCo is imported"
             ) from e
+        self._mujoco = mujoco
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_FREE
         cam.lookat[:] = self._camera["lookat"]
