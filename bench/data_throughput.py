@@ -40,6 +40,8 @@ HERE = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE / "bench"))
 
+from _device import sync  # noqa: E402
+
 from core_policy.config import PolicyConfig, TrainConfig  # noqa: E402
 from core_policy.data import Batch, ReplayBuffer, WindowSampler, iterate_batches  # noqa: E402
 from core_policy.train import (  # noqa: E402
@@ -113,11 +115,6 @@ def batches(
     return iter(loader)
 
 
-def _sync(device: str) -> None:
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize()
-
-
 def _rate(n_samples: int, seconds: float) -> float:
     return round(n_samples / seconds, 1) if seconds > 0 else float("inf")
 
@@ -132,12 +129,12 @@ def data_alone(sampler: WindowSampler, batch_size: int, n: int, device: str) -> 
     for mode in MODES:
         it = batches(mode, sampler, batch_size, np.random.default_rng(0), pin)
         batch_to_device(next(it), device)  # start-up (thread, worker processes) not counted
-        _sync(device)
+        sync(device)
         t0, seen = time.perf_counter(), 0
         for _, batch in zip(range(n), it, strict=False):
             batch_to_device(batch, device)
             seen += len(batch["action"])
-        _sync(device)
+        sync(device)
         out[mode] = _rate(seen, time.perf_counter() - t0)
         del it
     return out
@@ -148,12 +145,12 @@ def loop(step: Any, sampler: WindowSampler, batch_size: int, steps: int, device:
     pin = torch.device(device).type == "cuda"
     it = batches(mode, sampler, batch_size, np.random.default_rng(1), pin)
     step(batch_to_device(next(it), device))
-    _sync(device)
+    sync(device)
     t0, seen = time.perf_counter(), 0
     for _, batch in zip(range(steps), it, strict=False):
         step(batch_to_device(batch, device))
         seen += len(batch["action"])
-    _sync(device)
+    sync(device)
     rate = _rate(seen, time.perf_counter() - t0)
     del it
     return rate
@@ -175,11 +172,11 @@ def measure(device: str, tiny: bool, steps: int, n_batches: int, workdir: Path) 
     policy.train()
     fixed = batch_to_device(sampler.batch(np.arange(bs) % len(sampler)), device)
     step(fixed)
-    _sync(device)
+    sync(device)
     t0 = time.perf_counter()
     for _ in range(steps):
         step(fixed)
-    _sync(device)
+    sync(device)
     step_rate = _rate(steps * bs, time.perf_counter() - t0)
     loops = {mode: loop(step, sampler, bs, steps, device, mode) for mode in MODES}
     mapped = not buffer.point_cloud.flags.writeable  # a read-only map, not a private copy

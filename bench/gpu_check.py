@@ -21,9 +21,10 @@ rewritten after every section so a timeout still leaves what was measured:
   an uninterrupted run on the same device.
 - ``quickstart``: ``ablate run specs/quickstart.yaml`` on the CPU and with
   ``resources.gpus: 1``, from fresh work directories: wall times. The CPU run starts first, in
-  the background (the other sections run beside it: it mostly waits on CPU cores the GPU
-  sections do not need), the GPU run after the GPU sections. ``--tiny``: a one-run tiny spec, CPU
-  only. Both get what is left of ``--budget-s``.
+  the background (the other sections run beside it, on CPU cores the GPU sections barely use),
+  the GPU run once the timed sections are done (its two runs take the one GPU in turn).
+  ``--tiny``: a tiny two-run MetaWorld study, CPU only. Both get what is left of
+  ``--budget-s``: a run still going then is stopped and recorded as timed out.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
-import gc
 import json
 import os
 import platform
@@ -56,13 +56,17 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE / "bench"))
 
 import data_throughput as DT  # noqa: E402
+from _device import free, peak_mib, random_batch, sync, timed  # noqa: E402
 
 from core_policy.config import TrainConfig  # noqa: E402
+from core_policy.kernels import FastKernelModule  # noqa: E402
 from core_policy.policy import MTGPolicy  # noqa: E402
 from core_policy.synthetic import make_synthetic_dataset  # noqa: E402
 from core_policy.train import make_train_step, train  # noqa: E402
 
-PEER = HERE.parent / "shared" / "peer"
+# ../shared/peer beside the checkout (this project's layout), else shared/peer inside a copy of it.
+PEER = next((p for p in (HERE.parent / "shared" / "peer", HERE / "shared" / "peer")
+             if p.is_dir()), HERE.parent / "shared" / "peer")  # fmt: skip
 PEER_HINT = (
     "the DP3 reference needs einops, termcolor and omegaconf: PEER=$(mktemp -d) && pip install "
     '--target "$PEER" einops termcolor omegaconf, then run with PYTHONPATH="$PEER"'
@@ -87,57 +91,6 @@ TINY_SPEC: dict[str, Any] = {
 }  # fmt: skip
 
 
-def sync(device: str) -> None:
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize()
-
-
-def timed(fn: Callable[[], object], device: str, repeats: int, warmup: int) -> float:
-    """Median milliseconds of ``fn`` (device work included), after ``warmup`` calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        sync(device)
-        t0 = time.perf_counter()
-        fn()
-        sync(device)
-        times.append(1e3 * (time.perf_counter() - t0))
-    return round(statistics.median(times), 3)
-
-
-def peak_mib(fn: Callable[[], object], device: str) -> dict[str, float] | None:
-    """Device memory held before one call of ``fn`` and its peak during it (MiB); None on CPU."""
-    if torch.device(device).type != "cuda":
-        return None
-    sync(device)
-    torch.cuda.reset_peak_memory_stats()
-    held = torch.cuda.memory_allocated()
-    fn()
-    sync(device)
-    mib = 1 << 20
-    return {"held": round(held / mib, 1), "peak": round(torch.cuda.max_memory_allocated() / mib, 1)}
-
-
-def free(device: str) -> None:
-    gc.collect()
-    if torch.device(device).type == "cuda":
-        torch.cuda.empty_cache()
-
-
-def random_batch(cfg: Any, b: int, device: str) -> dict[str, Any]:
-    """A batch in the policy's layout on ``device`` (timing only: values do not matter)."""
-    n, h, k = cfg.horizon.n_obs, cfg.horizon.horizon, len(cfg.trend.offsets)
-    with torch.device(device):
-        return {
-            "obs": {"point_cloud": torch.rand(b, n, cfg.n_points, 3),
-                    "state": torch.rand(b, n, cfg.state_dim),
-                    "task_id": torch.arange(b) % max(cfg.task_embedding.n_tasks, 1)},
-            "action": torch.rand(b, h, cfg.action_dim) * 2 - 1,
-            "future": torch.rand(b, k, 2, 4),
-        }  # fmt: skip
-
-
 def time_variant(variant: str, a: SimpleNamespace, batch_size: int) -> dict[str, Any]:
     """One variant at the paper preset: training step fp32 / bf16 (with its peak memory) and
     ``predict_action`` at batch 1 (10 DDIM steps)."""
@@ -148,6 +101,9 @@ def time_variant(variant: str, a: SimpleNamespace, batch_size: int) -> dict[str,
         policy = MTGPolicy(cfg)
     row: dict[str, Any] = {"params": sum(p.numel() for p in policy.parameters())}
     batch = random_batch(cfg, batch_size, a.device)
+    # The GEMM convolutions and the critical-point backward are CPU-only (core_policy.kernels).
+    fast = [m for m in policy.modules() if isinstance(m, FastKernelModule)]
+    row["fast_cpu_kernels_taken"] = any(m.use_fast(batch["obs"]["point_cloud"]) for m in fast)
     for precision in ("fp32", "bf16"):
         step = make_train_step(policy, TrainConfig(precision=precision), device=a.device)
         policy.train()
@@ -404,11 +360,11 @@ def main() -> None:
         report.run("policy", lambda: section_policy(a))
         report.run("peer", lambda: section_peer(a))
         report.run("data", lambda: section_data(a))
-        report.run("resume", lambda: section_resume(a))
-        if on_cuda:
+        if on_cuda:  # after the timed sections: its runs share the GPU
             quick.start("gpus_1", gpus=1)
         else:
             report.data["skipped"].append(f"quickstart gpus_1 (--device {a.device})")
+        report.run("resume", lambda: section_resume(a))
         report.run("quickstart", lambda: quick.wait(deadline - 5))
     report.write()
     print(f"wrote {report.path} ({report.data['wall_s']} s; failed: {report.data['failed']})")

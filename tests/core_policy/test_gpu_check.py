@@ -31,7 +31,8 @@ def test_gpu_check_cpu_tiny_runs_every_section(tmp_path: Path) -> None:
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=600, check=False,
     )  # fmt: skip
     report = json.loads((out / "gpu_check.json").read_text())  # under $OUT, as on a GPU
-    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-3000:], report["failed"])
+    failed = {name: report["sections"][name] for name in report["failed"]}
+    assert proc.returncode == 0, (failed, proc.stderr[-3000:])
     assert report["failed"] == [] and report["device"] == "cpu" and report["tiny"]
     sections = report["sections"]
     assert set(sections) == {"policy", "peer", "data", "resume", "quickstart"}
@@ -42,6 +43,7 @@ def test_gpu_check_cpu_tiny_runs_every_section(tmp_path: Path) -> None:
         row = policy[variant]
         assert row["train_step_ms_fp32"] > 0 and row["train_step_ms_bf16"] > 0
         assert row["predict_ms"] > 0 and row["memory_mib_fp32"] is None  # no device memory
+        assert row["fast_cpu_kernels_taken"]  # on CPU; on CUDA the check expects False
     assert policy["ours"]["params"] > policy["dp3"]["params"]
     assert set(policy["mtg_overhead_pct"]) == {
         "predict_ms",
