@@ -10,9 +10,11 @@ path -> storage location, which the driver (the only MLflow writer) fetches and 
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
+from ablate.redact import redact
 from ablate.storage import Store
 
 MEDIA_DIR = "rollouts"  # in the run directory, in storage, and in the MLflow run's artifacts
@@ -38,9 +40,15 @@ def publish(location: str, run_dir: Path, written: list[str], remote: bool) -> d
     for rel in written:
         name = f"{MEDIA_DIR}/{rel}"
         local = Path(run_dir) / name
-        if store is not None:
-            store.upload(local, name)
-            out[name] = store.url(name)
-        else:
+        if store is None:
             out[name] = str(local)
+            continue
+        try:
+            store.upload(local, name)
+        except Exception as e:  # media are for watching: a failed upload never fails a run
+            warnings.warn(
+                f"rollout {name} not uploaded: {type(e).__name__}: {redact(str(e))}", stacklevel=2
+            )
+            continue
+        out[name] = store.url(name)
     return out

@@ -9,10 +9,12 @@ eval``) list them with :func:`rollout_artifacts`.
 from __future__ import annotations
 
 import tempfile
+import warnings
 from pathlib import Path
 
 from mlflow.tracking import MlflowClient
 
+from ablate.redact import redact
 from ablate.storage import fetch
 
 MEDIA_DIR = "rollouts"
@@ -22,17 +24,24 @@ VIDEO_SUFFIXES = (".mp4", ".webp")
 def log_rollouts(client: MlflowClient, run_id: str, media: dict[str, str]) -> list[str]:
     """Log every ``artifact path -> storage location`` of ``media``; the paths logged.
 
-    A file storage no longer holds (a replayed event after a cleanup) is skipped: media are
-    for watching, and a missing one must not fail a run whose numbers are all there.
+    A file storage no longer holds (a replayed event after a cleanup), or one that cannot be
+    read or logged (a warning), is skipped: media are for watching, and a missing one must not
+    fail a run whose numbers are all there.
     """
     logged = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, url in sorted(media.items()):
-            local = fetch(url, Path(tmp))
-            if local is None:
-                continue
             folder = str(Path(name).parent)
-            client.log_artifact(run_id, str(local), None if folder == "." else folder)
+            try:
+                local = fetch(url, Path(tmp))
+                if local is None:
+                    continue
+                client.log_artifact(run_id, str(local), None if folder == "." else folder)
+            except Exception as e:  # a video never stops a study's driver
+                warnings.warn(
+                    f"rollout {name} not logged: {type(e).__name__}: {redact(str(e))}", stacklevel=2
+                )
+                continue
             logged.append(name)
     return logged
 
