@@ -125,8 +125,9 @@ def recorded_note(study: str, tracking_uri: str, parent_run_id: str | None = Non
     from ablate.tracking.results import load_study_info
 
     parent = parent_run_id or load_study_info(tracking_uri, study).parent_run_id
-    command = None
-    if parent is not None:
-        command = MlflowClient(tracking_uri).get_run(parent).data.tags.get(R.TAG_COMMAND)
+    client = MlflowClient(tracking_uri)
+    if parent is None or R.ARTIFACT_SPEC not in {a.path for a in client.list_artifacts(parent)}:
+        return f"study {study}: no spec recorded (imported results or an old store): every run"
+    command = client.get_run(parent).data.tags.get(R.TAG_COMMAND)
     by = f" (`{redact(command)}`)" if command else ""
     return f"study {study}: the spec recorded at its latest invocation{by}"
