@@ -43,7 +43,10 @@ TINY_STUDY: dict[str, Any] = {
     },
     "train": {"epochs": 4, "batch_size": 32, "warmup_steps": 2},
     "data": {"demos": 2},
-    "eval": {"every_epochs": 2, "episodes": 1, "max_steps": 40, "n_envs": 1},
+    # Recording rollouts (on by default) is left to the tests about it: the others stay lean.
+    "eval": {
+        "every_epochs": 2, "episodes": 1, "max_steps": 40, "n_envs": 1, "record": {"episodes": 0},
+    },  # fmt: skip
     "variants": [
         {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
         {"name": "ours", "axis": "guidance"},
