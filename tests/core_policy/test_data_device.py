@@ -23,7 +23,12 @@ from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.kernels import FastKernelModule
 from core_policy.policy import MTGPolicy
 from core_policy.train import make_train_step
-from core_policy.variants import ARCHITECTURE_VARIANTS, GUIDANCE_VARIANTS, INJECTION_VARIANTS
+from core_policy.variants import (
+    ARCHITECTURE_VARIANTS,
+    GUIDANCE_VARIANTS,
+    INJECTION_VARIANTS,
+    deep_merge,
+)
 
 from .conftest import tiny_config
 
@@ -91,7 +96,11 @@ def test_a_bf16_step_trains_in_fp32_parameters(variant: str) -> None:
 @pytest.mark.filterwarnings("ignore:.*meta")
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_every_variant_keeps_its_tensors_on_the_models_device(variant: str) -> None:
-    cfg = tiny_config({**VARIANTS[variant], "task_embedding": {"n_tasks": 2, "dim": 8}})
+    # Two sampling steps: meta kernels are Python, and each step runs the same code.
+    short = {"diffusion": {"inference_steps": 2}, "trend": {"predictor_diffusion_steps": 2}}
+    cfg = tiny_config(
+        deep_merge({**VARIANTS[variant], "task_embedding": {"n_tasks": 2, "dim": 8}}, short)
+    )
     policy = MTGPolicy(cfg).to("meta")
     batch = _batch(cfg, 3, "meta")
     fast = [m for m in policy.modules() if isinstance(m, FastKernelModule)]
