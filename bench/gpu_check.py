@@ -83,7 +83,8 @@ TINY_SPEC: dict[str, Any] = {
     "policy": {k: v for k, v in DT.TINY_POLICY.items() if k in ("unet", "encoder", "trend")},
     "train": {"epochs": 1, "batch_size": 32, "warmup_steps": 2},
     "data": {"demos": 1},
-    "eval": {"every_epochs": 1, "episodes": 1, "max_steps": 20, "n_envs": 1},
+    "eval": {"every_epochs": 1, "episodes": 1, "max_steps": 20, "n_envs": 1,
+             "record": {"episodes": 0}},  # no rollout videos: a smoke run
     "variants": [
         {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
         {"name": "ours", "axis": "guidance"},
