@@ -19,7 +19,7 @@ from ablate.spec.loading import load_spec
 from tests.ablate import faults
 from tests.ablate.conftest import tiny_study
 
-pytestmark = [pytest.mark.sim]
+pytestmark = [pytest.mark.sim, pytest.mark.subprocess]
 
 
 def _truncate(path: Path) -> None:
@@ -83,3 +83,27 @@ def test_a_damaged_latest_checkpoint_falls_back_a_generation(
     # Every recovered run ends exactly where the one trained from scratch ends.
     for name, result in results.items():
         assert result.epochs == 4 and result.metrics["loss"] == scratch.metrics["loss"], name
+
+
+def test_the_driver_tags_a_recovered_run(write_yaml, workdir) -> None:
+    """The worker's 'recovered' event becomes the run's MLflow tag (real MLflow on sqlite)."""
+    from mlflow.tracking import MlflowClient
+
+    from ablate import records as R
+    from ablate.execution.progress import StudyProgress
+    from ablate.execution.ray_exec import RayExecutor, _Item
+    from ablate.tracking.tracker import Tracker
+
+    spec = load_spec(write_yaml("s.yaml", tiny_study(seeds=[0])))
+    run = plan(spec)[0]
+    tracker = Tracker(workdir)
+    tracker.experiment_id(spec.name, create=True)
+    exp_id, parent_id = tracker.begin_study(spec)
+    progress = StudyProgress(1, enabled=False)
+    executor = RayExecutor(workdir, tracker, exp_id, parent_id, {}, progress)
+    item = _Item([run])
+    executor._handle(item, {"type": "started", "run_key": run.run_key, "environment": {}})
+    note = "the latest checkpoint (epoch 3) is missing; resumed from the previous generation"
+    executor._handle(item, {"type": "recovered", "run_key": run.run_key, "note": note})
+    tags = MlflowClient(workdir.tracking_uri).get_run(item.mlflow_run_id).data.tags
+    assert tags[R.TAG_CHECKPOINT_RECOVERY] == note
