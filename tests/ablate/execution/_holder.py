@@ -13,12 +13,13 @@ import hashlib
 import sys
 import time
 
-import core_policy.checkpoint  # noqa: F401 - torch imported before the lease, as in a worker
 from ablate.execution.lease import LeaseLostError, hold_run
 from ablate.execution.run_state import CHECKPOINT, open_run_state
 
 
 def commit(location: str) -> int:
+    import core_policy.checkpoint  # noqa: F401 - torch imported before the lease, as in a worker
+
     with open_run_state(location) as state:
         print("held", flush=True)
         n = 0
