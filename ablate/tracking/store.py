@@ -5,13 +5,15 @@
 - ``get_or_create_experiment``: a study's experiment, created tagged as a model-training
   experiment, so MLflow 3's UI opens it on its runs (not on the GenAI tracing page); read-only
   for readers (``create=False``);
-- ``comparison_url``: the UI page that compares a study's runs side by side.
+- ``comparison_url``: the UI page that compares a study's runs side by side;
+- ``create_sqlite_store_atomically``: a work directory's store exists whole or not at all.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 from urllib.parse import quote as url_quote
 
 from mlflow.entities import Run
@@ -97,3 +99,40 @@ def comparison_url(client: MlflowClient, base_url: str, study: str) -> str:
     ids = json.dumps([r.info.run_id for r in trained], separators=(",", ":"))
     exps = json.dumps(sorted({r.info.experiment_id for r in trained}), separators=(",", ":"))
     return f"{base_url}/#/compare-runs?runs={url_quote(ids)}&experiments={url_quote(exps)}"
+
+
+def create_sqlite_store_atomically(tracking_uri: str) -> None:
+    """Build a missing sqlite store beside its final name and rename it into place.
+
+    MLflow creates a fresh store's tables and migrations on first use, which takes seconds
+    (over 15 s on a loaded 2-core machine). A driver killed meanwhile left a half-made
+    ``mlflow.db`` that no later command could open ("table ... already exists", found by
+    bench/kill_soak.py). Built under a temporary name instead, the store either exists whole
+    or not at all; a killed builder's leftover is removed by the next one.
+    """
+    if not tracking_uri.startswith("sqlite:///"):
+        return
+    path = Path(tracking_uri.removeprefix("sqlite:///"))
+    if path.exists():
+        return
+    from filelock import FileLock
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(path.with_name(f".{path.name}.create.lock"))):
+        if path.exists():
+            return
+        for stale in path.parent.glob(f".{path.name}.creating-*"):
+            stale.unlink(missing_ok=True)
+        tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
+        from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+        store = SqlAlchemyStore(f"sqlite:///{tmp}", str(path.parent / "artifacts"))
+        store.engine.dispose()
+        with tmp.open("rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)

@@ -88,6 +88,7 @@ class Tracker:
 
     def __init__(self, workdir: Workdir) -> None:
         self.workdir = workdir
+        store.create_sqlite_store_atomically(workdir.tracking_uri)
         self.client = MlflowClient(tracking_uri=workdir.tracking_uri)
         self._logged: dict[str, set[tuple[str, int]]] = {}
         # run id -> epoch -> (epoch, task, eval seed, env seed) -> row: what each table holds
