@@ -13,6 +13,15 @@ from the start (Ray and MLflow start-up included), the rest while a run trains: 
 (up to ``--train-delay`` s) after some run's first new checkpoint. Prints a table and writes bench/results/kill_soak.json. The
 study's demo cache is shared by both work directories (built once). Wall time depends on the
 machine and its load; the checks do not.
+
+    python bench/kill_soak.py --node [--kills 3] [--seeds 1]
+
+``--node`` soaks a worker NODE instead: a Ray cluster on loopback (a head with no CPUs, so runs
+land on a second node with ``--node-cpus``; tests/ablate/_cluster.py), one `ablate run
+--address <head> --retries 3` left running, and the worker node's process group SIGKILLed
+``--kills`` times, each a random while (up to ``--train-delay`` s) after some run's first new
+checkpoint on the node, then started again (after up to ``--restart-delay`` s), until the study
+finishes. Writes bench/results/kill_soak_node.json.
 """
 
 from __future__ import annotations
@@ -64,13 +73,14 @@ def study(seeds: int, epochs: int) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def _driver(spec: Path, workdir: Path, log: Path) -> subprocess.Popen:
+def _driver(spec: Path, workdir: Path, log: Path, *extra: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "ABLATE_WORKDIR": str(workdir)}
     env.pop("ABLATE_STORAGE", None)
+    env.pop("RAY_ADDRESS", None)
     with log.open("a") as out:
         return subprocess.Popen(
             [sys.executable, "-m", "ablate.cli", "run", str(spec), "--max-parallel", "2",
-             "--no-progress"],
+             "--no-progress", *extra],
             cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
         )  # fmt: skip
 
@@ -152,10 +162,141 @@ def _run_to_end(spec: Path, workdir: Path, log: Path, timeout: float = 900) -> f
     return time.monotonic() - t0
 
 
+def _soak_driver(args: argparse.Namespace, rng: random.Random, spec: Path, soaked: Path,
+                 log: Path) -> tuple[list[dict[str, Any]], str]:  # fmt: skip
+    """SIGKILL `ablate run` ``--kills`` times, then let a last invocation finish the study."""
+    _create_store(soaked)
+    kills: list[dict[str, Any]] = []
+    while len(kills) < args.kills:
+        started, wall_start = time.monotonic(), time.time()
+        driver = _driver(spec, soaked, log)
+        if rng.random() < args.startup_share:  # anywhere, start-up included
+            phase, due = "any", started + rng.uniform(1.0, args.max_delay)
+        else:  # while a run trains: after its first new checkpoint, a random while later
+            phase, due = "training", None
+        while driver.poll() is None and (due is None or time.monotonic() < due):
+            if due is None and _checkpointed_since(soaked, wall_start):
+                due = time.monotonic() + rng.uniform(0.0, args.train_delay)
+            time.sleep(0.1)
+        finished = driver.poll() is not None  # the study ended before this kill was due
+        _kill(driver)
+        if finished:
+            break
+        kills.append({"phase": phase, "after_s": round(time.monotonic() - started, 1)})
+    final_s = _run_to_end(spec, soaked, log)
+    phases = {p: sum(k["phase"] == p for k in kills) for p in ("any", "training")}
+    return kills, (
+        f"{len(kills)} kills ({phases['training']} while a run trained, {phases['any']} at any "
+        f"time), at {[k['after_s'] for k in kills]} s after each start (last run {final_s:.0f} s)"
+    )
+
+
+def _training(workdir: Path, since: float, slots: dict[str, str]) -> dict[str, int]:
+    """The runs that checkpointed after wall time ``since`` and the last epoch each journaled."""
+    out = {}
+    for path in (workdir / "runs").glob("*/latest.ckpt"):
+        with contextlib.suppress(OSError):
+            if path.stat().st_mtime <= since:
+                continue
+            steps = [0]
+            for line in (path.parent / "events.jsonl").read_text().splitlines():
+                with contextlib.suppress(ValueError, AttributeError):
+                    record = json.loads(line)
+                    if record.get("type") == "train":
+                        steps.append(int(record["step"]))
+            out[slots.get(path.parent.name, path.parent.name)] = max(steps)
+    return dict(sorted(out.items()))
+
+
+def _soak_node(args: argparse.Namespace, rng: random.Random, spec: Path, soaked: Path,
+               log: Path) -> tuple[list[dict[str, Any]], str]:  # fmt: skip
+    """One `ablate run --address` on a loopback cluster; SIGKILL its worker node ``--kills``
+    times while runs train on it, starting the node again each time, until the study ends."""
+    from ablate.plan.runs import plan
+    from ablate.spec.loading import load_spec
+    from tests.ablate import _cluster as C
+
+    slots = {r.run_key: f"{r.variant}/seed{r.seed}" for r in plan(load_spec(spec))}
+    port, head_tmp, node_tmp = C.free_port(), C.short_tmp("rkh"), C.short_tmp("rkw")
+    address, nodes_log = f"127.0.0.1:{port}", log.with_name("nodes.log")
+    t_cluster = time.monotonic()
+    head = C.start_head(port, cpus=0, tmp=head_tmp, log=nodes_log)  # runs land on the node
+    node, driver = None, None
+    kills: list[dict[str, Any]] = []
+    try:
+        C.wait_nodes(address, 1)
+        node = C.start_node("--address", address, cpus=args.node_cpus, tmp=node_tmp, log=nodes_log)
+        C.wait_nodes(address, 2)
+        up_s, t0 = time.monotonic() - t_cluster, time.monotonic()
+        driver = _driver(spec, soaked, log, "--address", address, "--retries", "3")
+        node_started = time.time()
+        while len(kills) < args.kills and driver.poll() is None:
+            due = None  # a random while after some run's first checkpoint on this node
+            while driver.poll() is None and (due is None or time.monotonic() < due):
+                if due is None and _checkpointed_since(soaked, node_started):
+                    due = time.monotonic() + rng.uniform(0.0, args.train_delay)
+                time.sleep(0.1)
+            if driver.poll() is not None:
+                break
+            training = _training(soaked, node_started, slots)
+            C.stop_node(node, node_tmp, signal.SIGKILL)
+            kills.append({"at_s": round(time.monotonic() - t0, 1),
+                          "after_node_start_s": round(time.time() - node_started, 1),
+                          "training": training})  # fmt: skip
+            time.sleep(rng.uniform(0.0, args.restart_delay))
+            node = C.start_node("--address", address, cpus=args.node_cpus, tmp=node_tmp,
+                                log=nodes_log)  # fmt: skip
+            node_started = time.time()
+        code = driver.wait(timeout=1800)
+        study_s = time.monotonic() - t0
+    finally:
+        if driver is not None:
+            _kill(driver)
+        for proc, tmp in ((node, node_tmp), (head, head_tmp)):
+            if proc is not None:
+                C.stop_node(proc, tmp)
+            shutil.rmtree(tmp, ignore_errors=True)
+    if code != 0:
+        raise SystemExit(
+            f"`ablate run --address` exited {code}; see bench/results/kill_soak_node.log"
+        )
+    return kills, (
+        f"{len(kills)} node kills at {[k['at_s'] for k in kills]} s into the study, hitting "
+        f"{[k['training'] for k in kills]} (run: last epoch journaled); cluster up in "
+        f"{up_s:.0f} s, study {study_s:.0f} s"
+    )
+
+
+def _check(expected: list[dict[str, Any]], got: list[dict[str, Any]], epochs: int
+           ) -> tuple[list[dict[str, Any]], list[str], list[str], list[str], bool]:  # fmt: skip
+    """Rows per soaked run against the reference; lost and duplicated slots; study run status."""
+    parents = [r["status"] for r in got if r["slot"] == "study"]
+    expected = [r for r in expected if r["slot"] != "study"]
+    got = [r for r in got if r["slot"] != "study"]
+    by_slot = {r["slot"]: r for r in expected}
+    rows, ok = [], True
+    slots = [r["slot"] for r in got]
+    for run in got:
+        ref = by_slot.get(run["slot"], {})
+        row = {
+            "slot": run["slot"], "status": run["status"], "attempts": run["attempts"],
+            "resumed_from": run["resumed_from"], "steps_once": run["steps"] == list(range(1, epochs + 1)),
+            "final_loss": run["loss"].get(epochs), "reference": ref.get("loss", {}).get(epochs),
+            "same_history": run["loss"] == ref.get("loss"),
+        }  # fmt: skip
+        ok &= row["status"] == "FINISHED" and row["steps_once"] and row["same_history"]
+        rows.append(row)
+    lost = sorted(set(by_slot) - set(slots))
+    duplicated = sorted({s for s in slots if slots.count(s) > 1})
+    ok &= not lost and not duplicated and parents == ["FINISHED"]
+    return rows, lost, duplicated, parents, ok
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--kills", type=int, default=10)
-    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--node", action="store_true", help="kill a worker node, not the driver")
+    parser.add_argument("--kills", type=int, default=None, help="default 10 (--node: 3)")
+    parser.add_argument("--seeds", type=int, default=None, help="default 2 (--node: 1)")
     parser.add_argument("--epochs", type=int, default=16)
     parser.add_argument("--max-delay", type=float, default=25.0, help="latest kill, s after start")
     parser.add_argument(
@@ -164,11 +305,19 @@ def main() -> None:
         default=0.3,
         help="share of kills at any time from start (the rest while training)",
     )
-    parser.add_argument("--train-delay", type=float, default=2.0,
-                        help="latest kill, s after a run's first new checkpoint")  # fmt: skip
+    parser.add_argument("--train-delay", type=float, default=None,
+                        help="latest kill, s after a run's first new checkpoint (2; --node: 6)")  # fmt: skip
+    parser.add_argument("--restart-delay", type=float, default=5.0,
+                        help="--node: longest pause before the killed node starts again")  # fmt: skip
+    parser.add_argument("--node-cpus", type=int, default=2, help="--node: the worker node's CPUs")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    args.kills = args.kills if args.kills is not None else (3 if args.node else 10)
+    args.seeds = args.seeds if args.seeds is not None else (1 if args.node else 2)
+    if args.train_delay is None:
+        args.train_delay = 6.0 if args.node else 2.0
     rng = random.Random(args.seed)
+    name = "kill_soak_node" if args.node else "kill_soak"
     tmp = Path(tempfile.mkdtemp(prefix="ablate-soak-"))
     spec = tmp / "soak.yaml"
     spec.write_text(yaml.safe_dump(study(args.seeds, args.epochs), sort_keys=False))
@@ -177,71 +326,32 @@ def main() -> None:
         ref_s = _run_to_end(spec, reference, log)
         (soaked / "data").parent.mkdir(parents=True)
         shutil.copytree(reference / "data", soaked / "data")  # the demo cache, not run state
-        _create_store(soaked)
-        kills: list[float] = []
         t0 = time.monotonic()
-        while len(kills) < args.kills:
-            started, wall_start = time.monotonic(), time.time()
-            driver = _driver(spec, soaked, log)
-            if rng.random() < args.startup_share:  # anywhere, start-up included
-                phase, due = "any", started + rng.uniform(1.0, args.max_delay)
-            else:  # while a run trains: after its first new checkpoint, a random while later
-                phase, due = "training", None
-            while driver.poll() is None and (due is None or time.monotonic() < due):
-                if due is None and _checkpointed_since(soaked, wall_start):
-                    due = time.monotonic() + rng.uniform(0.0, args.train_delay)
-                time.sleep(0.1)
-            finished = driver.poll() is not None  # the study ended before this kill was due
-            _kill(driver)
-            if finished:
-                break
-            kills.append({"phase": phase, "after_s": round(time.monotonic() - started, 1)})
-        final_s = _run_to_end(spec, soaked, log)
+        soak = _soak_node if args.node else _soak_driver
+        kills, summary = soak(args, rng, spec, soaked, log)
         soak_s = time.monotonic() - t0
         expected, got = _runs(reference), _runs(soaked)
-        parents = [r["status"] for r in got if r["slot"] == "study"]
-        expected, got = (
-            [r for r in expected if r["slot"] != "study"],
-            [r for r in got if r["slot"] != "study"],
-        )
     finally:
-        kept = ROOT / "bench" / "results" / "kill_soak.log"
-        with contextlib.suppress(OSError):
-            shutil.copyfile(log, kept)
+        kept = {log: f"{name}.log", log.with_name("nodes.log"): f"{name}.nodes.log"}
+        for path, kept_as in kept.items():
+            with contextlib.suppress(OSError):
+                shutil.copyfile(path, ROOT / "bench" / "results" / kept_as)
         shutil.rmtree(tmp, ignore_errors=True)
 
-    epochs = list(range(1, args.epochs + 1))
-    by_slot = {r["slot"]: r for r in expected}
-    rows, ok = [], len(kills) >= args.kills
-    slots = [r["slot"] for r in got]
-    for run in got:
-        ref = by_slot.get(run["slot"], {})
-        row = {
-            "slot": run["slot"], "status": run["status"], "attempts": run["attempts"],
-            "resumed_from": run["resumed_from"], "steps_once": run["steps"] == epochs,
-            "final_loss": run["loss"].get(args.epochs), "reference": ref.get("loss", {}).get(
-                args.epochs), "same_history": run["loss"] == ref.get("loss"),
-        }  # fmt: skip
-        ok &= row["status"] == "FINISHED" and row["steps_once"] and row["same_history"]
-        rows.append(row)
-    lost = sorted(set(by_slot) - set(slots))
-    duplicated = sorted({s for s in slots if slots.count(s) > 1})
-    ok &= not lost and not duplicated and parents == ["FINISHED"]
+    rows, lost, duplicated, parents, ok = _check(expected, got, args.epochs)
+    ok &= len(kills) >= args.kills
     print(f"{'run':<12} {'status':<9} {'attempts':>8} {'resumed':>8} {'final loss':>12} "
           f"{'reference':>12} {'same':>5}")  # fmt: skip
     for r in rows:
         print(f"{r['slot']:<12} {r['status']:<9} {r['attempts']:>8} {r['resumed_from']:>8} "
               f"{r['final_loss']:>12.6f} {r['reference']:>12.6f} "
               f"{r['same_history'] and r['steps_once']!s:>5}")  # fmt: skip
-    phases = {p: sum(k["phase"] == p for k in kills) for p in ("any", "training")}
-    print(f"{len(kills)} kills ({phases['training']} while a run trained, {phases['any']} at any "
-          f"time), at {[k['after_s'] for k in kills]} s after each start; lost {lost or 'none'}, duplicated "
-          f"{duplicated or 'none'}, study run {parents}; reference {ref_s:.0f} s, soak {soak_s:.0f} s "
-          f"(last run {final_s:.0f} s): {'PASS' if ok else 'FAIL'}")  # fmt: skip
-    out = ROOT / "bench" / "results" / "kill_soak.json"
+    print(f"{summary}; lost {lost or 'none'}, duplicated {duplicated or 'none'}, study run "
+          f"{parents}; reference {ref_s:.0f} s, soak {soak_s:.0f} s: {'PASS' if ok else 'FAIL'}")  # fmt: skip
+    out = ROOT / "bench" / "results" / f"{name}.json"
     out.write_text(json.dumps({
         "kills": kills, "runs": rows, "lost": lost, "duplicated": duplicated, "ok": ok,
-        "study_run": parents,
+        "study_run": parents, "summary": summary,
         "reference_s": round(ref_s, 1), "soak_s": round(soak_s, 1), "args": vars(args),
     }, indent=1) + "\n")  # fmt: skip
     print(f"wrote {out.relative_to(ROOT)}")
