@@ -153,8 +153,8 @@ def section_peer(a: SimpleNamespace) -> dict[str, Any]:
         points=32 if a.tiny else 1024, down="16,32" if a.tiny else "512,1024,2048",
         batch=4 if a.tiny else 256, threads=torch.get_num_threads(),
     )  # fmt: skip
-    if not (a.peer / "side_by_side.py").is_file():
-        raise FileNotFoundError(f"{a.peer / 'side_by_side.py'} not found (--peer)")
+    if not (a.peer / "side_by_side.py").is_file():  # a checkout without ../shared beside it
+        return {"skipped": f"{a.peer / 'side_by_side.py'} not found (--peer DIR names it)"}
     impls: dict[str, tuple[Any, Callable[[], None], Callable[[], None]]] = {}
     with _peer_import_path(a.peer) as sbs, torch.device(a.device):
         torch.manual_seed(0)
