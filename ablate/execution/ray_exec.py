@@ -140,7 +140,8 @@ class RayExecutor:
                 num_cpus=0, scheduling_strategy=here, max_restarts=-1, max_task_retries=-1
             )(_Sink).remote()
             self.task = ray.remote(max_retries=0)(_execute_remote)
-            prepare = ray.remote(max_retries=0)(_prepare_remote)
+            # Building demos is idempotent (digest-keyed cache): a lost worker or node retries it.
+            prepare = ray.remote(max_retries=INFRA_RETRIES)(_prepare_remote)
             # One dataset task per distinct demo request. Runs are launched by the driver once
             # their data is ready, not given the ref as an argument: Ray then pipelines all
             # tasks that share it onto a single worker, one after the other.
