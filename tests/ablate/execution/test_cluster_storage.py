@@ -143,8 +143,13 @@ def _join(address: str, env_vars: dict[str, str], timeout: float = 600) -> None:
     Called while the head is the only node: both nodes share 127.0.0.1, and a driver that
     attached to the isolated node's raylet would lose its own connection when that node dies.
     """
+    import ray
+
     from ablate.execution.ray_init import RayUnavailableError, init_ray
 
+    # The suite's local Ray (an earlier test's) would make init_ray a no-op, leaving the driver
+    # on a one-node Ray that never sees the cluster's second node.
+    ray.shutdown()
     runtime_env = {"worker_process_setup_hook": "tests.ablate.execution._stall.install",
                    "env_vars": env_vars}  # fmt: skip
     deadline = time.time() + timeout
