@@ -53,7 +53,10 @@ def test_gpu_check_cpu_tiny_runs_every_section(tmp_path: Path) -> None:
 
     peer = sections["peer"]  # measured where the reference's imports are installed
     if "skipped" in peer:
-        assert "einops, termcolor and omegaconf" in peer["skipped"]
+        # the reference's own imports are missing, or no ../shared/peer beside this checkout
+        assert any(
+            why in peer["skipped"] for why in ("einops, termcolor and omegaconf", "not found")
+        )
     else:
         assert set(peer["rows"]) == {"dp3-reference", "project:dp3", "project:ours"}
 
