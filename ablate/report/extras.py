@@ -58,18 +58,24 @@ def write_extras(
     client = MlflowClient(tracking_uri)
     paths: list[Path] = []
     rows = tidy.drop_duplicates("run_id") if "run_id" in tidy else tidy.iloc[0:0]
-    lines: list[str] = []
-    for _, r in rows.sort_values(["task", "variant", "seed"]).iterrows():
+    found: list[tuple[str, str, int, str, str]] = []
+    for _, r in rows.iterrows():
         if not isinstance(r["run_id"], str) or not r["run_id"]:
             continue
         for path in rollout_artifacts(client, r["run_id"]):
-            where = _artifact_location(client, r["run_id"], path)
-            kind = "video" if path.endswith(VIDEO_SUFFIXES) else "point clouds"
-            episode = Path(path).stem.removesuffix("_cloud")
-            lines.append(
-                f"| {r['task']} | {r['variant']} | {r['seed']} | {episode} | {kind} | "
-                f"[{path}]({where}) |"
-            )
+            # rollouts/<task>/<episode>: the recorded task (a mixed run records every task)
+            parts = Path(path).parts
+            task = parts[1] if len(parts) > 2 else str(r["task"])
+            found.append((task, str(r["variant"]), int(r["seed"]), path, r["run_id"]))
+    lines: list[str] = []
+    for task, variant, seed, path, run_id in sorted(found):
+        where = _artifact_location(client, run_id, path)
+        kind = "video" if path.endswith(VIDEO_SUFFIXES) else "point clouds"
+        episode = Path(path).stem.removesuffix("_cloud")
+        lines.append(
+            f"| {task} | {variant} | {seed} | {episode} | {kind} | [{path}]({where}) | "
+            f"{run_id[:12]} |"
+        )
     if lines:
         head = [
             f"# Rollouts of {study}",
@@ -77,8 +83,8 @@ def write_extras(
             "Recorded evaluation episodes (`eval.record`), logged as MLflow artifacts of each "
             "run (open the run in `ablate ui` to watch them).",
             "",
-            "| task | variant | seed | episode | what | artifact |",
-            "|---|---|---|---|---|---|",
+            "| task | variant | seed | episode | what | artifact | MLflow run |",
+            "|---|---|---|---|---|---|---|",
         ]
         paths.append(out_dir / ROLLOUTS_MD)
         paths[-1].write_text("\n".join(head + lines) + "\n", encoding="utf-8")

@@ -92,6 +92,7 @@ def test_eval_other_episodes_recorded_then_reported_only_when_asked(trained, tmp
     assert listed.count("| ours/drawer-open-v3/s0 |") == 3 and "| 7000 |" in listed
     rollouts = (plain / "rollouts.md").read_text()
     assert f"rollouts/{RECORDED_TASK}/epoch2-seed100000.mp4" in rollouts
+    assert f"| {RECORDED_TASK} | ours | 0 | epoch2-seed100000 | video |" in rollouts
     provenance = json.loads((plain / "provenance.json").read_text())
     assert provenance  # the report itself is unchanged by either file
 
