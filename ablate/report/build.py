@@ -238,6 +238,7 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
     if options.figure:
         s = report.summary
         note = report.scope.progress() if report.scope is not None else None
+        note = note.replace("; every", ";\nevery") if note else None  # two lines under the panels
         paths += save(ablation_figure(s, note), out_dir / "ablation", description=s.caption)
         sections = [(axis, [r.info.label for r in rows]) for axis, rows in s.sections()]
         fig = checkpoint_figure(report.tidy, sections, _curve_title(report), s.baseline, s.method)

@@ -95,7 +95,9 @@ def ablation_figure(summary: Summary, note: str | None = None) -> Figure:
             fontsize=SMALL,
         )  # fmt: skip
     if note:
-        fig.supxlabel(note, fontsize=SMALL, color="tab:red")
+        interim = any(getattr(r, "interim", False) for _, rows in panels for r in rows)
+        grey = "\ngrey: an unfinished run's latest evaluation (‡ in the tables)" if interim else ""
+        fig.supxlabel(note + grey, fontsize=SMALL, color="tab:red")
     return fig
 
 
@@ -109,7 +111,10 @@ def _point(ax, x: int, ci, row, filled: bool) -> None:
         return
     y = 100 * ci.point
     err = [[y - 100 * ci.low], [100 * ci.high - y]] if np.isfinite(ci.low) else None
-    color = "tab:red" if row.role == "method" else "black"
+    # grey: an unfinished run's latest evaluation stands in for the result (‡ in the tables)
+    color = (
+        "0.6" if getattr(row, "interim", False) else "tab:red" if row.role == "method" else "black"
+    )
     ax.errorbar(
         x, y, yerr=err, fmt="D" if row.info.imported else "o", markersize=4, capsize=2,
         color=color, markerfacecolor=None if filled else "white", zorder=3,
