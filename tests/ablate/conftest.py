@@ -45,8 +45,12 @@ TINY_STUDY: dict[str, Any] = {
     "data": {"demos": 2},
     # Recording rollouts (on by default) is left to the tests about it: the others stay lean.
     "eval": {
-        "every_epochs": 2, "episodes": 1, "max_steps": 40, "n_envs": 1, "record": {"episodes": 0},
-    },  # fmt: skip
+        "every_epochs": 2,
+        "episodes": 1,
+        "max_steps": 40,
+        "n_envs": 1,
+        "record": {"episodes": 0},
+    },
     "variants": [
         {"name": "dp3", "axis": "guidance", "diff": {"policy": {"trend": {"enabled": False}}}},
         {"name": "ours", "axis": "guidance"},
