@@ -24,7 +24,6 @@ Object storage (``--storage s3://...``) is not collected here: only local run st
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -189,11 +188,9 @@ def _verified_in_store(local: Path, runs: list[Run], workdir: Workdir) -> str | 
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    from core_policy.checkpoint import file_sha256  # the checksum the journal records (torch)
+
+    return file_sha256(path)
 
 
 # ---------------------------------------------------------------- scratch and caches

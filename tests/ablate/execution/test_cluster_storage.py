@@ -34,6 +34,7 @@ from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.storage import Store
 from ablate.workdir import Workdir
+from tests.ablate._cluster import reap
 from tests.ablate.conftest import tiny_study
 
 RAY = str(Path(sys.executable).with_name("ray"))
@@ -108,18 +109,6 @@ def _kill(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
         proc.wait(timeout=20)
     with contextlib.suppress(ProcessLookupError):
         os.killpg(proc.pid, signal.SIGKILL)
-
-
-def _reap(tmp: Path) -> None:
-    """SIGKILL whatever this test's nodes left behind: processes whose $RAY_TMPDIR is ``tmp``
-    (Ray's agents outlive a killed raylet for a while)."""
-    mark = f"RAY_TMPDIR={tmp}".encode()
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit() or int(proc.name) == os.getpid():
-            continue
-        with contextlib.suppress(OSError):
-            if mark in (proc / "environ").read_bytes().split(b"\0"):
-                os.kill(int(proc.name), signal.SIGKILL)
 
 
 def _logs(tmp: Path) -> str:
@@ -272,7 +261,7 @@ def test_a_run_survives_losing_a_node_that_shares_no_disk(
         ray.shutdown()
         for node in reversed(nodes):
             _kill(node)
-        _reap(tmp)
+        reap(tmp)
         shutil.rmtree(tmp, ignore_errors=True)
     assert "killed_at" in killer, "the isolated attempt never reached its checkpoint in S3"
     assert killer["journal_steps"][-1] == STALL_EPOCH - 1  # journal and checkpoint agree
