@@ -1,6 +1,6 @@
 """A short calibration of this machine's throughput, for shapes no finished run has measured.
 
-Three kinds of measurement, each cached per machine (``ablate.plan.param_cache.cache_dir``) and
+Three kinds of measurement, each cached per machine (``ablate.machine_cache``) and
 keyed by what it depends on, so the estimate of a study costs seconds once and nothing after:
 
 - a training step of a model shape (the real ``core_policy.train`` step: loss, backward, fused
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ablate.code_identity import numerics_digest
-from ablate.plan.param_cache import cache_dir
+from ablate.machine_cache import cache_dir
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.digest import sha256_of
 

@@ -1,10 +1,9 @@
 """Parameter counts without importing torch on every `ablate plan`: a small on-disk cache.
 
 Counting builds the policy on torch's meta device, which is cheap, but importing torch and
-diffusers costs seconds on every command. Counts are cached per machine (``$ABLATE_CACHE_DIR``,
-else ``$XDG_CACHE_HOME/ablate``, else ``~/.cache/ablate``), keyed by the policy config and the
-numerics digest of core_policy (every module, backbones included), so an edited model never reads a stale
-count. Writes are atomic (temp file + rename); an unreadable cache is rebuilt, never trusted.
+diffusers costs seconds on every command. Counts are cached per machine
+(``ablate.machine_cache``), keyed by the policy config and the numerics digest of core_policy
+(every module, backbones included), so an edited model never reads a stale count. Writes are atomic (temp file + rename); an unreadable cache is rebuilt, never trusted.
 """
 
 from __future__ import annotations
@@ -16,11 +15,7 @@ import tempfile
 from pathlib import Path
 
 from ablate.code_identity import numerics_digest
-
-
-def cache_dir() -> Path:
-    base = os.environ.get("ABLATE_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME")
-    return Path(base) / "ablate" if base else Path.home() / ".cache" / "ablate"
+from ablate.machine_cache import cache_dir
 
 
 def _path() -> Path:

@@ -11,8 +11,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
+import time
+import uuid
 from pathlib import Path
 from urllib.parse import quote as url_quote
 
@@ -21,6 +25,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from ablate import records as R
+from ablate.machine_cache import cache_dir
 
 # Artifact downloads (episode records, resume) would otherwise draw tqdm bars on the terminal.
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
@@ -105,10 +110,14 @@ def create_sqlite_store_atomically(tracking_uri: str) -> None:
     """Build a missing sqlite store beside its final name and rename it into place.
 
     MLflow creates a fresh store's tables and migrations on first use, which takes seconds
-    (over 15 s on a loaded 2-core machine). A driver killed meanwhile left a half-made
-    ``mlflow.db`` that no later command could open ("table ... already exists", found by
-    bench/kill_soak.py). Built under a temporary name instead, the store either exists whole
-    or not at all; a killed builder's leftover is removed by the next one.
+    (6.5 s on a loaded 2-core machine, over 15 s at worst). A driver killed meanwhile left a
+    half-made ``mlflow.db`` that no later command could open ("table ... already exists",
+    found by bench/kill_soak.py). Built under a temporary name instead, the store either
+    exists whole or not at all; a killed builder's leftover is removed by the next one.
+
+    The migrations run once per machine and MLflow version: later stores are a copy of that
+    empty store (``_empty_store``) with its one path-bearing row, the Default experiment's
+    artifact location, rewritten to this store's. A copy that cannot be made is built afresh.
     """
     if not tracking_uri.startswith("sqlite:///"):
         return
@@ -124,15 +133,79 @@ def create_sqlite_store_atomically(tracking_uri: str) -> None:
         for stale in path.parent.glob(f".{path.name}.creating-*"):
             stale.unlink(missing_ok=True)
         tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
-        from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
-
-        store = SqlAlchemyStore(f"sqlite:///{tmp}", str(path.parent / "artifacts"))
-        store.engine.dispose()
-        with tmp.open("rb") as f:
-            os.fsync(f.fileno())
+        artifacts = path.parent / "artifacts"
+        if not _copy_empty_store(tmp, artifacts):
+            _build_empty_store(tmp, artifacts)
         os.replace(tmp, path)
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        _fsync_dir(path.parent)
+
+
+def _build_empty_store(path: Path, artifact_root: Path) -> None:
+    """MLflow's own creation: every table and migration, the Default experiment (id 0)."""
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    store = SqlAlchemyStore(f"sqlite:///{path}", str(artifact_root))
+    store.engine.dispose()
+    with path.open("rb") as f:
+        os.fsync(f.fileno())
+
+
+def _empty_store() -> Path | None:
+    """This machine's empty store for this MLflow, SQLAlchemy and SQLite (built on first use;
+    None where the cache directory cannot be written)."""
+    import sqlite3
+
+    import mlflow
+    import sqlalchemy
+
+    key = f"{mlflow.__version__}-sqlalchemy{sqlalchemy.__version__}-sqlite{sqlite3.sqlite_version}"
+    path = cache_dir() / f"mlflow-empty-store-{key}.db"
+    if path.exists():
+        return path
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _build_empty_store(tmp, path.parent / "unused-artifacts")
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        return None
+    return path
+
+
+def _copy_empty_store(dest: Path, artifact_root: Path) -> bool:
+    """``dest`` as a copy of the machine's empty store, its Default experiment now this
+    store's (artifact location, creation time); False when no copy could be made."""
+    import sqlite3
+
+    from mlflow.utils.uri import append_to_uri_path
+
+    template = _empty_store()
+    if template is None:
+        return False
+    try:
+        shutil.copyfile(template, dest)
+        now = int(time.time() * 1000)
+        with contextlib.closing(sqlite3.connect(dest)) as db, db:
+            changed = db.execute(
+                "UPDATE experiments SET artifact_location = ?, creation_time = ?,"
+                " last_update_time = ? WHERE experiment_id = 0",
+                (append_to_uri_path(str(artifact_root), "0"), now, now),
+            ).rowcount
+        if changed != 1:
+            raise sqlite3.DatabaseError("the empty store has no Default experiment")
+        with dest.open("rb") as f:
+            os.fsync(f.fileno())
+    except (OSError, sqlite3.Error):
+        dest.unlink(missing_ok=True)
+        return False
+    return True
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -1,6 +1,7 @@
 """Packages import one way: each of ablate's parts imports only what stands to its left.
 
-    leaf modules (types, records, workdir, storage, code_identity, tracking_server, redact)
+    leaf modules (types, records, workdir, storage, code_identity, tracking_server, redact,
+    machine_cache)
       -> spec -> plan -> tracking -> {execution, report} -> {tune, cli}
 
 execution and report do not import each other, and core_policy imports nothing of ablate.
@@ -17,7 +18,16 @@ import pytest
 pytestmark = pytest.mark.fast
 
 ROOT = Path(__file__).resolve().parents[2]
-LEAVES = {"types", "records", "workdir", "storage", "code_identity", "tracking_server", "redact"}
+LEAVES = {
+    "types",
+    "records",
+    "workdir",
+    "storage",
+    "code_identity",
+    "tracking_server",
+    "redact",
+    "machine_cache",
+}
 RANK = {"spec": 1, "plan": 2, "tracking": 3, "execution": 4, "report": 4, "tune": 5, "cli": 5}
 
 
