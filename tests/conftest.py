@@ -165,3 +165,12 @@ def ray_cluster(fault_armory, _ray_cleanup):
     ensure_ray(fault_armory.path)
     yield fault_armory
     fault_armory.disarm()
+
+
+@pytest.fixture
+def ray_address(ray_cluster) -> str:
+    """The suite's Ray as a cluster address: a subprocess driver given ``--address`` joins it
+    (as a team's driver joins its cluster) instead of starting a Ray of its own."""
+    import ray
+
+    return ray.get_runtime_context().gcs_address

@@ -122,8 +122,8 @@ def _wait_unlocked(run_dirs: list[Path], timeout: float = 60) -> None:
 @pytest.mark.slow
 def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -> None:
     raw = tiny_study(name="killed", seeds=[0])
-    raw["train"]["epochs"] = 20
-    raw["eval"]["every_epochs"] = 5
+    raw["train"]["epochs"] = 8
+    raw["eval"]["every_epochs"] = 2
     spec = write_yaml("k.yaml", raw)
     args = [
         "run",
@@ -161,12 +161,12 @@ def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -
     resumed = [c for c in children if c.data.tags[R.TAG_RUN_KEY] in interrupted]
     assert resumed
     for child in resumed:
-        assert int(child.data.tags[R.TAG_RESUMED_FROM]) >= 5
+        assert int(child.data.tags[R.TAG_RESUMED_FROM]) >= 2
     for child in children:  # one complete history: every step exactly once
         loss = [m.step for m in client.get_metric_history(child.info.run_id, "loss")]
-        assert sorted(loss) == list(range(1, 21))
+        assert sorted(loss) == list(range(1, 9))
         success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
-        assert sorted(m.step for m in success) == [5, 10, 15, 20]
+        assert sorted(m.step for m in success) == [2, 4, 6, 8]
     # And a third invocation has nothing left to do: it says so without importing MLflow or
     # Ray (the store's sqlite file answers, ablate.tracking.snapshot).
     code = (

@@ -1,20 +1,18 @@
 """A team's tracking store: a real `mlflow server` on loopback (sqlite backend, proxied artifacts).
 
-One server per module. The study runs against it with ``--tracking-uri``, its driver is
-SIGKILLed mid-run and the restarted driver (``$MLFLOW_TRACKING_URI`` this time) resumes from the
-checkpoints; the final checkpoints and the report's figures reach the server's artifact store
+One server per module. The study runs against it with ``--tracking-uri``, its driver (joined
+to the suite's Ray by address, as a team's driver joins its cluster) is SIGKILLed mid-run and
+the restarted driver (``$MLFLOW_TRACKING_URI`` this time) resumes from the checkpoints; the final checkpoints and the report's figures reach the server's artifact store
 through the server (nothing lands in the work directory's store), and the report reads it.
 A URI where no tracking server answers is one line naming it, exit 2.
 """
 
 from __future__ import annotations
 
-import contextlib
 import http.server
 import os
 import signal
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -80,24 +78,22 @@ def test_a_web_server_that_is_not_mlflow_is_refused(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_study_report_and_resume_after_sigkill_against_a_tracking_server(
-    mlflow_server, write_yaml, workdir, tmp_path: Path, monkeypatch
+    mlflow_server, write_yaml, workdir, tmp_path: Path, monkeypatch, ray_address
 ) -> None:
     uri, artifacts = mlflow_server
     raw = tiny_study(name="served", seeds=[0])
-    raw["train"]["epochs"] = 20
-    raw["eval"]["every_epochs"] = 5
+    raw["train"]["epochs"] = 8
+    raw["eval"]["every_epochs"] = 2
     spec = write_yaml("s.yaml", raw)
-    args = ["run", str(spec), "--workdir", str(workdir.root), "--max-parallel", "2"]
+    args = ["run", str(spec), "--workdir", str(workdir.root), "--max-parallel", "2",
+            "--address", ray_address]  # fmt: skip
     driver = _ablate(*args, "--tracking-uri", uri, "--no-progress")
     runs = workdir.root / "runs"
     try:
         interrupted = wait_for_checkpoint(driver, runs, timeout=300)
-        os.kill(driver.pid, signal.SIGKILL)  # the driver only; Ray reaps its own workers
-        driver.wait()
+        os.kill(driver.pid, signal.SIGKILL)  # the driver only; Ray reaps its job's workers
     finally:
-        time.sleep(2)
-        with contextlib.suppress(ProcessLookupError):  # Ray's agents started by that driver
-            os.killpg(driver.pid, signal.SIGKILL)
+        driver.wait()
     _wait_unlocked([p for p in runs.iterdir() if (p / ".lock").exists()])
     client = MlflowClient(uri)
     exp = client.get_experiment_by_name("served")
@@ -115,10 +111,10 @@ def test_study_report_and_resume_after_sigkill_against_a_tracking_server(
     assert sorted(c.data.tags[R.TAG_VARIANT] for c in children) == ["dp3", "ours"]
     assert {c.info.status for c in client.search_runs([exp.experiment_id])} == {"FINISHED"}
     resumed = [c for c in children if c.data.tags[R.TAG_RUN_KEY] in interrupted]
-    assert resumed and all(int(c.data.tags[R.TAG_RESUMED_FROM]) >= 5 for c in resumed)
+    assert resumed and all(int(c.data.tags[R.TAG_RESUMED_FROM]) >= 2 for c in resumed)
     for child in children:  # one complete history through the server: every step once
         loss = [m.step for m in client.get_metric_history(child.info.run_id, "loss")]
-        assert sorted(loss) == list(range(1, 21))
+        assert sorted(loss) == list(range(1, 9))
         # The final checkpoint went through the server into its artifacts destination.
         (ckpt,) = client.list_artifacts(child.info.run_id, R.ARTIFACT_CHECKPOINT_DIR)
         stored = list(artifacts.rglob(f"{child.info.run_id}/artifacts/{ckpt.path}"))
