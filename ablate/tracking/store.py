@@ -160,14 +160,14 @@ def _empty_store() -> Path | None:
 
     key = f"{mlflow.__version__}-sqlalchemy{sqlalchemy.__version__}-sqlite{sqlite3.sqlite_version}"
     path = cache_dir() / f"mlflow-empty-store-{key}.db"
-    if path.exists():
-        return path
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
+        if path.exists():
+            return path
         path.parent.mkdir(parents=True, exist_ok=True)
         _build_empty_store(tmp, path.parent / "unused-artifacts")
         os.replace(tmp, path)
-    except OSError:
+    except Exception:  # any failure here (a read-only home, sqlite on NFS): build in place
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
         return None
