@@ -34,7 +34,7 @@ from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.storage import Store
 from ablate.workdir import Workdir
-from tests.ablate._cluster import reap
+from tests.ablate._cluster import NODE_ENV, reap
 from tests.ablate.conftest import tiny_study
 
 RAY = str(Path(sys.executable).with_name("ray"))
@@ -89,13 +89,8 @@ def _node_ports(ports: list[int], workers: tuple[int, int]) -> list[str]:
 
 def _start(cmd: list[str], tmp: Path, log: str) -> subprocess.Popen:
     """A node as a process group of its own (killing the group kills the whole node)."""
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(tmp),
-           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
-           # the head notices a killed node within ~10 s instead of ~30 s
-           "RAY_health_check_period_ms": "1000", "RAY_health_check_timeout_ms": "2000",
-           "RAY_health_check_failure_threshold": "5",
-           # a loaded machine starts Ray's Python agents slowly; the raylet must wait for them
-           "RAY_agent_register_timeout_ms": "600000", "RAY_raylet_start_wait_time_s": "600"}  # fmt: skip
+    env = {**os.environ, **NODE_ENV, "RAY_TMPDIR": str(tmp),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}  # fmt: skip
     out = (tmp / log).open("w")
     return subprocess.Popen(
         cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, cwd=tmp
