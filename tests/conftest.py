@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import os
 import subprocess
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -26,10 +27,14 @@ import pytest
 HEAVY = ("sim", "ray", "subprocess", "browser", "s3", "server")
 _touched: set[str] = set()
 _depth = {"ray.init": 0}
+# Threads that outlived an earlier test (a lease heartbeat, a progress watcher): what they
+# start is not the current test's doing.
+_earlier_threads: set[int] = set()
 
 
 def _record(component: str) -> None:
-    _touched.add(component)
+    if threading.get_ident() not in _earlier_threads:
+        _touched.add(component)
 
 
 def _wrap(owner: object, name: str, component: str | Callable[..., str | None]) -> None:
@@ -101,6 +106,9 @@ def pytest_configure(config: pytest.Config) -> None:
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
     _touched.clear()
+    _earlier_threads.clear()
+    _earlier_threads.update(t.ident for t in threading.enumerate() if t.ident is not None)
+    _earlier_threads.discard(threading.main_thread().ident)
     return (yield)
 
 
