@@ -23,6 +23,7 @@ from ablate.cli.eval import eval_command
 from ablate.cli.gc import gc
 from ablate.cli.options import (
     AllowExtendsOutsideOption,
+    SetOption,
     SpecOrStudyArg,
     TrackingUriOption,
     load_study_spec,
@@ -54,14 +55,7 @@ SpecArg = SpecOrStudyArg  # a spec file, or a study's name (ablate.tracking.name
 WorkdirOpt = Annotated[
     Path | None, typer.Option("--workdir", help="work directory (default ./.ablate)")
 ]
-SetOpt = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--set",
-        help="override a spec key after merging: key.path=value, list items as [N] "
-        "(e.g. variants[1].diff.train.lr=1e-3; repeatable)",
-    ),
-]
+SetOpt = SetOption
 JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON instead of a table")]
 AddressOpt = Annotated[
     str | None, typer.Option("--address", help="Ray cluster address (default: $RAY_ADDRESS)")

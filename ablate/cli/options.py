@@ -36,6 +36,15 @@ AllowExtendsOutsideOption = Annotated[
     ),
 ]
 
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="override a spec key after merging: key.path=value, list items as [N] "
+        "(e.g. variants[1].diff.train.lr=1e-3; repeatable)",
+    ),
+]
+
 SpecOrStudyArg = Annotated[
     str,
     typer.Argument(

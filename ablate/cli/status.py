@@ -14,18 +14,18 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from ablate.cli.errors import user_errors
-from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption, load_study_spec
+from ablate.cli.options import (
+    AllowExtendsOutsideOption,
+    SetOption,
+    TrackingUriOption,
+    load_study_spec,
+)
 from ablate.cli.report import WorkdirOption
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:
     from ablate.plan.runs import RunSpec
     from ablate.tracking.watch import StudyView
-
-SetOption = Annotated[
-    list[str] | None,
-    typer.Option("--set", help="override a spec key after merging: key.path=value (repeatable)"),
-]
 
 
 def status(
