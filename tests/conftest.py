@@ -27,14 +27,47 @@ import pytest
 HEAVY = ("sim", "ray", "subprocess", "browser", "s3", "server")
 _touched: set[str] = set()
 _depth = {"ray.init": 0}
-# Threads that outlived an earlier test (a lease heartbeat, a progress watcher): what they
-# start is not the current test's doing.
-_earlier_threads: set[int] = set()
+# Which test each Python thread works for: the test that was running when the main thread
+# started it, or whatever test its starting thread works for. A thread an earlier test left
+# behind (a lease heartbeat, a progress watcher, a thread pool that grows later) starts
+# things that are not the current test's doing.
+_test = {"id": 0}
+_works_for: dict[int, int] = {}
+
+
+def _current_owner() -> int | None:
+    if threading.current_thread() is threading.main_thread():
+        return _test["id"]
+    return _works_for.get(threading.get_ident())
 
 
 def _record(component: str) -> None:
-    if threading.get_ident() not in _earlier_threads:
+    if _current_owner() == _test["id"]:
         _touched.add(component)
+
+
+def _watch_threads() -> None:
+    """Tag each thread with its owner when it starts; ``_bootstrap_inner`` (CPython) runs in
+    the new thread before its ``run``, also for subclasses that override ``run``."""
+    bootstrap = threading.Thread._bootstrap_inner  # type: ignore[attr-defined]
+    if getattr(bootstrap, "_ablate_watched", False):
+        return
+    original_start = threading.Thread.start
+
+    def start(self: threading.Thread) -> None:
+        self._ablate_owner = _current_owner()  # type: ignore[attr-defined]
+        return original_start(self)
+
+    def bootstrap_inner(self: threading.Thread) -> None:
+        _works_for[threading.get_ident()] = getattr(self, "_ablate_owner", None)
+        try:
+            return bootstrap(self)
+        finally:
+            _works_for.pop(threading.get_ident(), None)
+
+    bootstrap_inner._ablate_watched = True  # type: ignore[attr-defined]
+    threading.Thread.start = start  # type: ignore[method-assign]
+    threading.Thread._bootstrap_inner = bootstrap_inner  # type: ignore[attr-defined]
 
 
 def _wrap(owner: object, name: str, component: str | Callable[..., str | None]) -> None:
@@ -100,15 +133,14 @@ def _install_watchers() -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    _watch_threads()
     _install_watchers()
 
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
     _touched.clear()
-    _earlier_threads.clear()
-    _earlier_threads.update(t.ident for t in threading.enumerate() if t.ident is not None)
-    _earlier_threads.discard(threading.main_thread().ident)
+    _test["id"] += 1
     return (yield)
 
 

@@ -1,8 +1,9 @@
 """The tier watcher of tests/conftest.py, run on a small suite of its own in a fresh pytest.
 
-A fast test that starts a process fails by name; a test that starts one it does not declare
-is warned about; a thread left running by an earlier test (a heartbeat, a watcher) starting a
-process later is not blamed on the test that happens to run then.
+A fast test that starts a process, itself or through a thread of its own, fails by name; a
+test that starts one it does not declare is warned about; a thread left running by an earlier
+test (a heartbeat, a watcher, a thread pool that grows later) starting a process, or starting
+a thread that does, is not blamed on the test that happens to run then.
 """
 
 from __future__ import annotations
@@ -52,6 +53,41 @@ def test_leaves_a_thread_behind():
 def test_fast_while_an_earlier_thread_starts_a_process():
     _go.set()
     time.sleep(3)
+
+
+_go_on = threading.Event()
+
+
+def _spawner():
+    _go_on.wait(30)
+    threading.Thread(target=_run_python).start()  # as a thread pool growing later does
+
+
+def _run_python():
+    subprocess.run([sys.executable, "-c", "pass"], check=True)
+
+
+@pytest.mark.subprocess
+def test_leaves_a_spawner_behind():
+    threading.Thread(target=_spawner, daemon=True).start()
+
+
+@pytest.mark.fast
+def test_fast_while_an_earlier_thread_starts_a_thread_that_starts_a_process():
+    _go_on.set()
+    time.sleep(3)
+
+
+class _Worker(threading.Thread):
+    def run(self):
+        _run_python()
+
+
+@pytest.mark.fast
+def test_fast_whose_own_thread_starts_a_process():
+    worker = _Worker()
+    worker.start()
+    worker.join()
 """
 
 
@@ -69,7 +105,10 @@ def test_the_watcher_blames_the_test_that_started_it(tmp_path: Path) -> None:
     # Judged at teardown (once everything the test started has started): an error there.
     assert "ERROR test_inner.py::test_fast_but_starts_a_process" in text, text
     assert "is in the fast tier but started subprocess" in text
-    assert "PASSED test_inner.py::test_fast_while_an_earlier_thread_starts_a_process" in text
+    assert "ERROR test_inner.py::test_fast_whose_own_thread_starts_a_process" in text
+    for name in ("test_fast_while_an_earlier_thread_starts_a_process",
+                 "test_fast_while_an_earlier_thread_starts_a_thread_that_starts_a_process"):  # fmt: skip
+        assert f"ERROR test_inner.py::{name}" not in text, text
     assert "PASSED test_inner.py::test_starts_an_undeclared_process" in text
     assert "started subprocess without declaring it" in text
-    assert "4 passed, 1 warning, 1 error" in text, text
+    assert "7 passed, 1 warning, 2 errors" in text, text
