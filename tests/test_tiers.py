@@ -30,18 +30,22 @@ import pytest
 _go = threading.Event()
 
 
+def _run_python():
+    subprocess.run([sys.executable, "-c", "pass"], check=True)
+
+
 def _later():
     _go.wait(30)
-    subprocess.run([sys.executable, "-c", "pass"], check=True)
+    _run_python()
 
 
 @pytest.mark.fast
 def test_fast_but_starts_a_process():
-    subprocess.run([sys.executable, "-c", "pass"], check=True)
+    _run_python()
 
 
 def test_starts_an_undeclared_process():
-    subprocess.run([sys.executable, "-c", "pass"], check=True)
+    _run_python()
 
 
 @pytest.mark.subprocess
@@ -61,10 +65,6 @@ _go_on = threading.Event()
 def _spawner():
     _go_on.wait(30)
     threading.Thread(target=_run_python).start()  # as a thread pool growing later does
-
-
-def _run_python():
-    subprocess.run([sys.executable, "-c", "pass"], check=True)
 
 
 @pytest.mark.subprocess

@@ -55,7 +55,6 @@ SpecArg = SpecOrStudyArg  # a spec file, or a study's name (ablate.tracking.name
 WorkdirOpt = Annotated[
     Path | None, typer.Option("--workdir", help="work directory (default ./.ablate)")
 ]
-SetOpt = SetOption
 JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON instead of a table")]
 AddressOpt = Annotated[
     str | None, typer.Option("--address", help="Ray cluster address (default: $RAY_ADDRESS)")
@@ -79,7 +78,7 @@ def plan(
     spec: SpecArg,
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
-    set_: SetOpt = None,
+    set_: SetOption = None,
     allow_extends_outside: AllowExtendsOutsideOption = False,
     json_: JsonOpt = False,
     design: Annotated[
@@ -143,7 +142,7 @@ def run(
     spec: SpecArg,
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
-    set_: SetOpt = None,
+    set_: SetOption = None,
     allow_extends_outside: AllowExtendsOutsideOption = False,
     address: AddressOpt = None,
     max_parallel: MaxParallelOpt = None,
@@ -186,7 +185,7 @@ def tune(
     spec: SpecArg,
     workdir: WorkdirOpt = None,
     tracking_uri: TrackingUriOption = None,
-    set_: SetOpt = None,
+    set_: SetOption = None,
     allow_extends_outside: AllowExtendsOutsideOption = False,
     trials: Annotated[
         int | None,

@@ -3,7 +3,8 @@
 Counting builds the policy on torch's meta device, which is cheap, but importing torch and
 diffusers costs seconds on every command. Counts are cached per machine
 (``ablate.machine_cache``), keyed by the policy config and the numerics digest of core_policy
-(every module, backbones included), so an edited model never reads a stale count. Writes are atomic (temp file + rename); an unreadable cache is rebuilt, never trusted.
+(every module, backbones included), so an edited model never reads a stale count. Writes
+are atomic (temp file + rename); an unreadable cache is rebuilt, never trusted.
 """
 
 from __future__ import annotations
