@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 HEAVY = ("sim", "ray", "subprocess", "browser", "s3", "server")
-_touched: set[str] = set()
+_touched: dict[str, str] = {}  # component -> where the current test first started it
 _depth = {"ray.init": 0}
 # Which test each Python thread works for: the test that was running when the main thread
 # started it, or whatever test its starting thread works for. A thread an earlier test left
@@ -42,8 +42,17 @@ def _current_owner() -> int | None:
 
 
 def _record(component: str) -> None:
-    if _current_owner() == _test["id"]:
-        _touched.add(component)
+    if _current_owner() == _test["id"] and component not in _touched:
+        _touched[component] = _caller()
+
+
+def _caller() -> str:
+    """The innermost frames outside this file: where a warning sends the reader."""
+    import traceback
+
+    here = Path(__file__).name
+    frames = [f for f in traceback.extract_stack(limit=12)[:-2] if Path(f.filename).name != here]
+    return " <- ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}" for f in frames[::-1][:3])
 
 
 def _watch_threads() -> None:
@@ -120,8 +129,9 @@ def _install_watchers() -> None:
     import gymnasium
     import ray
 
-    _wrap(ray, "init", "ray")
-    for name in ("get", "wait", "remote"):
+    # Not ``ray.remote``: Ray's own modules decorate with it at import time, which starts
+    # nothing (a call that does start Ray goes through ``ray.init``, or waits in get/wait).
+    for name in ("init", "get", "wait"):
         _wrap(ray, name, "ray")
     _wrap(gymnasium, "make", lambda *a, **k: "sim")
     _wrap(subprocess.Popen, "__init__", _popen_component)
@@ -162,17 +172,23 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     if "fast" in declared and _touched:  # the fast tier's promise: it fails the test
         report.outcome = "failed"
         report.longrepr = (
-            f"{item.nodeid} is in the fast tier but started {', '.join(sorted(_touched))}: "
-            f"take it out of the fast tier and mark it pytest.mark.{sorted(_touched)[0]}"
+            f"{item.nodeid} is in the fast tier but started {', '.join(sorted(_touched))} "
+            f"({_where(_touched)}): take it out of the fast tier and mark it "
+            f"pytest.mark.{sorted(_touched)[0]}"
         )
-    elif undeclared := sorted(_touched - declared):  # a marker to add: said, not failed
+    elif undeclared := sorted(set(_touched) - declared):  # a marker to add: said, not failed
         item.warn(
             pytest.PytestWarning(
-                f"started {', '.join(undeclared)} without declaring it: add "
+                f"started {', '.join(undeclared)} without declaring it "
+                f"({_where({c: _touched[c] for c in undeclared})}): add "
                 f"pytest.mark.{undeclared[0]} to the test or its module"
             )
         )
     return report
+
+
+def _where(components: dict[str, str]) -> str:
+    return "; ".join(f"{c} at {where}" for c, where in sorted(components.items()))
 
 
 # ----------------------------------------------------------------------------- one Ray

@@ -110,5 +110,6 @@ def test_the_watcher_blames_the_test_that_started_it(tmp_path: Path) -> None:
                  "test_fast_while_an_earlier_thread_starts_a_thread_that_starts_a_process"):  # fmt: skip
         assert f"ERROR test_inner.py::{name}" not in text, text
     assert "PASSED test_inner.py::test_starts_an_undeclared_process" in text
-    assert "started subprocess without declaring it" in text
+    assert "started subprocess without declaring it (subprocess at " in text
+    assert "test_inner.py:27 test_starts_an_undeclared_process)" in text, text  # where it was
     assert "7 passed, 1 warning, 2 errors" in text, text

@@ -136,6 +136,7 @@ class Posterior:
         for i, t in enumerate(self.tasks):
             strata.setdefault(cats.get(t, ""), []).append(i)
         self._strata = list(strata.values())
+        self._cell_cache: dict[str, list[np.ndarray | None]] = {}
 
     @property
     def method(self) -> str:
@@ -191,31 +192,34 @@ class Posterior:
         z_cell = self._rng("seed effect", label, task).standard_normal(self.reps)
         return (z_shared * np.sqrt(shared) + z_cell * np.sqrt(specific)) / np.sqrt(seeds)
 
-    @cached_property
-    def _single(self) -> dict[str, list[np.ndarray | None]]:
-        """label -> per task (reps, S) replicate scores, or None where the label has no run."""
-        out: dict[str, list[np.ndarray | None]] = {}
-        for label, by_task in self.evidence.items():
-            cells: list[np.ndarray | None] = []
-            for task in self.tasks:
-                runs = list(by_task.get(task, ()))
-                if not runs:
-                    cells.append(None)
-                    continue
-                states, weights = self._states[task]
-                draws = np.stack(
-                    [run_draws(r, self.best_k, weights, states,
-                               self._rng("run", label, task, str(r.seed)))
-                     for r in runs],
-                    axis=1,
-                )  # fmt: skip
-                if any(r.fixed is None for r in runs):
-                    # Not clipped to [0, 1]: clipping a replicate truncates the seed noise of
-                    # cells near 0 or 1 and under-covers; interval ends are clamped instead.
-                    draws = draws + self._shift(label, task, len(runs))[:, None]
-                cells.append(draws)
-            out[label] = cells
-        return out
+    def _cells(self, label: str) -> list[np.ndarray | None]:
+        """Per task, the label's (reps, S) replicate scores, or None where it has no run.
+
+        Drawn on first use per label (each label has generators of its own, so the order
+        does not matter): a statistic of two variants does not pay for the study's others.
+        """
+        if label not in self._cell_cache:
+            self._cell_cache[label] = [
+                self._cell(label, task, list(self.evidence.get(label, {}).get(task, ())))
+                for task in self.tasks
+            ]
+        return self._cell_cache[label]
+
+    def _cell(self, label: str, task: str, runs: list[RunEvidence]) -> np.ndarray | None:
+        if not runs:
+            return None
+        states, weights = self._states[task]
+        draws = np.stack(
+            [run_draws(r, self.best_k, weights, states,
+                       self._rng("run", label, task, str(r.seed)))
+             for r in runs],
+            axis=1,
+        )  # fmt: skip
+        if any(r.fixed is None for r in runs):
+            # Not clipped to [0, 1]: clipping a replicate truncates the seed noise of
+            # cells near 0 or 1 and under-covers; interval ends are clamped instead.
+            draws = draws + self._shift(label, task, len(runs))[:, None]
+        return draws
 
     def _interval(
         self, point: float, values: np.ndarray, bounds: tuple[float, float] = (-1.0, 1.0)
@@ -242,7 +246,7 @@ class Posterior:
 
     # ------------------------------------------------------------------ statistics
     def present(self, label: str) -> list[int]:
-        return [i for i, c in enumerate(self._single.get(label, [])) if c is not None]
+        return [i for i, c in enumerate(self._cells(label)) if c is not None]
 
     def mean(self, label: str) -> Interval:
         """Unweighted mean over tasks of the per-task mean over runs."""
@@ -258,13 +262,13 @@ class Posterior:
         if not present:
             return self._interval(float("nan"), np.array([]))
         point = point_of(self._points(label, present))
-        values = self._gather(self._single[label], present, replicate_of)
+        values = self._gather(self._cells(label), present, replicate_of)
         return self._interval(point, values, RATE)
 
     def task(self, label: str, task: str) -> Interval:
         """The task's mean over seeds with states, episodes and seeds as sources."""
         i = self.tasks.index(task)
-        cell = self._single.get(label, [None] * len(self.tasks))[i]
+        cell = self._cells(label)[i]
         if cell is None:
             return self._interval(float("nan"), np.array([]))
         return self._interval(self._cell_point(self.evidence[label][task]), cell.mean(1), RATE)
@@ -290,7 +294,7 @@ class Posterior:
         present = self._shared_tasks(x, y)
         if not present:
             return None
-        cx, cy = self._single[x], self._single[y]
+        cx, cy = self._cells(x), self._cells(y)
         diff: list[np.ndarray | None] = [None] * len(self.tasks)
         for i in present:
             diff[i] = (cx[i].mean(axis=1) - cy[i].mean(axis=1))[:, None]
@@ -324,7 +328,7 @@ class Posterior:
             return self._interval(float("nan"), np.array([]))
         poi: list[np.ndarray | None] = [None] * len(self.tasks)
         for i in present:
-            poi[i] = poi_per_task(self._single[x][i], self._single[y][i])[:, None]
+            poi[i] = poi_per_task(self._cells(x)[i], self._cells(y)[i])[:, None]
         return self._interval(point, self._gather(poi, present, _mean_of_cells), RATE)
 
 

@@ -209,6 +209,8 @@ def test_diffusion_noise_is_per_episode_so_batching_cannot_change_actions() -> N
     batched = fn(obs)
     for i in range(3):
         alone = fn({k: v[i : i + 1] for k, v in obs.items()})
-        np.testing.assert_allclose(alone[0], batched[i], rtol=1e-5, atol=1e-6)
+        # Float32 GEMMs of another batch size round differently (ulps, more with a thread
+        # count an earlier test set); shared noise would differ by tenths.
+        np.testing.assert_allclose(alone[0], batched[i], rtol=1e-4, atol=1e-5)
     other_step = dict(obs, **{EPISODE_KEY: obs[EPISODE_KEY] + [0, 6]})
     assert not np.allclose(fn(other_step), batched)  # a new replanning step draws new noise

@@ -64,7 +64,7 @@ def test_episode_level_matches_binomial_variance_without_seed_noise():
     ev = one_cell(60, 100)
     sv = estimate_seed_variance(ev, None, prior_sd=0.0)
     post = Posterior(ev, ["t"], None, sv, reps=20000)
-    draws = post._single["x"][0][:, 0]
+    draws = post._cells("x")[0][:, 0]
     assert draws.std() == pytest.approx(np.sqrt(0.6 * 0.4 / 100), rel=0.02)
     assert draws.mean() == pytest.approx(0.6, abs=0.005)
 
@@ -133,7 +133,7 @@ def test_best_k_rule_reselects_and_removes_the_winners_curse_from_the_centre():
         )
         run = RunEvidence(0, evals)
         sv = estimate_seed_variance({"x": {"t": [run]}}, 3, prior_sd=0.0)
-        draws = Posterior({"x": {"t": [run]}}, ["t"], 3, sv, reps=2000)._single["x"][0][:, 0]
+        draws = Posterior({"x": {"t": [run]}}, ["t"], 3, sv, reps=2000)._cells("x")[0][:, 0]
         optimism.append(run.point(3) - 0.5)
         centred.append(np.median(draws) - 0.5)
         ci = single_run_interval(run, 3)
@@ -144,7 +144,7 @@ def test_best_k_rule_reselects_and_removes_the_winners_curse_from_the_centre():
     plain = RunEvidence(0, tuple(Evaluation(e, 10 + (e == 60), 20) for e in range(10, 70, 10)))
     ev = {"x": {"t": [plain]}}
     sv = estimate_seed_variance(ev, 6, prior_sd=0.0)
-    draws = Posterior(ev, ["t"], 6, sv, reps=4000)._single["x"][0][:, 0]
+    draws = Posterior(ev, ["t"], 6, sv, reps=4000)._cells("x")[0][:, 0]
     assert draws.mean() == pytest.approx((5 * 10.5 + 11.5) / 6 / 21, abs=0.005)
 
 
