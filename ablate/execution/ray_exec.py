@@ -15,7 +15,6 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 from ablate import records as R
@@ -23,6 +22,7 @@ from ablate.execution.failures import INFRA_RETRIES, is_infrastructure, stored_e
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.execution.ray_init import init_ray
+from ablate.execution.remote import Sink, execute_remote, prepare_remote
 from ablate.execution.worker import RunResult
 from ablate.plan.runs import RunSpec
 from ablate.tracking.tracker import CheckpointMissingError, Tracker
@@ -59,55 +59,6 @@ class _Item:
         return self.group[0]
 
 
-def _execute_remote(run: RunSpec, run_dir: str, cache_dir: str, sink: Any) -> RunResult:
-    """Body of the Ray task: ``run_one`` with events forwarded to the driver's sink actor.
-
-    Events are sent fire-and-forget: a blocking ``ray.get`` inside a task makes Ray lend the
-    task's CPU to another task meanwhile, which starts extra worker processes and runs more
-    trainings than there are CPUs. Calls from one caller to an actor execute in order, so one
-    blocking call at the end guarantees every event arrived before the result does.
-    """
-    import ray
-
-    from ablate.execution.worker import run_device, run_one
-
-    cpus = max(1, int(run.resources.cpus))
-    try:
-        device = run_device(run.resources.gpus)
-        return run_one(
-            run, run_dir=run_dir, cache_dir=Path(cache_dir), cpus=cpus, device=device,
-            emit=sink.put.remote,
-        )  # fmt: skip
-    finally:
-        ray.get(sink.put.remote({"type": "flushed", "run_key": run.run_key}))
-
-
-def _prepare_remote(run: RunSpec, cache_dir: str) -> str:
-    """Build (or find) one dataset once, before the runs that share it start."""
-    from ablate.execution.run_state import node_cache
-    from core_policy.envs import get_benchmark
-
-    bench = get_benchmark(run.benchmark.name, **run.benchmark.options)
-    ref = bench.make_dataset(
-        list(run.tasks), run.data.demos, run.data.seed, node_cache(cache_dir), progress=False
-    )
-    return str(ref.path)
-
-
-class _Sink:
-    """Ray actor holding streamed events until the driver drains them."""
-
-    def __init__(self) -> None:
-        self.events: list[dict[str, Any]] = []
-
-    def put(self, event: dict[str, Any]) -> None:
-        self.events.append(event)
-
-    def drain(self) -> list[dict[str, Any]]:
-        out, self.events = self.events, []
-        return out
-
-
 class RayExecutor:
     """Trains a set of run keys on Ray; the caller owns the study-level MLflow state."""
 
@@ -138,10 +89,10 @@ class RayExecutor:
             # are replayed from each run's journal when the run finishes (``_finished``).
             self.sink = ray.remote(
                 num_cpus=0, scheduling_strategy=here, max_restarts=-1, max_task_retries=-1
-            )(_Sink).remote()
-            self.task = ray.remote(max_retries=0)(_execute_remote)
+            )(Sink).remote()
+            self.task = ray.remote(max_retries=0)(execute_remote)
             # Building demos is idempotent (digest-keyed cache): a lost worker or node retries it.
-            prepare = ray.remote(max_retries=INFRA_RETRIES)(_prepare_remote)
+            prepare = ray.remote(max_retries=INFRA_RETRIES)(prepare_remote)
             # One dataset task per distinct demo request. Runs are launched by the driver once
             # their data is ready, not given the ref as an argument: Ray then pipelines all
             # tasks that share it onto a single worker, one after the other.

@@ -80,14 +80,15 @@ def test_fractional_gpus_reach_the_ray_request(write_yaml, workdir) -> None:
     import ray
 
     from ablate.execution.progress import StudyProgress
-    from ablate.execution.ray_exec import RayExecutor, _execute_remote, _Item
+    from ablate.execution.ray_exec import RayExecutor, _Item
+    from ablate.execution.remote import execute_remote
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
     from tests.ablate.conftest import tiny_study
 
     runs = plan(load_spec(write_yaml("g.yaml", tiny_study(resources={"gpus": 0.5}))))
     seen: list[dict] = []
-    real = ray.remote(max_retries=0)(_execute_remote)
+    real = ray.remote(max_retries=0)(execute_remote)
 
     class _Task:
         def options(self, **kwargs):
