@@ -147,26 +147,6 @@ def pytest_configure(config: pytest.Config) -> None:
     _install_watchers()
 
 
-def _weight(item: pytest.Item) -> int:
-    """How heavy a test is, by what it declares: each real component it starts, and `slow`."""
-    names = {m.name for m in item.iter_markers()}
-    return len(names & set(HEAVY)) + 3 * ("slow" in names)
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Heaviest modules first, each module's tests kept together and in order.
-
-    With ``pytest -n 2`` the long end-to-end tests then start first on both workers and the
-    small ones fill in at the end, instead of one worker idling while the other finishes a
-    minute-long test (and module-scoped fixtures are still built once per worker).
-    """
-    modules: dict[str, list[pytest.Item]] = {}
-    for item in items:
-        modules.setdefault(item.nodeid.split("::")[0], []).append(item)
-    order = sorted(modules.values(), key=lambda tests: -max(map(_weight, tests)))
-    items[:] = [item for tests in order for item in tests]
-
-
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
     _touched.clear()

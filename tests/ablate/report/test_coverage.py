@@ -13,8 +13,6 @@ import pytest
 
 from tests.ablate.report.worlds import LAYOUTS, coverage
 
-pytestmark = pytest.mark.slow  # about a minute of simulation in all: started early under -n
-
 
 @pytest.mark.parametrize("layout", [w for w in LAYOUTS if w.seeds >= 2], ids=lambda w: w.name)
 def test_coverage_against_a_world_that_is_not_the_model(layout):
