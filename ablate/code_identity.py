@@ -37,7 +37,9 @@ import core_policy
 CODE_VERSION = "2026.12-5"
 
 # Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed.
-NUMERICS_DIGEST = "446ccbc754a4d974"
+# Reviewed without a bump: core_policy/ema.py holding diffusers' EMA schedule and state itself
+# (the same decays and lerp update; tests/core_policy/test_ema.py), 2026-12-23.
+NUMERICS_DIGEST = "fb1285f122220fdf"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 import torch
 from diffusers.optimization import get_cosine_schedule_with_warmup
-from diffusers.training_utils import EMAModel
 from rich.progress import Progress
 
 # UnsafeCheckpointError is re-exported: callers catch it as core_policy.train's.
@@ -214,8 +213,9 @@ class TrainStep:
     learning-rate schedule, EMA update. Built by ``make_train_step``; ``step(batch) -> metrics``.
 
     Speed without changing the maths (see tests/core_policy/test_train_step.py): AdamW's fused
-    CPU/GPU kernel instead of the per-parameter loop, and diffusers' EMAModel with its update as
-    one in-place ``lerp_`` per parameter (core_policy.ema) instead of two ops and a temporary.
+    CPU/GPU kernel instead of the per-parameter loop, and diffusers' EMA (its schedule and state,
+    core_policy.ema) with its update as one in-place ``lerp_`` per parameter instead of two ops
+    and a temporary.
     Both compute the same update as the plain versions, up to float rounding.
     """
 
@@ -242,7 +242,10 @@ class TrainStep:
         self.lr_scheduler = get_cosine_schedule_with_warmup(
             self.optimizer, train_cfg.warmup_steps, total_steps
         )
-        ema_class = LerpEMAModel if foreach_ema else EMAModel
+        if foreach_ema:
+            ema_class: Any = LerpEMAModel
+        else:  # the reference: diffusers' own class (its import costs ~1.7 s of CPU)
+            from diffusers.training_utils import EMAModel as ema_class
         self.ema = (
             ema_class(
                 self.params,
@@ -297,7 +300,9 @@ def make_train_step(
     return TrainStep(policy, train_cfg, total_steps, device, **options)
 
 
-def _eval_copy(policy: MTGPolicy, ema_policy: MTGPolicy | None, ema: EMAModel | None) -> MTGPolicy:
+def _eval_copy(
+    policy: MTGPolicy, ema_policy: MTGPolicy | None, ema: LerpEMAModel | None
+) -> MTGPolicy:
     """The weights evaluation uses: the EMA copy (with the live buffers) when EMA is on."""
     if ema_policy is None or ema is None:
         return policy.eval()
@@ -323,7 +328,7 @@ def load_policy(checkpoint: str | Path, use_ema: bool = True) -> MTGPolicy:
     policy = MTGPolicy(PolicyConfig.model_validate(state["policy_config"]))
     policy.load_state_dict(state["model"])
     if use_ema and state.get("ema") is not None:
-        ema = EMAModel(policy.parameters())
+        ema = LerpEMAModel(policy.parameters())
         ema.load_state_dict(state["ema"])
         ema.copy_to(policy.parameters())
     return policy.eval()
