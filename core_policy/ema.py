@@ -2,7 +2,7 @@
 ``lerp_`` per parameter, without importing ``diffusers.training_utils``.
 
 Why not subclass ``EMAModel``: importing ``diffusers.training_utils`` imports diffusers' model
-zoo (UNets, transformers, loaders, scipy.stats), about 1.7 s of CPU in every process that
+zoo (UNets, transformers, loaders, scipy.stats), about 1.9 s of CPU in every process that
 trains: every Ray worker of every study. The EMA itself is the small part kept here: the
 decay of ``EMAModel.get_decay`` and the state dict of ``EMAModel.state_dict``, so checkpoints
 written by either load into the other. ``tests/core_policy/test_ema.py`` holds it to diffusers'

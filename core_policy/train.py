@@ -244,7 +244,7 @@ class TrainStep:
         )
         if foreach_ema:
             ema_class: Any = LerpEMAModel
-        else:  # the reference: diffusers' own class (its import costs ~1.7 s of CPU)
+        else:  # the reference: diffusers' own class (its import costs ~1.9 s of CPU)
             from diffusers.training_utils import EMAModel as ema_class
         self.ema = (
             ema_class(

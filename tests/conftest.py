@@ -51,7 +51,7 @@ def _caller() -> str:
     import traceback
 
     here = Path(__file__).name
-    frames = [f for f in traceback.extract_stack(limit=12)[:-2] if Path(f.filename).name != here]
+    frames = [f for f in traceback.extract_stack(limit=12) if Path(f.filename).name != here]
     return " <- ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}" for f in frames[::-1][:3])
 
 
