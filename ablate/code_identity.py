@@ -38,8 +38,10 @@ CODE_VERSION = "2026.12-5"
 
 # Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed.
 # Reviewed without a bump: core_policy/ema.py holding diffusers' EMA schedule and state itself
-# (the same decays and lerp update; tests/core_policy/test_ema.py), 2026-12-23.
-NUMERICS_DIGEST = "fb1285f122220fdf"
+# (the same decays and lerp update; tests/core_policy/test_ema.py), 2026-12-23; MetaWorld's MT1
+# built with one goal instead of 50 (reset replaces the goal; the same episodes frame for frame,
+# tests/core_policy/test_envs_metaworld_reset.py), 2026-12-23.
+NUMERICS_DIGEST = "afda156620173478"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -10,14 +10,14 @@ duplicated into both gripper slots for this single-arm robot.
 Seeding: MetaWorld ignores reset(seed=...), and building a fresh
 `gymnasium.make("Meta-World/MT1", env_name=task, seed=s)` per episode (the old definition) costs
 ~0.8 s: two MJCF compiles and the 50 goal-sampling resets of MT1. Instead one env per (task, batch
-slot) is built once, and episode seed s resets it the way MetaWorld makes and sets its own tasks:
-the task's random vector (object and goal positions) is drawn within `_random_reset_space` from a
-numpy Generator seeded by (s, crc32(task)), with MetaWorld's own rejection of invalid layouts (an
-unfrozen reset_model), then frozen as `set_task` freezes a task's vector, and the unwrapped env is reset
-from it (the wrapper's reset would pick one of MT1's 50 tasks instead). The state after that
-reset depends only on (task, s): MuJoCo data is cleared and every model field a task moves is set
-from the vector. Same seed -> identical first observation in any process and after any history,
-in a few ms. Changing this definition changes demos and evaluations: bump
+slot) is built once (MT1 with one goal: ~0.3 s), and episode seed s resets it the way MetaWorld
+makes and sets its own tasks: the task's random vector (object and goal positions) is drawn
+within `_random_reset_space` from a numpy Generator seeded by (s, crc32(task)), with MetaWorld's
+own rejection of invalid layouts (an unfrozen reset_model), then frozen as `set_task` freezes a
+task's vector, and the unwrapped env is reset from it (the wrapper's reset would set MT1's own
+goal instead). The state after that reset depends only on (task, s): MuJoCo data is cleared and
+every model field a task moves is set from the vector. Same seed -> identical first observation
+in any process and after any history, in a few ms. Changing this definition changes demos and evaluations: bump
 demos.GENERATOR_VERSION and ablate.plan.CODE_VERSION (2 and 2026.12-4 introduced it).
 """
 
@@ -83,15 +83,27 @@ class MetaWorldEnv:
         return self._env.unwrapped
 
     def _build(self) -> gymnasium.Env:
-        """The one gymnasium env of this slot (built on first use, ~0.8 s), task set once."""
+        """The one gymnasium env of this slot (built on first use, ~0.3 s), task set once.
+
+        MT1 with one goal (``num_goals=1``), not its default 50: ``reset`` replaces the task's
+        random vector anyway, and sampling the 49 others costs ~0.5 s of resets per env built
+        (every evaluator and demo builder builds one per task). Episodes are identical either
+        way (tests/core_policy/test_envs_metaworld_reset.py compares them). MetaWorld keeps
+        ``num_goals`` in a module global, restored here: other MT1 users in the process get 50.
+        """
         if self._env is None:
             import gymnasium
-            import metaworld  # noqa: F401  (registers the Meta-World/* environments)
+            import metaworld  # (registers the Meta-World/* environments)
 
-            env = gymnasium.make(
-                "Meta-World/MT1", env_name=self.task, seed=0, disable_env_checker=True
-            )
-            env.reset()  # sets one of MT1's tasks: observability and task data; vector replaced below
+            goals = metaworld._N_GOALS
+            try:
+                env = gymnasium.make(
+                    "Meta-World/MT1", env_name=self.task, seed=0, disable_env_checker=True,
+                    num_goals=1,
+                )  # fmt: skip
+            finally:
+                metaworld._N_GOALS = goals
+            env.reset()  # sets MT1's task: observability and task data; vector replaced below
             self._env = env
             self._camera = RayCastCamera(env.unwrapped.model, self.point_cloud)
         return self._env

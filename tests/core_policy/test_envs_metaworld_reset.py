@@ -64,3 +64,39 @@ def test_same_seed_same_first_frame_across_processes_and_histories() -> None:
     assert by_seed_a[3] != by_seed_a[4]  # different seeds differ ...
     obj3, obj4 = np.array(a[0][2][4:7]), np.array(a[1][2][4:7])
     assert np.linalg.norm(obj3 - obj4) > 1e-3  # ... in where the object starts
+
+
+def test_one_goal_build_gives_the_episodes_of_mt1s_fifty(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The env is built as MT1 with one goal (cheaper: no 49 goal-sampling resets); every
+    episode is the one MT1's default 50 goals give, frame for frame, and MetaWorld's goal count
+    is left as it was for anyone else in the process."""
+    import gymnasium
+    import metaworld
+
+    from core_policy.envs.camera import PointCloudConfig
+    from core_policy.envs.metaworld import MetaWorldEnv
+
+    cfg = PointCloudConfig(width=32, height=32, n_points=32)
+    fast = MetaWorldEnv(TASK, cfg)
+    fast.reset(0)
+    assert metaworld._N_GOALS == 50
+    make = gymnasium.make
+
+    def fifty_goals(*args, **kwargs):
+        assert kwargs.pop("num_goals") == 1
+        return make(*args, **kwargs)
+
+    monkeypatch.setattr(gymnasium, "make", fifty_goals)
+    default = MetaWorldEnv(TASK, cfg)
+    default.reset(0)
+    monkeypatch.undo()
+    for seed in (0, 3, 11):
+        frames = [env.reset(seed) for env in (fast, default)]
+        for _ in range(4):  # and the dynamics after it
+            frames += [env.step(np.array([0.5, -0.5, 0.5, 1.0], dtype=np.float32))[0]
+                       for env in (fast, default)]  # fmt: skip
+        for a, b in zip(frames[::2], frames[1::2], strict=True):
+            for field in ("raw", "point_cloud", "state", "ee_pose"):
+                np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    for env in (fast, default):
+        env.close()

@@ -26,9 +26,11 @@ rule applied per run to its checkpoints' true rates.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import expit
 
 from ablate.report.uncertainty import Evaluation, RunEvidence
 
@@ -92,7 +94,7 @@ def draw_world(rng: np.random.Generator, layout: Layout) -> World:
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
+    return expit(x)
 
 
 def _curve(layout: Layout) -> np.ndarray:
@@ -161,8 +163,13 @@ def simulate(rng: np.random.Generator, layout: Layout) -> tuple[dict, World, np.
 
 
 def _evaluation(epoch: int, outcomes: np.ndarray) -> Evaluation:
-    episodes = {(0, j): bool(o) for j, o in enumerate(outcomes)}
-    return Evaluation(epoch, int(outcomes.sum()), len(outcomes), episodes)
+    episodes = dict(zip(_states(len(outcomes)), outcomes.tolist(), strict=True))
+    return Evaluation(epoch, sum(episodes.values()), len(episodes), episodes)
+
+
+@functools.cache
+def _states(n: int) -> tuple[tuple[int, int], ...]:
+    return tuple((0, j) for j in range(n))
 
 
 LAYOUTS = (
