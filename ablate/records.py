@@ -120,6 +120,7 @@ class RunRecord:
     evals: list[EvalPoint] = field(default_factory=list)
     imported: bool = False
     mlflow_run_id: str | None = None
+    artifact_uri: str | None = None  # where its episode tables are (read without a lookup)
 
 
 def spec_digest(spec: Any) -> str:

@@ -52,7 +52,7 @@ def load_extra_evals(tracking_uri: str, study: str) -> list[ExtraEval]:
             int(tags[R.TAG_EVAL_EPOCH]), int(tags[R.TAG_EVAL_SEED]),
         )  # fmt: skip
         with tempfile.TemporaryDirectory() as tmp:
-            for row in read_episode_rows(client, run.info.run_id, tmp):
+            for row in read_episode_rows(client, run.info.run_id, tmp, run.info.artifact_uri):
                 k, n = extra.outcomes.get(row["task"], (0, 0))
                 extra.outcomes[row["task"]] = (k + bool(row["success"]), n + 1)
         extra.media = rollout_artifacts(client, run.info.run_id)

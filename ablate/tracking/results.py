@@ -150,6 +150,7 @@ def _record(client: MlflowClient, run: Run) -> R.RunRecord:
         evals=_evals(client, run),
         imported=tags.get(R.TAG_IMPORTED) == "true" or tags.get(R.TAG_KIND) == R.KIND_REFERENCE,
         mlflow_run_id=run.info.run_id,
+        artifact_uri=run.info.artifact_uri,
     )
 
 
@@ -234,20 +235,46 @@ def study_tasks(records: Iterable[R.RunRecord]) -> list[str]:
 EpisodeOutcomes = dict[tuple[str, str, int], dict[tuple[int, int], bool]]
 
 
+class RunArtifacts:
+    """One run's artifact store, resolved once.
+
+    ``client.list_artifacts(run_id, ...)`` and ``client.download_artifacts(run_id, ...)`` go
+    through a ``runs:/`` URI: every call looks the run up again and searches its logged
+    models (three queries). A report reads every run's episode tables, so it resolves the
+    run's artifact location once and reads from that repository directly.
+    """
+
+    def __init__(self, client: MlflowClient, run_id: str, uri: str | None = None) -> None:
+        """``uri``: the run's ``info.artifact_uri`` when the caller has it (else looked up)."""
+        from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+        uri = uri or client.get_run(run_id).info.artifact_uri
+        self.repo = get_artifact_repository(uri, tracking_uri=client.tracking_uri)
+
+    def episode_tables(self) -> list[str]:
+        """The run's episode tables, oldest layout first: the single ``episodes.json`` of runs
+        logged before per-evaluation tables, then ``episodes/<epoch>.json`` by epoch; [] if
+        none."""
+        listed = {a.path: a for a in self.repo.list_artifacts()}
+        names = [R.ARTIFACT_EPISODES] if R.ARTIFACT_EPISODES in listed else []
+        folder = listed.get(R.ARTIFACT_EPISODES_DIR)
+        if folder is not None and folder.is_dir:
+            tables = [
+                a.path
+                for a in self.repo.list_artifacts(R.ARTIFACT_EPISODES_DIR)
+                if not a.is_dir and a.path.endswith(".json")
+            ]
+            names += sorted(tables, key=_epoch_of)
+        return names
+
+    def download(self, name: str, dest: str | Path) -> Path:
+        Path(dest).mkdir(parents=True, exist_ok=True)
+        return Path(self.repo.download_artifacts(name, str(dest)))
+
+
 def episode_artifacts(client: MlflowClient, run_id: str) -> list[str]:
-    """The run's episode tables, oldest layout first: the single ``episodes.json`` of runs
-    logged before per-evaluation tables, then ``episodes/<epoch>.json`` by epoch; [] if none."""
-    listed = {a.path: a for a in client.list_artifacts(run_id)}
-    names = [R.ARTIFACT_EPISODES] if R.ARTIFACT_EPISODES in listed else []
-    folder = listed.get(R.ARTIFACT_EPISODES_DIR)
-    if folder is not None and folder.is_dir:
-        tables = [
-            a.path
-            for a in client.list_artifacts(run_id, R.ARTIFACT_EPISODES_DIR)
-            if not a.is_dir and a.path.endswith(".json")
-        ]
-        names += sorted(tables, key=_epoch_of)
-    return names
+    """The run's episode tables (:meth:`RunArtifacts.episode_tables`)."""
+    return RunArtifacts(client, run_id).episode_tables()
 
 
 def _epoch_of(path: str) -> tuple[int, str]:
@@ -256,12 +283,13 @@ def _epoch_of(path: str) -> tuple[int, str]:
 
 
 def read_episode_rows(
-    client: MlflowClient, run_id: str, dest: str | Path
+    client: MlflowClient, run_id: str, dest: str | Path, artifact_uri: str | None = None
 ) -> Iterator[dict[str, Any]]:
     """Every episode row the run logged (both layouts, see :func:`episode_artifacts`), one
     table in memory at a time; ``dest`` is a scratch folder for the downloads."""
-    for name in episode_artifacts(client, run_id):
-        local = Path(client.download_artifacts(run_id, name, str(dest)))
+    artifacts = RunArtifacts(client, run_id, artifact_uri)
+    for name in artifacts.episode_tables():
+        local = artifacts.download(name, dest)
         table = json.loads(local.read_text())
         if local.resolve().is_relative_to(Path(dest).resolve()):
             local.unlink()  # a download (never the store's own file): one table on disk at a time
@@ -283,7 +311,7 @@ def load_episode_outcomes(tracking_uri: str, records: Iterable[R.RunRecord]) -> 
             if rec.imported or not rec.evals or rec.mlflow_run_id is None:
                 continue
             run_id = rec.mlflow_run_id
-            for row in read_episode_rows(client, run_id, f"{tmp}/{run_id}"):
+            for row in read_episode_rows(client, run_id, f"{tmp}/{run_id}", rec.artifact_uri):
                 key = (run_id, str(row["task"]), int(row["epoch"]))
                 episode = (int(row["eval_seed"]), int(row["seed"]))
                 out.setdefault(key, {}).setdefault(episode, bool(row["success"]))

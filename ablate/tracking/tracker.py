@@ -41,7 +41,7 @@ from ablate.spec.loading import dump_spec
 from ablate.spec.models import StudySpec
 from ablate.storage import fetch
 from ablate.tracking import store as store
-from ablate.tracking.results import episode_artifacts, read_episode_rows
+from ablate.tracking.results import RunArtifacts, read_episode_rows
 from ablate.tracking.study_lease import StudyLease, study_holder
 from ablate.workdir import Workdir
 
@@ -309,11 +309,12 @@ class Tracker:
             self._log_points(run_id, [Metric(m.key, m.value, m.timestamp, m.step) for m in history])
         with tempfile.TemporaryDirectory() as tmp:
             try:  # the episode tables in the source's layout (old runs: one episodes.json)
-                names = episode_artifacts(self.client, src)
+                artifacts = RunArtifacts(self.client, src)
+                names = artifacts.episode_tables()
             except Exception:  # the source may predate the artifact; metrics are what count
                 names = []
             for name in names:
-                local = self.client.download_artifacts(src, name, tmp)
+                local = str(artifacts.download(name, tmp))
                 folder = str(Path(name).parent)
                 self._guard()
                 self.client.log_artifact(run_id, local, None if folder == "." else folder)

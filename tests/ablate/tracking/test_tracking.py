@@ -152,7 +152,7 @@ def _row(epoch: int, seed: int) -> dict:
 
 
 def test_a_reopened_run_keeps_its_episodes_and_failures_surface(
-    tracked_study, tmp_path: Path
+    tracked_study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from ablate.tracking.tracker import TrackingError
 
@@ -174,12 +174,15 @@ def test_a_reopened_run_keeps_its_episodes_and_failures_surface(
     assert [r[0] for r in _episodes(second, run_id, tmp_path / "a")] == [1, 1, 2]
 
     # The table exists but cannot be downloaded: reopening fails loudly, the record stays whole.
+    from mlflow.store.artifact.local_artifact_repo import LocalArtifactRepository
+
     broken = Tracker(wd)
 
     def fail(*args, **kwargs):
         raise OSError("artifact store unreachable")
 
-    broken.client.download_artifacts = fail  # type: ignore[method-assign]
-    with pytest.raises(TrackingError, match=r"cannot be read.*artifact store unreachable"):
-        broken.start_run(exp_id, parent_id, runs[1], broken.client.get_run(run_id), attempt=3)
+    with monkeypatch.context() as m:
+        m.setattr(LocalArtifactRepository, "download_artifacts", fail)
+        with pytest.raises(TrackingError, match=r"cannot be read.*artifact store unreachable"):
+            broken.start_run(exp_id, parent_id, runs[1], broken.client.get_run(run_id), attempt=3)
     assert len(_episodes(Tracker(wd), run_id, tmp_path / "b")) == 3
