@@ -30,16 +30,19 @@ seed s is env seed s + i) must not overlap the report's: loading the spec says s
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Sequence
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-import optuna
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from core_policy.config import MAX_SEED
 from core_policy.config import StrictModel as _Strict
+
+if TYPE_CHECKING:  # Optuna is imported where a search runs: every spec load would pay ~0.25 s
+    import optuna
 
 # As many tuning eval seeds as a study may have eval seeds (ablate.spec.models.MAX_SEEDS).
 MAX_TUNING_SEEDS = 100
@@ -164,8 +167,10 @@ class SearchSpec(_Strict):
         return math.prod(len(v) for v in self.grid().values())
 
     def make_sampler(self) -> optuna.samplers.BaseSampler:
+        import optuna
+
         if self.sampler.name == "grid":
-            return AskTellGridSampler(self.grid(), seed=self.sampler.seed)
+            return _ask_tell_grid_sampler()(self.grid(), seed=self.sampler.seed)
         if self.sampler.name == "random":
             return optuna.samplers.RandomSampler(seed=self.sampler.seed)
         return optuna.samplers.TPESampler(
@@ -173,6 +178,8 @@ class SearchSpec(_Strict):
         )
 
     def make_pruner(self) -> optuna.pruners.BasePruner:
+        import optuna
+
         if self.pruner.name == "none":
             return optuna.pruners.NopPruner()
         return optuna.pruners.MedianPruner(
@@ -182,19 +189,26 @@ class SearchSpec(_Strict):
         )
 
 
-class AskTellGridSampler(optuna.samplers.GridSampler):
-    """Optuna's GridSampler for an ask/tell loop: its ``after_trial`` calls ``study.stop()``
-    once the grid is done, which raises outside ``study.optimize``; `ablate tune` stops at the
-    grid's size itself (ablate.tune.tune)."""
+@functools.cache
+def _ask_tell_grid_sampler() -> type[optuna.samplers.GridSampler]:
+    """Optuna's GridSampler for an ask/tell loop (defined on first use, with Optuna's import)."""
+    import optuna
 
-    def after_trial(
-        self,
-        study: optuna.Study,
-        trial: optuna.trial.FrozenTrial,
-        state: optuna.trial.TrialState,
-        values: Sequence[float] | None,
-    ) -> None:
-        return None
+    class AskTellGridSampler(optuna.samplers.GridSampler):
+        """Its ``after_trial`` does not call ``study.stop()`` once the grid is done (which
+        raises outside ``study.optimize``): `ablate tune` stops at the grid's size itself
+        (ablate.tune.tune)."""
+
+        def after_trial(
+            self,
+            study: optuna.Study,
+            trial: optuna.trial.FrozenTrial,
+            state: optuna.trial.TrialState,
+            values: Sequence[float] | None,
+        ) -> None:
+            return None
+
+    return AskTellGridSampler
 
 
 def grid_of(space: dict[str, Dimension]) -> dict[str, list[Any]]:
