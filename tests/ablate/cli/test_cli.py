@@ -85,12 +85,19 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def _ablate(*args: str, **kwargs) -> subprocess.Popen:
+def _ablate(*args: str, nice: int = 0, **kwargs) -> subprocess.Popen:
+    """``ablate *args`` in a session of its own; ``nice``: a lower CPU priority for it and its
+    Ray (a driver kept busy only so that something else can meet it then yields the cores)."""
+
+    def setup() -> None:
+        _default_sigint()
+        os.nice(nice)
+
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen(
         [sys.executable, "-m", "ablate.cli", *args], cwd=ROOT, env=env, text=True,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-        preexec_fn=_default_sigint, **kwargs,
+        preexec_fn=setup, **kwargs,
     )  # fmt: skip
 
 

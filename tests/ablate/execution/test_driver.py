@@ -24,7 +24,9 @@ def test_second_driver_is_refused_and_ctrl_c_marks_runs_killed(write_yaml, workd
     raw["train"]["epochs"] = 20_000
     spec = write_yaml("i.yaml", raw)
     args = ["run", str(spec), "--workdir", str(workdir.root), "--max-parallel", "2"]
-    driver = _ablate(*args, "--no-progress")
+    # Its runs train until Ctrl-C only so that the second driver meets a busy study: at a low
+    # priority, they leave the cores to that driver and to the tests running beside this one.
+    driver = _ablate(*args, "--no-progress", nice=10)
     try:
         wait_for_checkpoint(driver, workdir.root / "runs")
         # A second driver on the same study and work directory is a clean user error.
