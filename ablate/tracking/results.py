@@ -272,11 +272,6 @@ class RunArtifacts:
         return Path(self.repo.download_artifacts(name, str(dest)))
 
 
-def episode_artifacts(client: MlflowClient, run_id: str) -> list[str]:
-    """The run's episode tables (:meth:`RunArtifacts.episode_tables`)."""
-    return RunArtifacts(client, run_id).episode_tables()
-
-
 def _epoch_of(path: str) -> tuple[int, str]:
     stem = Path(path).stem
     return (int(stem), stem) if stem.isdigit() else (-1, stem)
@@ -285,7 +280,7 @@ def _epoch_of(path: str) -> tuple[int, str]:
 def read_episode_rows(
     client: MlflowClient, run_id: str, dest: str | Path, artifact_uri: str | None = None
 ) -> Iterator[dict[str, Any]]:
-    """Every episode row the run logged (both layouts, see :func:`episode_artifacts`), one
+    """Every episode row the run logged (both layouts, see :meth:`RunArtifacts.episode_tables`), one
     table in memory at a time; ``dest`` is a scratch folder for the downloads."""
     artifacts = RunArtifacts(client, run_id, artifact_uri)
     for name in artifacts.episode_tables():

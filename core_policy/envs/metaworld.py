@@ -17,8 +17,9 @@ own rejection of invalid layouts (an unfrozen reset_model), then frozen as `set_
 task's vector, and the unwrapped env is reset from it (the wrapper's reset would set MT1's own
 goal instead). The state after that reset depends only on (task, s): MuJoCo data is cleared and
 every model field a task moves is set from the vector. Same seed -> identical first observation
-in any process and after any history, in a few ms. Changing this definition changes demos and evaluations: bump
-demos.GENERATOR_VERSION and ablate.plan.CODE_VERSION (2 and 2026.12-4 introduced it).
+in any process and after any history, in a few ms. Changing this definition changes demos and
+evaluations: bump demos.GENERATOR_VERSION and ablate.plan.CODE_VERSION (2 and 2026.12-4
+introduced it).
 """
 
 from __future__ import annotations

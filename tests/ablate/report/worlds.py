@@ -93,10 +93,6 @@ def draw_world(rng: np.random.Generator, layout: Layout) -> World:
     )
 
 
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return expit(x)
-
-
 def _curve(layout: Layout) -> np.ndarray:
     return CURVE[-layout.evaluations :]
 
@@ -112,12 +108,12 @@ def truth(world: World, layout: Layout, rng: np.random.Generator) -> np.ndarray:
         if layout.best_k is None:
             spread = np.sqrt(state_sd**2 + seed_sd**2 + world.eta**2)
             logits = centre[:, None] + curve[-1] + spread * NODES[None, :]
-            out[v] = _sigmoid(logits) @ WEIGHTS
+            out[v] = expit(logits) @ WEIGHTS
             continue
         seeds = rng.normal(0, seed_sd, (TRUTH_SEEDS, 1, 1))
         noise = rng.normal(0, world.eta, (TRUTH_SEEDS, 1, len(curve)))
         base = centre[None, :, None] + curve[None, None, :] + seeds + noise  # (R, T, E)
-        rates = _sigmoid(base[..., None] + state_sd * NODES) @ WEIGHTS  # (R, T, E)
+        rates = expit(base[..., None] + state_sd * NODES) @ WEIGHTS  # (R, T, E)
         best = np.sort(rates, axis=2)[..., -layout.best_k :].mean(axis=2)
         out[v] = best.mean(axis=0)
     return out
@@ -153,7 +149,7 @@ def simulate(rng: np.random.Generator, layout: Layout) -> tuple[dict, World, np.
                 + seed[v, ti][:, None, None] + curve[None, :, None]  # (S, E, 1)
                 + noise[v, ti][..., None]
             )  # fmt: skip
-            outcomes = draws[ti] < _sigmoid(logit)  # (S, E, n)
+            outcomes = draws[ti] < expit(logit)  # (S, E, n)
             evidence[label][f"t{ti}"] = [
                 RunEvidence(si, tuple(_evaluation(10 * (ei + 1), outcomes[si, ei])
                                       for ei in range(e)))

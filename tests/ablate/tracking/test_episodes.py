@@ -12,7 +12,7 @@ import pytest
 from ablate import records as R
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
-from ablate.tracking.results import episode_artifacts, load_episode_outcomes, load_study_runs
+from ablate.tracking.results import RunArtifacts, load_episode_outcomes, load_study_runs
 from ablate.tracking.tracker import Tracker, episodes_artifact
 from tests.ablate.tracking.conftest import SPEC
 
@@ -59,7 +59,9 @@ def test_each_evaluation_writes_its_own_table_only(tracked_study, monkeypatch) -
     assert len(written) == 3  # nothing new: nothing written
     tracker.log_eval(run_id, 2, {"reach-v3": 0.5}, {"reach-v3": 3}, _rows(2, 1, start=2))
     assert written[3:] == ["episodes/2.json"]  # the extended evaluation alone, rewritten whole
-    assert episode_artifacts(tracker.client, run_id) == [episodes_artifact(e) for e in (1, 2, 3)]
+    assert RunArtifacts(tracker.client, run_id).episode_tables() == [
+        episodes_artifact(e) for e in (1, 2, 3)
+    ]
     assert R.ARTIFACT_EPISODES not in {a.path for a in tracker.client.list_artifacts(run_id)}
     tracker.finish_run(run_id, None, 0)
     outcomes = _outcomes(tracker, spec, run_id)
@@ -87,7 +89,10 @@ def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(
     again.log_eval(run_id, 2, {"reach-v3": 0.5}, {"reach-v3": 2}, _rows(2))
     again.log_eval(run_id, 3, {"reach-v3": 1.0}, {"reach-v3": 2}, _rows(3))
     again.finish_run(run_id, None, 0)
-    assert episode_artifacts(again.client, run_id) == [R.ARTIFACT_EPISODES, episodes_artifact(3)]
+    assert RunArtifacts(again.client, run_id).episode_tables() == [
+        R.ARTIFACT_EPISODES,
+        episodes_artifact(3),
+    ]
     assert {e: len(v) for e, v in _outcomes(again, spec, run_id).items()} == {1: 2, 2: 2, 3: 2}
 
     # Copied into another study: both layouts travel, the copy reads the same episodes.
@@ -95,5 +100,8 @@ def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(
     b_exp, b_parent = again.begin_study(other)
     source = again.finished_by_key()[runs[1].run_key]
     copy_id = again.copy_run(b_exp, b_parent, plan(other)[1], source, None)
-    assert episode_artifacts(again.client, copy_id) == [R.ARTIFACT_EPISODES, episodes_artifact(3)]
+    assert RunArtifacts(again.client, copy_id).episode_tables() == [
+        R.ARTIFACT_EPISODES,
+        episodes_artifact(3),
+    ]
     assert _outcomes(again, other, copy_id) == _outcomes(again, spec, run_id)
