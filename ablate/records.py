@@ -44,6 +44,12 @@ TAG_SPEC_DIGEST = (
 )
 TAG_COMMAND = "ablate.command"  # the latest `ablate run` command line, on the study parent
 TAG_PRUNED = "ablate.pruned"  # "true" on a run stopped because its tuning trial was pruned
+# On runs loaded from run records (`ablate import DIR`): the sha256 of the bundle's manifest and
+# the folder it was read from; a FINISHED imported run counts as cached and as measured.
+TAG_RECORDS_MANIFEST = "ablate.records.manifest"
+TAG_RECORDS_SOURCE = "ablate.records.source"
+# On a run imported with --keep-mismatched: the key the current code plans for its slot.
+TAG_RECORDS_PLANNED_KEY = "ablate.records.planned_key"
 # What a run trained with (ablate.code_identity.run_environment, from the worker that ran it):
 # ablate.env.code_version, .numerics_digest, .git_commit, .git_dirty, .torch, .numpy, ...
 TAG_ENV_PREFIX = "ablate.env."
@@ -69,7 +75,8 @@ METRIC_SUCCESS = "eval/success"  # mean over the evaluated tasks
 METRIC_TASK_SUCCESS = "eval/success/{task}"
 METRIC_TASK_EPISODES = "eval/episodes/{task}"
 METRIC_PHASE_PREFIX = "time/"  # time/demos_s, eval_s, train_s of the attempt that finished
-METRIC_RUN_SECONDS = "time/run_s"
+METRIC_RUN_SECONDS = "time/run_s"  # wall seconds of every attempt together
+METRIC_ATTEMPT_SECONDS = "time/attempt_s"  # wall seconds of one attempt, step = attempt number
 METRIC_STUDY_WALL = "study/wall_s"  # on the parent: wall time of each `ablate run` invocation
 
 # Detail columns `ablate report` writes after the value columns of per_task.csv, named
@@ -105,9 +112,27 @@ class EvalPoint:
     episodes: int
 
 
+@dataclass(frozen=True)
+class PlannedRun:
+    """One run a spec plans, as a report or an import matches it against the runs it has."""
+
+    variant: str
+    axis: str
+    task: str  # a task name, or MIXED
+    seed: int
+    run_key: str
+
+    @property
+    def slot(self) -> tuple[str, str]:
+        return self.variant, self.run_key
+
+    def describe(self) -> str:
+        return f"{self.task} seed {self.seed}"
+
+
 @dataclass
 class RunRecord:
-    """One tracked run of a study, as results.py consumes it."""
+    """One tracked run of a study, as every reader gives it (MLflow store or run records)."""
 
     study: str
     variant: str
@@ -121,6 +146,12 @@ class RunRecord:
     imported: bool = False
     mlflow_run_id: str | None = None
     artifact_uri: str | None = None  # where its episode tables are (read without a lookup)
+    tags: dict[str, str] = field(default_factory=dict)  # every tag the run carries
+    config: dict[str, str] = field(default_factory=dict)  # the flattened identity (its params)
+    metrics: dict[str, float] = field(default_factory=dict)  # the latest value of each metric
+    start_time: int | None = None  # ms since the epoch; readers give runs oldest first
+    end_time: int | None = None
+    name: str | None = None  # the run's name in the store (variant/task/s<seed>)
 
 
 def spec_digest(spec: Any) -> str:

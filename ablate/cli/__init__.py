@@ -28,6 +28,7 @@ from ablate.cli.options import (
     TrackingUriOption,
     load_study_spec,
 )
+from ablate.cli.records import export, import_records
 from ablate.cli.report import import_results, report
 from ablate.cli.status import status
 from ablate.redact import redact
@@ -46,6 +47,8 @@ app = typer.Typer(
 )
 app.command("report")(report)
 app.command("import-results")(import_results)
+app.command("export")(export)
+app.command("import")(import_records)
 app.command("gc")(gc)
 app.command("status")(status)
 app.command("eval")(eval_command)

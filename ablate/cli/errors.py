@@ -58,6 +58,7 @@ USER_ERRORS = (  # exit 2
     ("ablate.tracking.reference", "ReferenceImportError"),
     ("ablate.tracking_server", "TrackingServerError"),
     ("ablate.tune", "TuneError"),
+    ("ablate.tracking.bundle.schema", "BundleError"),
 )
 STORE_ERRORS = (("ablate.tracking.tracker", "TrackingError"),)  # exit 1
 

@@ -79,19 +79,30 @@ def report(
             "(extra_evals.md; never pooled into the estimates)",
         ),
     ] = False,
+    from_records: Annotated[
+        Path | None,
+        typer.Option(
+            "--from",
+            help="recompute from run records (e.g. reports/<study>/records) instead of a "
+            "tracking store",
+        ),
+    ] = None,
     allow_extends_outside: AllowExtendsOutsideOption = False,
 ) -> None:
-    """Per-task and summary tables (md/csv/tex) and, with --figure, the ablation figure.
+    """Tables (md/csv/tex), with --figure the ablation figure, and the run records behind them.
 
     The report stands on exactly the run keys its spec plans (SPEC, else the spec the study's
-    latest `ablate run` recorded); runs of another configuration are left out and counted.
+    latest `ablate run` recorded, else the plan its records keep); runs of another
+    configuration are left out and counted.
     """
-    from ablate.report.build import ReportOptions, make_report_in, parse_formats
+    from ablate.report.build import ReportOptions, make_report_from, make_report_in, parse_formats
     from ablate.spec.reading import extends_anywhere
 
     with user_errors():
-        wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads the store
-        announce_study(study_or_spec, wd)
+        wd = None
+        if from_records is None:
+            wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads
+            announce_study(study_or_spec, wd)
         options = ReportOptions(
             formats=parse_formats(format),
             figure=figure,
@@ -101,12 +112,16 @@ def report(
             method=method,
             seed_sd=seed_sd / 100,
             resample_tasks=resample_tasks,
-            optuna_storage=wd.existing_optuna_storage,
+            optuna_storage=wd.existing_optuna_storage if wd is not None else None,
             all_configs=all_configs,
             include_extra_evals=include_extra_evals,
         )
         with extends_anywhere(allow_extends_outside):  # for SPEC, loaded deep in the report
-            result = make_report_in(wd, study_or_spec, out, options)
+            if wd is None:
+                assert from_records is not None
+                result = make_report_from(from_records, study_or_spec, out, options)
+            else:
+                result = make_report_in(wd, study_or_spec, out, options)
     for path in result.paths:
         typer.echo(str(path))
     for line in result.missing:

@@ -15,14 +15,11 @@ names the checkpoint rule, the seed count and the episode count, and lists missi
 from __future__ import annotations
 
 import logging
-import re
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
-
-from mlflow.tracking import MlflowClient
 
 from ablate import records as R
 from ablate.report.captions import interim_notes, missing_lines, write_captions
@@ -37,9 +34,8 @@ from ablate.report.checkpoints import (
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
-from ablate.report.model import StudyReport
+from ablate.report.model import FORMATS, Evidence, ReportOptions, StudyReport
 from ablate.report.provenance import write_provenance
-from ablate.report.scope import resolve_scope
 from ablate.report.summary import (
     ColumnInfo,
     build_summary,
@@ -55,50 +51,26 @@ from ablate.report.tables import (
 )
 from ablate.report.tuning import tuning_figures
 from ablate.report.uncertainty import (
-    DEFAULT_SEED_SD,
     Posterior,
     RunEvidence,
     estimate_seed_variance,
     single_run_interval,
 )
 from ablate.spec.files import check_name
-from ablate.tracking.results import (
-    UnknownStudyError,
-    label_of,
-    load_episode_outcomes,
-    load_study_info,
-    load_study_runs,
-    study_tasks,
-    tidy_table,
-)
-from ablate.tracking.studies import SpecHints, resolve_study
-from ablate.tracking.tracker import Tracker
+from ablate.tracking.export import RECORDS_DIR, default_report_dir, plan_of, spec_text_of
+from ablate.tracking.reader import StudyReader
+from ablate.tracking.results import UnknownStudyError, label_of, study_tasks, tidy_table
+from ablate.tracking.scope import resolve_scope
+from ablate.tracking.studies import SpecHints, presented, resolve_study
 from ablate.types import ReportError
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:
-    from ablate.report.scope import PlannedRun
+    from ablate.records import PlannedRun
 
 log = logging.getLogger(__name__)
 
-FORMATS = ("md", "csv", "tex")
 ARTIFACT_DIR = "report"
-
-
-@dataclass
-class ReportOptions:
-    formats: tuple[str, ...] = FORMATS
-    figure: bool = False
-    digits: int = 1
-    checkpoint: str | None = None  # overrides the study's rule
-    baseline: str | None = None  # overrides the parent run's tag
-    method: str | None = None
-    reps: int = 2000
-    seed_sd: float = DEFAULT_SEED_SD  # prior seed-to-seed SD (fraction) when one seed per cell
-    resample_tasks: bool = False  # also resample tasks within categories (claims about tasks)
-    optuna_storage: str | None = None  # with figure: add the tuning figures of a tuned study
-    all_configs: bool = False  # every configuration of the study, not only the spec's run keys
-    include_extra_evals: bool = False  # also list `ablate eval` results (extra_evals.md)
 
 
 def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
@@ -154,24 +126,35 @@ def _resolve_label(name: str | None, columns: dict[str, ColumnInfo]) -> str | No
     return published if published in columns else None
 
 
+def reader_of(source: str | StudyReader) -> StudyReader:
+    """A tracking URI (the MLflow store) or a reader as it is (e.g. run records)."""
+    if isinstance(source, str):
+        from ablate.tracking.mlflow_reader import MlflowReader
+
+        return MlflowReader(source)
+    return source
+
+
 def build_report(
-    tracking_uri: str, study: str, options: ReportOptions, hints: SpecHints | None = None
+    source: str | StudyReader, study: str, options: ReportOptions, hints: SpecHints | None = None
 ) -> StudyReport:
-    info = load_study_info(tracking_uri, study)
-    scope = resolve_scope(tracking_uri, study, info, hints, options.all_configs)
-    records = scope.apply(load_study_runs(tracking_uri, study, all_attempts=True))
+    """The report of ``study`` as read from ``source`` (a tracking URI, or a StudyReader)."""
+    reader = reader_of(source)
+    info = reader.study_info(study)
+    scope = resolve_scope(reader, study, info, hints, options.all_configs)
+    records = scope.apply(reader.runs(study))
     # An explicit spec wins over the parent run's tags: the rule is not part of run identity,
     # so editing it in the spec and re-reporting must take effect.
-    rule = CheckpointRule.parse(
-        options.checkpoint or (hints and hints.checkpoint) or info.checkpoint_rule or None
-    )
+    info = presented(
+        info, hints, checkpoint_rule=options.checkpoint, baseline=options.baseline,
+        method=options.method,
+    )  # fmt: skip
+    rule = CheckpointRule.parse(info.checkpoint_rule or None)
     tasks = list(dict.fromkeys([*scope.tasks, *study_tasks(records)]))  # planned ones first
     categories = resolve_categories(tasks, info.benchmark, info.reference_categories)
     tidy = tidy_table(records, categories)
     selected = select_checkpoints(tidy, rule)
-    order = (hints.variants if hints else ()) or info.variant_order
-    baseline = options.baseline or (hints and hints.baseline) or info.baseline or None
-    method = options.method or (hints and hints.method) or info.method or None
+    order, baseline, method = info.variant_order, info.baseline or None, info.method or None
     columns = _columns(records, order, baseline, method, scope.absent)
     if not records and scope.left_out:
         raise ReportError(
@@ -183,7 +166,7 @@ def build_report(
     base_label = _resolve_label(baseline, columns) or next(iter(columns))
     method_label = _resolve_label(method, columns)
     candidates = candidate_evaluations(tidy, rule)
-    evidence = build_evidence(candidates, load_episode_outcomes(tracking_uri, records))
+    evidence = build_evidence(candidates, reader.episode_outcomes(records))
     mixed = any(r.task == R.MIXED for r in records if not r.imported)
     seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd, mixed=mixed)
     posterior = Posterior(
@@ -199,7 +182,7 @@ def build_report(
     missing = missing_lines(records, selected, columns, list(categories), rule, scope.absent)
     report = StudyReport(
         study, info, rule, tidy, selected, columns, categories, table, summary, posterior,
-        missing, scope,
+        missing, scope, records,
     )  # fmt: skip
     write_captions(report, base_label, interim_notes(candidates), options.reps)
     return report
@@ -253,16 +236,6 @@ def _curve_title(report: StudyReport) -> str:
     return f"{report.study}: success vs epoch, mean over tasks and seeds ({band})"
 
 
-def log_artifacts(tracking_uri: str, run_id: str | None, paths: Sequence[Path]) -> bool:
-    """Attach the report files to the study's parent run; False when there is none."""
-    if run_id is None:
-        return False
-    client = MlflowClient(tracking_uri)
-    for path in paths:
-        client.log_artifact(run_id, str(path), artifact_path=ARTIFACT_DIR)
-    return True
-
-
 @dataclass
 class ReportResult:
     study: str
@@ -277,40 +250,79 @@ def make_report_in(
 ) -> ReportResult:
     """`ablate report` over a work directory: the rule is checked before the store is read,
     and a work directory without a tracking store is a clear error, not an empty report."""
+    _check_rule(options)
+    if not workdir.store_exists:
+        raise ReportError(f"no tracking store in {workdir.root}: run `ablate run SPEC` first")
+    return make_report(study_or_spec, workdir.tracking_uri, out, options)
+
+
+def make_report_from(
+    records: Path, study_or_spec: str | None, out: Path | None, options: ReportOptions
+) -> ReportResult:
+    """`ablate report --from DIR`: the report recomputed from run records, no store at all."""
+    from ablate.tracking.bundle.read import BundleReader
+
+    _check_rule(options)
+    return make_report(study_or_spec, BundleReader.open(records), out, options)
+
+
+def _check_rule(options: ReportOptions) -> None:
     if options.checkpoint is not None:
         try:
             CheckpointRule.parse(options.checkpoint)
         except CheckpointRuleError as e:
             raise ReportError(f"--checkpoint: {e}") from None
-    if not Tracker.store_exists(workdir):
-        raise ReportError(f"no tracking store in {workdir.root}: run `ablate run SPEC` first")
-    return make_report(study_or_spec, workdir.tracking_uri, out, options)
 
 
 def make_report(
     study_or_spec: str | None,
-    tracking_uri: str,
+    source: str | StudyReader,
     out: Path | None = None,
     options: ReportOptions | None = None,
 ) -> ReportResult:
-    """Everything `ablate report` does; raises ReportError / UnknownStudyError on bad input."""
+    """Everything `ablate report` does; raises ReportError / UnknownStudyError on bad input.
+    ``source``: a tracking URI (the MLflow store) or a reader (e.g. run records)."""
     options = options or ReportOptions()
-    study, hints = resolve_study(study_or_spec, tracking_uri)
+    reader = reader_of(source)
+    study, hints = resolve_study(study_or_spec, reader)
     try:
         check_name(study, "study")  # it names the output folder: no "..", no "/"
     except ValueError as e:
         raise ReportError(f"{e} (got {study!r})") from None
-    report = build_report(tracking_uri, study, options, hints)
-    out_dir = out or Path("reports") / re.sub(r"[^\w.-]+", "_", study)
+    report = build_report(reader, study, options, hints)
+    out_dir = out or default_report_dir(study)
     paths = write_report(report, out_dir, options)
-    paths += write_extras(tracking_uri, study, report.tidy, out_dir, options.include_extra_evals)
+    paths += write_extras(reader, study, report, out_dir, options.include_extra_evals)
     if options.figure:
         paths += tuning_figures(options.optuna_storage, study, out_dir)
-    paths.append(write_provenance(tracking_uri, report, hints, out_dir))
-    logged = log_artifacts(tracking_uri, report.info.parent_run_id, paths)
-    return ReportResult(
-        study, out_dir, paths, report.info.parent_run_id if logged else None, report.missing
-    )
+    evidence = write_evidence(reader, report, hints, out_dir / RECORDS_DIR)
+    paths.append(write_provenance(reader, report, hints, out_dir, evidence, options))
+    logged = reader.attach_report(report.info, paths)
+    return ReportResult(study, out_dir, paths, logged, report.missing)
+
+
+def write_evidence(
+    reader: StudyReader, report: StudyReport, hints: SpecHints | None, out: Path
+) -> Evidence:
+    """The report's run records beside it: every run it stands on (kept or left out as another
+    configuration: its captions count them), the plan and the spec. A report made from records
+    keeps those records byte for byte."""
+    from ablate.tracking.bundle.read import BundleReader
+    from ablate.tracking.bundle.write import copy_bundle, write_bundle
+
+    if isinstance(reader, BundleReader):
+        copy_bundle(reader.bundle.path, out)
+        return Evidence(
+            out, reader.bundle.manifest_sha256, len(reader.bundle.runs), reader.bundle.size
+        )
+    scope = report.scope
+    records = [scope.original(r) if scope else r for r in report.records]
+    records += list(scope.left_out) if scope else []
+    records.sort(key=lambda r: (r.start_time or 0, r.mlflow_run_id or r.run_key))
+    plan = plan_of(scope) if scope else None
+    spec_text = spec_text_of(reader, scope, hints, report.info) if scope else None
+    written = write_bundle(reader, report.info, records, out, plan=plan, spec_text=spec_text)
+    return Evidence(out, written.manifest_sha256, written.runs, written.bytes)
 
 
 __all__ = [
@@ -321,6 +333,7 @@ __all__ = [
     "UnknownStudyError",
     "build_report",
     "make_report",
+    "make_report_from",
     "make_report_in",
     "parse_formats",
     "write_report",

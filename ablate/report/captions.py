@@ -19,8 +19,8 @@ from ablate.report.formatting import span
 from ablate.tracking.results import label_of
 
 if TYPE_CHECKING:
+    from ablate.records import PlannedRun
     from ablate.report.model import StudyReport
-    from ablate.report.scope import PlannedRun
 
 
 def _span(values: Sequence[int]) -> str:

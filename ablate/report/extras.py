@@ -8,13 +8,15 @@ other episodes of the same checkpoints, listed apart, never pooled into the stud
 from __future__ import annotations
 
 from pathlib import Path
-
-import pandas as pd
-from mlflow.tracking import MlflowClient
+from typing import TYPE_CHECKING
 
 from ablate.report.stats import jeffreys_interval
-from ablate.tracking.extra_evals import ExtraEval, load_extra_evals
-from ablate.tracking.rollouts import VIDEO_SUFFIXES, rollout_artifacts
+from ablate.tracking.extra_evals import ExtraEval
+from ablate.tracking.rollouts import VIDEO_SUFFIXES
+
+if TYPE_CHECKING:
+    from ablate.report.model import StudyReport
+    from ablate.tracking.reader import StudyReader
 
 ROLLOUTS_MD = "rollouts.md"
 EXTRA_EVALS_MD = "extra_evals.md"
@@ -44,57 +46,55 @@ def extra_eval_lines(extra: ExtraEval) -> list[str]:
     return lines
 
 
-def _artifact_location(client: MlflowClient, run_id: str, path: str) -> str:
-    """Where the artifact is: a file path for a local store, else its artifact URI."""
-    root = client.get_run(run_id).info.artifact_uri.rstrip("/")
-    location = f"{root}/{path}"
-    return location.removeprefix("file://")
-
-
 def write_extras(
-    tracking_uri: str, study: str, tidy: pd.DataFrame, out_dir: Path, include_extra_evals: bool
+    reader: StudyReader, study: str, report: StudyReport, out_dir: Path, include_extra_evals: bool
 ) -> list[Path]:
-    """rollouts.md when some reported run logged videos; extra_evals.md when asked."""
-    client = MlflowClient(tracking_uri)
+    """rollouts.md when some reported run recorded rollouts; extra_evals.md when asked.
+
+    Videos live with the runs (MLflow artifacts), not in the report folder: rollouts.md names
+    each by run and artifact path, never by a path on this machine, so the committed file
+    means the same on every machine (`ablate ui STUDY` opens the runs that hold them).
+    """
     paths: list[Path] = []
-    rows = tidy.drop_duplicates("run_id") if "run_id" in tidy else tidy.iloc[0:0]
+    evaluated = set(report.tidy["run_id"]) if "run_id" in report.tidy else set()
     found: list[tuple[str, str, int, str, str]] = []
-    for _, r in rows.iterrows():
-        if not isinstance(r["run_id"], str) or not r["run_id"]:
+    for rec in report.records:
+        run_id = rec.mlflow_run_id or rec.run_key
+        if rec.imported or run_id not in evaluated:
             continue
-        for path in rollout_artifacts(client, r["run_id"]):
+        for path in reader.rollouts(rec):
             # rollouts/<task>/<episode>: the recorded task (a mixed run records every task)
             parts = Path(path).parts
-            task = parts[1] if len(parts) > 2 else str(r["task"])
-            found.append((task, str(r["variant"]), int(r["seed"]), path, r["run_id"]))
+            task = parts[1] if len(parts) > 2 else rec.task
+            found.append((task, rec.variant, rec.seed, path, rec.run_key))
     lines: list[str] = []
-    for task, variant, seed, path, run_id in sorted(found):
-        where = _artifact_location(client, run_id, path)
+    for task, variant, seed, path, run_key in sorted(found):
         kind = "video" if path.endswith(VIDEO_SUFFIXES) else "point clouds"
         episode = Path(path).stem.removesuffix("_cloud")
         lines.append(
-            f"| {task} | {variant} | {seed} | {episode} | {kind} | [{path}]({where}) | "
-            f"{run_id[:12]} |"
+            f"| {task} | {variant} | {seed} | {episode} | {kind} | `{path}` | {run_key[:12]} |"
         )
     if lines:
         head = [
             f"# Rollouts of {study}",
             "",
-            "Recorded evaluation episodes (`eval.record`), logged as MLflow artifacts of each "
-            "run (open the run in `ablate ui` to watch them).",
+            "Recorded evaluation episodes (`eval.record`), kept as MLflow artifacts of each run "
+            "(run records list them but do not carry them): on the machine that holds the "
+            f"study's store, `ablate ui {study}` opens its runs; a run's key (first 12 "
+            "characters here) finds it (`ablate eval KEY` evaluates it again).",
             "",
-            "| task | variant | seed | episode | what | artifact | MLflow run |",
+            "| task | variant | seed | episode | what | artifact | run key |",
             "|---|---|---|---|---|---|---|",
         ]
         paths.append(out_dir / ROLLOUTS_MD)
         paths[-1].write_text("\n".join(head + lines) + "\n", encoding="utf-8")
     if include_extra_evals:
-        paths += _extra_evals_md(tracking_uri, study, out_dir)
+        paths += _extra_evals_md(reader, study, out_dir)
     return paths
 
 
-def _extra_evals_md(tracking_uri: str, study: str, out_dir: Path) -> list[Path]:
-    extras = load_extra_evals(tracking_uri, study)
+def _extra_evals_md(reader: StudyReader, study: str, out_dir: Path) -> list[Path]:
+    extras = reader.extra_evals(study)
     if not extras:
         return []
     lines = [

@@ -19,19 +19,19 @@ import json
 import os
 import platform
 import socket
+from collections import Counter
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-from mlflow.tracking import MlflowClient
 
 from ablate import records as R
 from ablate.code_identity import CODE_VERSION, LIBRARIES, git_state, numerics_digest
 from ablate.redact import redact_all
 
 if TYPE_CHECKING:
-    from ablate.report.model import StudyReport
-    from ablate.report.scope import Scope
+    from ablate.report.model import Evidence, ReportOptions, StudyReport
+    from ablate.tracking.reader import StudyReader
+    from ablate.tracking.scope import Scope
     from ablate.tracking.studies import SpecHints
 
 FILE_NAME = "provenance.json"
@@ -51,7 +51,7 @@ def code_info() -> dict[str, Any]:
     }
 
 
-def runs_code(runs: list) -> dict[str, Any]:
+def runs_code(runs: list[R.RunRecord]) -> dict[str, Any]:
     """The distinct code the reported runs trained with, from their ``ablate.env.*`` tags.
 
     Runs trained before those tags existed count as "unrecorded"; their code version is still
@@ -61,12 +61,37 @@ def runs_code(runs: list) -> dict[str, Any]:
     def distinct(field: str) -> dict[str, int]:
         counts: dict[str, int] = {}
         for run in runs:
-            value = run.data.tags.get(R.TAG_ENV_PREFIX + field, "unrecorded")
+            value = run.tags.get(R.TAG_ENV_PREFIX + field, "unrecorded")
             counts[value] = counts.get(value, 0) + 1
         return dict(sorted(counts.items()))
 
     fields = ("code_version", "git_commit", "git_dirty", "numerics_digest", *LIBRARIES)
     return {f: distinct(f) for f in fields}
+
+
+def attempts(reader: StudyReader, runs: list[R.RunRecord]) -> dict[str, Any]:
+    """How many times the runs were launched, and the seconds of each attempt of a run that
+    took more than one (a resumed run's time is every attempt's, not the last one's)."""
+    counts: dict[str, int] = {}
+    retried = []
+    for run in runs:
+        n = int(run.tags.get(R.TAG_ATTEMPTS) or 1)
+        counts[str(n)] = counts.get(str(n), 0) + 1
+        if n > 1:
+            per = sorted(
+                (p.step, p.value) for p in reader.metric_history(run)
+                if p.key == R.METRIC_ATTEMPT_SECONDS
+            )  # fmt: skip
+            retried.append({
+                "run": run.name or run.run_key, "run_key": run.run_key, "attempts": n,
+                "attempt_s": [round(v, 1) for _, v in per],
+                "run_s": _round(run.metrics.get(R.METRIC_RUN_SECONDS)),
+            })  # fmt: skip
+    return {"count": dict(sorted(counts.items(), key=lambda kv: int(kv[0]))), "retried": retried}
+
+
+def _round(value: float | None) -> float | None:
+    return None if value is None else round(float(value), 1)
 
 
 def matches_run(
@@ -99,29 +124,38 @@ def machine_info() -> dict[str, Any]:
     }
 
 
-def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) -> dict[str, Any]:
+def provenance(
+    reader: StudyReader,
+    report: StudyReport,
+    hints: SpecHints | None,
+    evidence: Evidence | None = None,
+    options: ReportOptions | None = None,
+) -> dict[str, Any]:
     """The record, credentials redacted (it is published: see the module docstring)."""
     from ablate.tracking.tracker import command_line
 
-    client = MlflowClient(tracking_uri)
     measured = report.tidy[~report.tidy["imported"].astype(bool)]
-    run_ids = sorted(set(measured["run_id"]))
-    runs = [client.get_run(run_id) for run_id in run_ids]
-    parent = client.get_run(report.info.parent_run_id) if report.info.parent_run_id else None
-    parent_tags = parent.data.tags if parent else {}
-    invocations = (
-        [m.value for m in client.get_metric_history(parent.info.run_id, R.METRIC_STUDY_WALL)]
-        if parent
-        else []
-    )
-    run_seconds = [r.data.metrics.get(R.METRIC_RUN_SECONDS) for r in runs]
+    evaluated = set(measured["run_id"])
+    runs = [
+        r for r in report.records if not r.imported and (r.mlflow_run_id or r.run_key) in evaluated
+    ]
+    parent_tags = report.info.tags
+    invocations = reader.study_wall(report.info)
+    run_seconds = [r.metrics.get(R.METRIC_RUN_SECONDS) for r in runs]
     digest_at_run = parent_tags.get(R.TAG_SPEC_DIGEST)
     scope = report.scope
     digest_now = (hints.digest if hints else None) or (scope.digest if scope else None)
     run_keys = sorted(set(measured["run_key"]))
+    source = reader.source()
+    imported: dict[str, int] = {}
+    for run in runs:
+        if run.tags.get(R.TAG_RECORDS_MANIFEST):
+            digest = run.tags[R.TAG_RECORDS_MANIFEST]
+            imported[digest] = imported.get(digest, 0) + 1
     record = {
         "study": report.study,
         "generated_at": datetime.now(UTC).isoformat(timespec="seconds"),
+        "status": status_sentence(report),
         "spec": {
             "path": hints.path if hints else None,
             "digest": digest_now,
@@ -133,7 +167,14 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
         "code": code_info(),
         "commands": {"run": parent_tags.get(R.TAG_COMMAND), "report": command_line()},
         "environment": {k: os.environ[k] for k in ENV_KEYS if k in os.environ},
-        "tracking_uri": tracking_uri,
+        "tracking_uri": source.location if source.kind == "mlflow" else None,
+        "read_from": {"kind": source.kind, "location": source.location, **source.details},
+        "records": None if evidence is None else {
+            "path": evidence.path.name,
+            "manifest_sha256": evidence.manifest_sha256,
+            "runs": evidence.runs,
+            "bytes": evidence.bytes,
+        },
         "run_keys": run_keys,
         "left_out_runs": {
             "count": len(scope.left_out) if scope else 0,
@@ -146,12 +187,12 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
         ],
         "runs": {
             "count": len(runs),
-            "status": {
-                s: int(n)
-                for s, n in measured.groupby("run_id")["status"].first().value_counts().items()
-            },
-            "hosts": sorted({r.data.tags.get(R.TAG_HOST, "?") for r in runs}),
+            "status": dict(sorted(Counter(r.status for r in runs).items())),
+            "hosts": sorted({r.tags.get(R.TAG_HOST, "?") for r in runs}),
             "code": runs_code(runs),
+            "code_by_variant": code_by_variant(runs),
+            "imported_from_records": imported,
+            "attempts": attempts(reader, runs),
         },
         "design": {
             "checkpoint_rule": str(report.rule),
@@ -159,19 +200,53 @@ def provenance(tracking_uri: str, report: StudyReport, hints: SpecHints | None) 
             "seeds": sorted(int(s) for s in set(measured["seed"])),
             "episodes_per_evaluation": int(measured["episodes"].max()) if len(measured) else 0,
         },
+        "report_options": None if options is None else {
+            "reps": options.reps, "seed_sd": options.seed_sd, "digits": options.digits,
+            "resample_tasks": options.resample_tasks, "all_configs": options.all_configs,
+            "checkpoint": options.checkpoint, "baseline": options.baseline,
+            "method": options.method,
+        },
         "wall_time": {
             "study_s": round(sum(invocations), 1) if invocations else None,
             "invocations_s": [round(v, 1) for v in invocations],
             "runs_total_s": round(sum(s for s in run_seconds if s is not None), 1),
         },
         "machine": machine_info(),
-    }
+    }  # fmt: skip
     return redact_all(record)
 
 
+def code_by_variant(runs: list[R.RunRecord]) -> dict[str, dict[str, int]]:
+    """variant -> numerics digest -> runs: which variants' runs trained on other numerics."""
+    out: dict[str, dict[str, int]] = {}
+    for run in runs:
+        digest = run.tags.get(R.TAG_ENV_PREFIX + "numerics_digest", "unrecorded")
+        by = out.setdefault(run.variant, {})
+        by[digest] = by.get(digest, 0) + 1
+    return out
+
+
+def status_sentence(report: StudyReport) -> str:
+    """The report's state in one sentence (the README quotes it from here, never by hand)."""
+    scope = report.scope
+    if scope is not None and scope.planned is not None and not scope.all_configs:
+        progress = scope.progress()
+        if progress:
+            return progress.split("; every number")[0]
+        return f"complete: all {len(scope.planned)} planned runs finished"
+    n = len({r.mlflow_run_id or r.run_key for r in report.records if not r.imported})
+    return f"{n} runs, no plan to measure them against"
+
+
 def write_provenance(
-    tracking_uri: str, report: StudyReport, hints: SpecHints | None, out_dir: Path
+    reader: StudyReader,
+    report: StudyReport,
+    hints: SpecHints | None,
+    out_dir: Path,
+    evidence: Evidence | None = None,
+    options: ReportOptions | None = None,
 ) -> Path:
     path = out_dir / FILE_NAME
-    path.write_text(json.dumps(provenance(tracking_uri, report, hints), indent=2) + "\n")
+    record = provenance(reader, report, hints, evidence, options)
+    path.write_text(json.dumps(record, indent=2) + "\n")
     return path

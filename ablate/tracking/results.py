@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,6 +49,7 @@ class StudyInfo:
     variant_order: list[str] = field(default_factory=list)
     # Categories named by imported reference CSVs (task -> category).
     reference_categories: dict[str, str] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)  # the parent run's tags
 
 
 def label_of(variant: str, imported: bool) -> str:
@@ -89,6 +90,7 @@ def load_study_info(tracking_uri: str, study: str) -> StudyInfo:
     if parents:
         tags = parents[-1].data.tags
         info.parent_run_id = parents[-1].info.run_id
+        info.tags = dict(tags)
         info.baseline = tags.get(R.TAG_BASELINE) or None
         info.method = tags.get(R.TAG_METHOD) or None
         info.benchmark = tags.get(R.TAG_BENCHMARK) or None
@@ -117,22 +119,34 @@ def _history(client: MlflowClient, run_id: str, key: str) -> dict[int, float]:
     return {int(m.step): float(m.value) for m in points}
 
 
-def _evals(client: MlflowClient, run: Run) -> list[R.EvalPoint]:
-    task_tag = run.data.tags.get(R.TAG_TASK, R.MIXED)
-    keys = [k for k in run.data.metrics if k.startswith(TASK_PREFIX)]
+def eval_points(
+    task_tag: str, metric_keys: Iterable[str], history: Callable[[str], dict[int, float]]
+) -> list[R.EvalPoint]:
+    """A run's evaluations from its metrics: ``eval/success/<task>`` per task (step = epoch) with
+    ``eval/episodes/<task>``; a single-task run that logged only ``eval/success`` counts for
+    its task. ``history(key)`` gives step -> value (the latest value of a step)."""
+    keys = [k for k in metric_keys if k.startswith(TASK_PREFIX)]
     tasks = [k[len(TASK_PREFIX) :] for k in keys]
-    if not keys and task_tag != R.MIXED and R.METRIC_SUCCESS in run.data.metrics:
+    if not keys and task_tag != R.MIXED and R.METRIC_SUCCESS in metric_keys:
         # A single-task run that logged only the overall success metric.
         keys, tasks = [R.METRIC_SUCCESS], [task_tag]
     points = []
     for key, task in zip(keys, tasks, strict=True):
-        success = _history(client, run.info.run_id, key)
-        episodes = _history(client, run.info.run_id, R.METRIC_TASK_EPISODES.format(task=task))
+        success = history(key)
+        episodes = history(R.METRIC_TASK_EPISODES.format(task=task))
         points += [
             R.EvalPoint(epoch=e, task=task, success=v, episodes=int(episodes.get(e, 0)))
             for e, v in sorted(success.items())
         ]
     return points
+
+
+def _evals(client: MlflowClient, run: Run) -> list[R.EvalPoint]:
+    return eval_points(
+        run.data.tags.get(R.TAG_TASK, R.MIXED),
+        list(run.data.metrics),
+        lambda key: _history(client, run.info.run_id, key),
+    )
 
 
 def _record(client: MlflowClient, run: Run) -> R.RunRecord:
@@ -151,6 +165,12 @@ def _record(client: MlflowClient, run: Run) -> R.RunRecord:
         imported=tags.get(R.TAG_IMPORTED) == "true" or tags.get(R.TAG_KIND) == R.KIND_REFERENCE,
         mlflow_run_id=run.info.run_id,
         artifact_uri=run.info.artifact_uri,
+        tags=dict(tags),
+        metrics=dict(run.data.metrics),
+        config=dict(run.data.params),
+        start_time=run.info.start_time,
+        end_time=run.info.end_time,
+        name=run.info.run_name,
     )
 
 

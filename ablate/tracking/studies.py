@@ -7,17 +7,19 @@ takes a STUDY|SPEC argument reads them one way.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ablate.tracking.named import SPEC_SUFFIXES, names_study
-from ablate.tracking.results import list_studies
+from ablate.tracking.results import StudyInfo, list_studies
 from ablate.types import ReportError
 
 if TYPE_CHECKING:
     from ablate.spec.models import StudySpec
+    from ablate.tracking.reader import StudyReader
 
 log = logging.getLogger(__name__)
 
@@ -82,19 +84,42 @@ def read_spec_hints(path: Path) -> SpecHints:
     )
 
 
-def resolve_study(study_or_spec: str | None, tracking_uri: str) -> tuple[str, SpecHints | None]:
-    """A study name, a spec path, or nothing (only valid when the store holds one study).
-    A name that is both a file and a study is refused (:func:`names_study`)."""
+def resolve_study(
+    study_or_spec: str | None, source: str | StudyReader
+) -> tuple[str, SpecHints | None]:
+    """A study name, a spec path, or nothing (only valid when ``source``, a tracking URI or a
+    reader, holds one study). A name that is both a file and a study of a tracking store is
+    refused (:func:`names_study`)."""
+    uri = source if isinstance(source, str) else None
+
+    def is_study(name: str) -> bool:
+        return names_study(name, uri) if uri is not None else name in source.list_studies()
+
     if study_or_spec and (
         study_or_spec.endswith(SPEC_SUFFIXES)
-        or (Path(study_or_spec).is_file() and not names_study(study_or_spec, tracking_uri))
+        or (Path(study_or_spec).is_file() and not is_study(study_or_spec))
     ):
         hints = read_spec_hints(Path(study_or_spec))
         return hints.name, hints
     if study_or_spec:
         return study_or_spec, None
-    studies = list_studies(tracking_uri)
+    studies = list_studies(uri) if uri is not None else source.list_studies()
     if len(studies) == 1:
         return studies[0], None
     found = ", ".join(studies) if studies else "none"
-    raise ReportError(f"name a study or spec; studies in this tracking store: {found}")
+    where = "this tracking store" if uri is not None else "these records"
+    raise ReportError(f"name a study or spec; studies in {where}: {found}")
+
+
+def presented(info: StudyInfo, hints: SpecHints | None, **chosen: str | None) -> StudyInfo:
+    """The study as a report presents it: a spec file's rule, baseline, method and variant
+    order over the store's tags, and explicit choices (``checkpoint_rule=``, ``baseline=``,
+    ``method=``) over both. Records carry this, so a report made from them presents the same."""
+    pick = lambda key, hint, tag: chosen.get(key) or hint or tag  # noqa: E731
+    return dataclasses.replace(
+        info,
+        checkpoint_rule=pick("checkpoint_rule", hints and hints.checkpoint, info.checkpoint_rule),
+        baseline=pick("baseline", hints and hints.baseline, info.baseline),
+        method=pick("method", hints and hints.method, info.method),
+        variant_order=list((hints.variants if hints else ()) or info.variant_order),
+    )

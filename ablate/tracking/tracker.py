@@ -36,11 +36,11 @@ from mlflow.tracking import MlflowClient
 from ablate import records as R
 from ablate.plan.runs import RunSpec
 from ablate.redact import redact
-from ablate.spec.files import flatten_keys
 from ablate.spec.loading import dump_spec
 from ablate.spec.models import StudySpec
 from ablate.storage import fetch
 from ablate.tracking import store as store
+from ablate.tracking.reader import flatten
 from ablate.tracking.results import RunArtifacts, read_episode_rows
 from ablate.tracking.study_lease import StudyLease, study_holder
 from ablate.workdir import Workdir
@@ -51,14 +51,6 @@ _STATUS = {"FINISHED": "finished", "RUNNING": "running", "FAILED": "failed", "KI
 
 def _now() -> int:
     return int(time.time() * 1000)
-
-
-def flatten(d: dict[str, Any]) -> dict[str, str]:
-    """Nested config -> {"policy.unet.down_dims": "[64, 128]", ...} (MLflow params are text)."""
-    return {
-        k: json.dumps(v) if isinstance(v, list | tuple) else str(v)
-        for k, v in flatten_keys(d).items()
-    }
 
 
 def run_tags(run: RunSpec) -> dict[str, str]:
@@ -252,10 +244,7 @@ class Tracker:
                 changed.add(int(row["epoch"]))
         for e in sorted(changed):  # this evaluation's table only (and one a replay extended)
             self._guard()
-            data = {
-                "columns": list(R.EPISODE_COLUMNS),
-                "data": sorted(tables[e].values(), key=_order),
-            }
+            data = _episode_table(tables[e].values())
             self.client.log_text(run_id, json.dumps(data), episodes_artifact(e))
 
     def set_tags(self, run_id: str, tags: dict[str, str]) -> None:
@@ -313,6 +302,10 @@ class Tracker:
                 names = artifacts.episode_tables()
             except Exception:  # the source may predate the artifact; metrics are what count
                 names = []
+            if names:  # and its recorded rollouts: a report's rollouts.md lists every run's
+                from ablate.tracking.rollouts import rollout_artifacts
+
+                names += rollout_artifacts(self.client, src)
             for name in names:
                 local = str(artifacts.download(name, tmp))
                 folder = str(Path(name).parent)
@@ -402,6 +395,23 @@ class Tracker:
 
 def _order(values: list[Any]) -> tuple:
     return tuple((v is None, v) for v in values[:4])
+
+
+def _episode_table(values: Iterable[list[Any]]) -> dict[str, Any]:
+    """One evaluation's episode table in MLflow's table format, rows in a fixed order."""
+    return {"columns": list(R.EPISODE_COLUMNS), "data": sorted(values, key=_order)}
+
+
+def episode_tables(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Episode rows (any order, every evaluation) -> artifact path -> table, as ``log_eval``
+    writes them: one table per evaluated epoch, the first row of an episode kept."""
+    by_epoch: dict[int, dict[tuple, list[Any]]] = {}
+    for row in rows:
+        key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
+        by_epoch.setdefault(int(row["epoch"]), {}).setdefault(
+            key, [row.get(c) for c in R.EPISODE_COLUMNS]
+        )
+    return {episodes_artifact(e): _episode_table(t.values()) for e, t in sorted(by_epoch.items())}
 
 
 def command_line() -> str:

@@ -274,6 +274,7 @@ def test_cli_report_from_spec_name(study, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == [
         "per_task.csv",
         "provenance.json",
+        "records",
         "summary.csv",
     ]
     assert "Downloading artifacts" not in res.output  # no progress bars of MLflow's own

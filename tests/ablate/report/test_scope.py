@@ -99,18 +99,27 @@ def test_report_after_an_edited_spec_has_only_the_new_plan(
     assert prov["spec"]["matches_run"] is False
     assert "1 run of another configuration of this study left out" in md
 
-    # --all-configs: one run per variant, task and seed, whatever its key, captioned so.
+    # --all-configs: every configuration of the study, each its own column, never pooled: the
+    # old dp3 runs are a column of their own beside the new dp3, named by configuration key.
     out = tmp_path / "all"
     args = ["report", "edited", "--all-configs", "--workdir", str(workdir.root), "--out", str(out)]
-    res = CliRunner().invoke(app, [*args, "--format", "md"])
+    res = CliRunner().invoke(app, [*args, "--format", "md,csv"])
     assert res.exit_code == 0, res.output
     prov = json.loads((out / "provenance.json").read_text())
     shown = set(prov["run_keys"])
-    assert dp3.run_key in shown and len(shown) == 4  # the new dp3 seed 0 replaced the old one
+    assert shown == old_keys | {dp3.run_key}  # nothing replaced, nothing dropped
     assert prov["spec"]["matches_run"] is False and prov["left_out_runs"]["count"] == 0
     md = (out / "per_task.md").read_text()
+    header = (out / "per_task.csv").read_text().splitlines()[0].split(",")
+    other = [h for h in header if h.startswith("dp3 @") and " " not in h.removeprefix("dp3 @")]
+    assert len(other) == 1 and "dp3" in header and "ours" in header
     assert "every configuration of this study (--all-configs)" in md
-    assert "3 of the run keys shown are not in the plan of the spec recorded" in md
+    assert f"column {other[0]} is another configuration of dp3 (train.lr: 0.0003 -> 0.0001)" in md
+    assert "4 of the run keys shown are not in the plan of the spec recorded" in md
+    # The new dp3 stands alone on seed 0; the old configuration keeps its two seeds.
+    summary = (out / "summary.csv").read_text().splitlines()
+    seeds = {row.split(",")[2]: row.split(",")[7] for row in summary[1:]}
+    assert seeds["dp3"] == "1" and seeds[other[0]] == "2" and seeds["ours"] == "2"
 
 
 def test_old_store_without_a_recorded_spec_is_reported_whole(write_yaml, workdir) -> None:

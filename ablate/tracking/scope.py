@@ -6,11 +6,16 @@ which, so a report plans its spec and keeps exactly those (variant, run key) slo
 same study with other keys are left out and counted, planned runs the store lacks are listed.
 Without that, an old configuration's FINISHED seed would stand beside the new one unmarked.
 
-The spec is the one given to `ablate report SPEC`, else the one the study's latest `ablate run`
-recorded on its parent run (``spec.yaml``); a study with neither (an old store) is reported
-whole, and the caption says so. `--all-configs` asks for the whole study on purpose: one run per
-variant, task and seed, whatever its configuration, captioned as such. Planning needs no
-training and no torch (parameter counts come from the on-disk cache of ablate.plan).
+The spec is the one given to `ablate report SPEC`, else the plan a records bundle was exported
+under (its run keys at the code version that trained them), else the one the study's latest
+`ablate run` recorded on its parent run (``spec.yaml``); a study with none (an old store) is
+reported whole, and the caption says so. `--all-configs` asks for the whole study on purpose:
+one run per variant, configuration, task and seed; a variant with runs of several
+configurations gets one column per configuration (the planned one keeps the variant's name, the
+others are named by their configuration key), never a mean over two. Planning needs no training
+and no torch (parameter counts come from the on-disk cache of ablate.plan).
+
+Here, in tracking, because both `ablate report` and `ablate export` stand on exactly these runs.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ from typing import TYPE_CHECKING, Literal
 
 from ablate import records as R
 from ablate.spec.files import SpecError
-from ablate.tracking.results import StudyInfo, latest_attempts, load_recorded_spec_text
+from ablate.tracking.reader import StudyReader, config_difference, config_key
+from ablate.tracking.results import StudyInfo, latest_attempts
 
 if TYPE_CHECKING:
     from ablate.spec.models import StudySpec
@@ -35,22 +41,7 @@ log = logging.getLogger(__name__)
 RECORDED = "the spec recorded at the study's latest `ablate run`"
 
 
-@dataclass(frozen=True)
-class PlannedRun:
-    """One run the spec plans, as the report matches it against the store."""
-
-    variant: str
-    axis: str
-    task: str  # a task name, or R.MIXED
-    seed: int
-    run_key: str
-
-    @property
-    def slot(self) -> tuple[str, str]:
-        return self.variant, self.run_key
-
-    def describe(self) -> str:
-        return f"{self.task} seed {self.seed}"
+PlannedRun = R.PlannedRun
 
 
 @dataclass
@@ -58,7 +49,7 @@ class Scope:
     """The plan a report is restricted to (none: the whole study), and what that left out."""
 
     study: str
-    source: Literal["spec", "recorded", "all"]
+    source: Literal["spec", "recorded", "records", "all"]
     description: str  # what the plan is, for the caption
     planned: list[PlannedRun] | None = None  # None: no plan, every run of the study
     tasks: list[str] = field(default_factory=list)  # the planned tasks, in spec order
@@ -69,6 +60,8 @@ class Scope:
     unfinished: list[tuple[PlannedRun, str]] = field(default_factory=list)  # with its status
     outside: list[str] = field(default_factory=list)  # --all-configs: shown keys not planned
     spec: StudySpec | None = None  # the spec the plan comes from (changes.md reads its variants)
+    # --all-configs: label of a configuration's column -> how it differs from the variant's own
+    configurations: dict[str, str] = field(default_factory=dict)
 
     @property
     def restricts(self) -> bool:
@@ -81,7 +74,7 @@ class Scope:
         takes its axis from the plan: the axis is a presentation choice, not run identity.
         """
         if not self.restricts:
-            kept = latest_attempts(records)
+            kept = self._every_configuration(records)
             if self.planned is not None:
                 slots = {p.slot for p in self.planned}
                 self.outside = sorted(
@@ -115,6 +108,55 @@ class Scope:
         ]
         return kept
 
+    def _every_configuration(self, records: Sequence[R.RunRecord]) -> list[R.RunRecord]:
+        """--all-configs (or no plan): the latest attempt per variant, configuration, task and
+        seed. A variant with runs of several configurations gets one column per configuration:
+        the planned one (else the newest) keeps the variant's name, each other is named
+        ``variant @<configuration key>`` and said in the caption, so that no mean ever pools
+        two configurations."""
+        by_config: dict[tuple[str, str | None], list[R.RunRecord]] = {}
+        for rec in records:
+            key = None if rec.imported else config_key(rec)
+            by_config.setdefault((rec.variant, key), []).append(rec)
+        configs: dict[str, list[str | None]] = {}
+        for variant, key in by_config:
+            configs.setdefault(variant, []).append(key)
+        planned_keys = {p.run_key for p in self.planned or ()}
+        renamed: dict[tuple[str, str | None], str] = {}
+        for variant, keys in configs.items():
+            if len(keys) < 2:
+                continue
+            newest = {k: max(r.start_time or 0 for r in by_config[(variant, k)]) for k in keys}
+            planned = [k for k in keys if any(r.run_key in planned_keys
+                                             for r in by_config[(variant, k)])]  # fmt: skip
+            primary = planned[0] if planned else max(keys, key=lambda k: newest[k])
+            ref = by_config[(variant, primary)][-1].config
+            for k in keys:
+                if k == primary:
+                    continue
+                label = f"{variant} @{(k or 'unrecorded')[:8]}"
+                renamed[(variant, k)] = label
+                change = config_difference(ref, by_config[(variant, k)][-1].config)
+                self.configurations[label] = (
+                    "; ".join(change[:4])
+                    + (f"; and {len(change) - 4} more" if len(change) > 4 else "")
+                    or "the same configuration under another run key"
+                )
+        out = []
+        for rec in records:
+            label = renamed.get((rec.variant, None if rec.imported else config_key(rec)))
+            out.append(dataclasses.replace(rec, variant=label) if label else rec)
+        return latest_attempts(out)
+
+    @staticmethod
+    def original(record: R.RunRecord) -> R.RunRecord:
+        """A reported record with its own variant name (a --all-configs column renames it;
+        the run's variant tag keeps the name it was trained under)."""
+        variant = record.tags.get(R.TAG_VARIANT)
+        if variant is None or variant == record.variant or record.imported:
+            return record
+        return dataclasses.replace(record, variant=variant)
+
     def progress(self) -> str | None:
         """'Interim: k of n planned runs finished (...)' while the plan is unfinished."""
         if self.planned is None or not self.unfinished:
@@ -132,7 +174,12 @@ class Scope:
         if self.all_configs:
             parts = [
                 "Configuration: every configuration of this study (--all-configs): for each "
-                "variant, task and seed the latest finished run, whatever its run key"
+                "variant, configuration, task and seed the latest finished run, whatever its "
+                "run key"
+            ]
+            parts += [
+                f"column {label} is another configuration of {label.split(' @')[0]} ({change})"
+                for label, change in self.configurations.items()
             ]
             if self.planned is not None:
                 n = len(self.outside)
@@ -163,11 +210,11 @@ def _planned(spec: StudySpec) -> tuple[list[PlannedRun], list[str]]:
     return planned, list(dict.fromkeys(t for r in runs for t in r.tasks))
 
 
-def _recorded(tracking_uri: str, info: StudyInfo) -> tuple[StudySpec | None, str]:
+def _recorded(reader: StudyReader, info: StudyInfo) -> tuple[StudySpec | None, str]:
     """The spec of the study's latest `ablate run`, or None and why there is none."""
     from ablate.spec.loading import load_recorded_spec
 
-    text = load_recorded_spec_text(tracking_uri, info.parent_run_id)
+    text = reader.recorded_spec_text(info)
     if text is None:
         return None, "no spec recorded on its parent run"
     try:
@@ -190,15 +237,16 @@ def _is_tuning_of(recorded: StudySpec, spec: StudySpec) -> bool:
 
 
 def resolve_scope(
-    tracking_uri: str, study: str, info: StudyInfo, hints: SpecHints | None, all_configs: bool
+    reader: StudyReader, study: str, info: StudyInfo, hints: SpecHints | None, all_configs: bool
 ) -> Scope:
-    """The plan of the given spec, else of the recorded one, else none (see the docstring)."""
+    """The plan of the given spec, else the records' own, else the recorded spec's, else none
+    (see the module docstring)."""
     spec = hints.spec if hints is not None else None
     if spec is not None:
         planned, tasks = _planned(spec)
         what = f"the planned runs of {hints.path}" if hints and hints.path else "its spec's plan"
         if spec.search is not None:  # a tuned spec: its trials are planned by `ablate tune`
-            recorded, _ = _recorded(tracking_uri, info)
+            recorded, _ = _recorded(reader, info)
             if recorded is not None and _is_tuning_of(recorded, spec):
                 trials, trial_tasks = _planned(recorded)
                 planned += trials
@@ -206,7 +254,14 @@ def resolve_scope(
                 what += " and the tuning trials recorded at its latest `ablate tune`"
         digest = hints.digest if hints else None
         return Scope(study, "spec", what, planned, tasks, digest, all_configs, spec=spec)
-    recorded, why = _recorded(tracking_uri, info)
+    recorded, why = _recorded(reader, info)
+    kept = reader.recorded_plan(info)
+    if kept is not None:  # records: the plan they were exported under, at its code version
+        digest = R.spec_digest(recorded) if recorded is not None else None
+        return Scope(
+            study, "records", kept.description, list(kept.planned), list(kept.tasks), digest,
+            all_configs, spec=recorded,
+        )  # fmt: skip
     if recorded is not None:
         try:
             planned, tasks = _planned(recorded)
