@@ -40,8 +40,11 @@ CODE_VERSION = "2026.12-5"
 # Reviewed without a bump: core_policy/ema.py holding diffusers' EMA schedule and state itself
 # (the same decays and lerp update; tests/core_policy/test_ema.py), 2026-12-23; MetaWorld's MT1
 # built with one goal instead of 50 (reset replaces the goal; the same episodes frame for frame,
-# tests/core_policy/test_envs_metaworld_reset.py), 2026-12-23.
-NUMERICS_DIGEST = "afda156620173478"
+# tests/core_policy/test_envs_metaworld_reset.py), 2026-12-23; the checkpoint of an evaluated
+# epoch written before its evaluation, which runs on the training RNG streams saved and restored
+# (evaluation draws nothing from them: a tiny dp3 and ours, 6 epochs and 3 evaluations, gave
+# the same losses and episode rows before and after), 2026-12-23.
+NUMERICS_DIGEST = "62dc1cb8f8f353ee"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -20,7 +20,8 @@ TAG_TASK = "ablate.task"  # a task name, or MIXED for one policy over all tasks
 TAG_PARAMS = "ablate.params"  # total parameter count of the policy
 TAG_CPUS = "ablate.cpus"  # CPUs the run was granted (its torch threads): throughput per thread
 TAG_IMPORTED = "ablate.imported"  # "true" on published numbers imported from a CSV
-TAG_ERROR = "ablate.error"
+TAG_ERROR = "ablate.error"  # why the run failed or was stopped (removed once it finishes)
+TAG_PREVIOUS_ERROR = "ablate.previous_error"  # the error of an earlier launch of a resumed run
 # Tags on the study's parent run.
 TAG_BASELINE = "ablate.baseline"
 TAG_METHOD = "ablate.method"

@@ -87,8 +87,26 @@ class Workdir:
     @property
     def store_exists(self) -> bool:
         """False for a fresh work directory: read-only commands then need not create a store
-        (nor import MLflow)."""
-        return self.tracking_uri_override is not None or (self.root / "mlflow.db").exists()
+        (nor import MLflow). A damaged ``mlflow.db`` is a WorkdirError naming it; an empty
+        (0-byte) one is no store, said once on stderr, and never written by a reader."""
+        if self.tracking_uri_override is not None:
+            return True
+        path = self.root / "mlflow.db"
+        if not path.exists():
+            return False
+        global ACTIVE_STORE
+        ACTIVE_STORE = path
+        problem = sqlite_store_problem(path)
+        if problem == EMPTY:
+            _warn_once(
+                f"warning: {path} is an empty file (0 bytes), not a tracking store: read as no "
+                f"store, and nothing is written to it here; `ablate run` replaces it with a new "
+                f"store, `ablate import DIR` loads a study's run records into one"
+            )
+            return False
+        if problem is not None:
+            raise WorkdirError(damaged_store_message(path, problem))
+        return True
 
     @property
     def tracking_uri(self) -> str:
@@ -123,6 +141,58 @@ class Workdir:
     def existing_optuna_storage(self) -> str | None:
         """The Optuna storage if `ablate tune` ever ran here (readers must not create it)."""
         return self.optuna_storage if (self.root / "optuna.db").exists() else None
+
+
+EMPTY = "empty (0 bytes)"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+# The sqlite file the command in this process reads (set by Workdir.store_exists), so that a
+# damage only found mid-query (ablate.cli.errors) can still name the file.
+ACTIVE_STORE: Path | None = None
+_warned: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    import logging
+
+    if message not in _warned:
+        _warned.add(message)
+        logging.getLogger(__name__).warning(message)
+
+
+def sqlite_store_problem(path: Path) -> str | None:
+    """What is wrong with the sqlite file at ``path`` as a whole database, else None.
+
+    From its header alone (no query, no lock): the SQLite magic string, and the database size
+    the header records against the file's size, so a truncated copy is found before MLflow
+    trips over it with hundreds of lines of traceback. ``EMPTY`` for a 0-byte file.
+    """
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            header = f.read(100)
+    except OSError as e:
+        return f"cannot be read ({e.strerror})"
+    if size == 0:
+        return EMPTY
+    if len(header) < 100 or not header.startswith(SQLITE_MAGIC):
+        return "not an SQLite database (its header is damaged)"
+    page_size = int.from_bytes(header[16:18], "big")
+    page_size = 65536 if page_size == 1 else page_size
+    pages = int.from_bytes(header[28:32], "big")
+    valid = header[92:96] == header[24:28]  # the recorded size is current (SQLite >= 3.7.0)
+    if valid and pages and size < page_size * pages:
+        return f"truncated ({size} bytes; its header records {page_size * pages})"
+    return None
+
+
+def damaged_store_message(path: Path | None, problem: str) -> str:
+    """The one line a damaged store gets, whoever finds it."""
+    where = str(path) if path is not None else "the tracking store"
+    return (
+        f"{where}: the tracking store is damaged: {problem}. Restore it from a backup, or move "
+        f"it aside and `ablate import` the study's run records (reports/<study>/records) into "
+        f"a new one; `ablate run` then trains only what the records lack"
+    )
 
 
 def _lock_path(workdir: Workdir, study: str) -> Path:

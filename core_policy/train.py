@@ -7,7 +7,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ from core_policy.checkpoint import (  # noqa: F401
     load_checkpoint_state,
     module_device,
     restore_rng_state,
+    rng_state,
 )
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.data import ReplayBuffer, WindowSampler, iterate_batches
@@ -98,6 +99,7 @@ def train(
     on_checkpoint: CheckpointHook | None = None,
     prefetch: int | None = None,
     record_checkpoint: RecordHook | None = None,
+    on_resume: EpochHook | None = None,
 ) -> TrainResult:
     """Train ``policy_cfg`` on the zarr at ``dataset_path``; resume from ``checkpoint_dir``.
 
@@ -105,6 +107,10 @@ def train(
     device's default, ``default_prefetch``; 0: the plain path). It changes no number: the same
     batches reach the step in the same order. ``record_checkpoint(epoch, sha256)``: called
     once each new checkpoint is durable, before it becomes the latest (the caller's journal).
+    ``on_resume(epoch, policy)``: called once after resuming from the checkpoint of ``epoch``,
+    before training goes on. A checkpoint is written before its epoch's ``on_epoch_end``, so an
+    attempt stopped in that hook (an evaluation) left it undone; the caller knows whether it
+    was (its journal), and redoes it here.
     """
     if prefetch is None:
         prefetch = default_prefetch(device)
@@ -124,6 +130,9 @@ def train(
     start_epoch = _restore(ckpt.load(), policy, step)
 
     metrics: dict[str, float] = {}
+    if start_epoch and on_resume is not None:  # what the interrupted attempt left undone
+        with kept_rng_state():
+            metrics.update(on_resume(start_epoch, _eval_copy(policy, ema_policy, ema)) or {})
     bar = Progress(disable=not progress, transient=True)
     task = bar.add_task("train", total=train_cfg.epochs, completed=start_epoch)
     with bar:
@@ -131,16 +140,32 @@ def train(
             metrics = _train_epoch(step, sampler, train_cfg, epoch, device, prefetch)
             if log is not None:
                 log(metrics, epoch)
-            if on_epoch_end is not None:
-                metrics.update(on_epoch_end(epoch, _eval_copy(policy, ema_policy, ema)) or {})
+            # The checkpoint first, then the epoch's evaluation: a run stopped while evaluating
+            # resumes here and redoes only the evaluation (``on_resume``), not the epochs since
+            # the previous checkpoint. The hook runs on the training RNG streams saved and
+            # restored, so whether it ran, ran twice or drew any number, training goes on
+            # exactly as an uninterrupted run does.
             if epoch % checkpoint_every == 0 or epoch == train_cfg.epochs:
                 ckpt.save(epoch, _state(policy, step, policy_cfg))
                 if on_checkpoint is not None and ckpt.path is not None:
                     on_checkpoint(epoch, ckpt.path)
+            if on_epoch_end is not None:
+                with kept_rng_state():
+                    metrics.update(on_epoch_end(epoch, _eval_copy(policy, ema_policy, ema)) or {})
             bar.update(task, advance=1, description=f"epoch {epoch} loss {metrics['loss']:.4f}")
 
     final = _eval_copy(policy, ema_policy, ema)
     return TrainResult(train_cfg.epochs, metrics, final, ckpt.path, start_epoch)
+
+
+@contextlib.contextmanager
+def kept_rng_state() -> Iterator[None]:
+    """Run a block on the torch RNG streams training uses, put back as they were after it."""
+    state = rng_state()
+    try:
+        yield
+    finally:
+        restore_rng_state(state)
 
 
 def _restore(state: dict[str, Any] | None, policy: MTGPolicy, step: TrainStep) -> int:

@@ -89,4 +89,27 @@ def user_errors(resume_hint: str | None = None) -> Iterator[None]:
             raise fail(str(e)) from None
         if _matches(e, STORE_ERRORS):
             raise fail(str(e), code=1) from None
+        damage = _store_damage(e)
+        if damage is not None:
+            raise fail(damage) from None
         raise
+
+
+DAMAGE_WORDS = ("database disk image is malformed", "file is not a database")
+
+
+def _store_damage(error: BaseException) -> str | None:
+    """A damaged sqlite store found mid-query (past the header check of ablate.workdir): one
+    line naming the file, instead of the hundreds of lines SQLAlchemy and MLflow raise."""
+    seen: BaseException | None = error
+    for _ in range(20):
+        if seen is None:
+            return None
+        text = str(seen)
+        word = next((w for w in DAMAGE_WORDS if w in text), None)
+        if word is not None:
+            from ablate import workdir
+
+            return workdir.damaged_store_message(workdir.ACTIVE_STORE, word)
+        seen = seen.__cause__ or seen.__context__
+    return None

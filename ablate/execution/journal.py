@@ -10,6 +10,9 @@ sees:
 - ``holder``: written by each attempt that takes the run over on object storage, so that the
   journal's content (hence its ETag) changes at every takeover; a stale holder's conditional
   write of the journal then fails (:mod:`ablate.execution.run_state`).
+- ``attempt`` / ``attempt_s``: each attempt's start, and once a later attempt begins, the
+  seconds the earlier one ran (to its last journaled event: a killed attempt reports nothing
+  itself), so a resumed run's time is every attempt's, not the last one's.
 
 :func:`settle_generations` runs before training: it leaves ``latest.ckpt`` a sound generation
 (the latest, else the previous one) or nothing at all, and says what it had to give up.
@@ -27,7 +30,8 @@ from typing import Any
 CHECKPOINT = "latest.ckpt"
 PREVIOUS = "previous.ckpt"
 Event = dict[str, Any]
-BOOKKEEPING = ("checkpoint", "holder")  # journal records that are not events for the driver
+# journal records that are not events for the driver
+BOOKKEEPING = ("checkpoint", "holder", "attempt", "attempt_s")
 
 
 class Journal:
@@ -56,6 +60,26 @@ class Journal:
     def checkpoints(self) -> list[Event]:
         """The ``checkpoint`` records, oldest first."""
         return [r for r in self.records() if r.get("type") == "checkpoint"]
+
+    def begin_attempt(self, now: float) -> list[float]:
+        """Open a new attempt; the seconds of every earlier one, in order. An earlier attempt
+        without its ``attempt_s`` record (it was stopped) gets one here: from its start to its
+        last timed event (``t``), the time the journal can vouch for."""
+        records = self.records()
+        starts = [i for i, r in enumerate(records) if r.get("type") == "attempt"]
+        closed = {int(r["n"]): float(r["seconds"]) for r in records if r.get("type") == "attempt_s"}
+        seconds = []
+        for k, i in enumerate(starts, start=1):
+            if k not in closed:
+                end = starts[k] if k < len(starts) else len(records)
+                times = [float(r["t"]) for r in records[i:end] if "t" in r]
+                closed[k] = max([*times, float(records[i]["started"])]) - float(
+                    records[i]["started"]
+                )
+                self.append({"type": "attempt_s", "n": k, "seconds": round(closed[k], 3)})
+            seconds.append(closed[k])
+        self.append({"type": "attempt", "n": len(starts) + 1, "started": now})
+        return seconds
 
     def keep_until(self, epoch: int) -> list[Event]:
         """Keep the records of epochs <= ``epoch`` (those a checkpoint covers), durably; the

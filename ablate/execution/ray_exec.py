@@ -204,7 +204,7 @@ class RayExecutor:
                 self.exp_id, self.parent_id, item.run, slot, item.attempt
             )
         else:
-            self.tracker.set_tags(item.mlflow_run_id, {R.TAG_ATTEMPTS: str(item.attempt)})
+            self.tracker.note_attempt(item.mlflow_run_id, item.attempt)
         return item.mlflow_run_id
 
     # ------------------------------------------------------------------ events
@@ -282,7 +282,10 @@ class RayExecutor:
         for event in stored_events(self.workdir.run_location(item.run.run_key)):
             self._handle(item, {**event, "media": None})  # idempotent: only what was lost
         phases = {f"{R.METRIC_PHASE_PREFIX}{k}_s": v for k, v in result.phase_s.items()}
-        self.tracker.log_metrics(run_id, {**phases, R.METRIC_RUN_SECONDS: result.duration_s}, 0)
+        attempts = result.attempt_s or [result.duration_s]  # every attempt's, this one last
+        self.tracker.log_metrics(run_id, {**phases, R.METRIC_RUN_SECONDS: sum(attempts)}, 0)
+        for n, seconds in enumerate(attempts, start=1):
+            self.tracker.log_metrics(run_id, {R.METRIC_ATTEMPT_SECONDS: seconds}, n)
         try:
             self.tracker.finish_run(
                 run_id, result.checkpoint, result.resumed_from_epoch, result.host

@@ -97,6 +97,13 @@ class RunState:
             if name not in names[-2:]:
                 store.delete(name)  # older generations, and uploads of stale attempts
 
+    def sync_journal(self) -> None:
+        """After an evaluation: on object storage, write the journal now. The checkpoint of an
+        evaluated epoch is written before the evaluation, so without this a resume on another
+        node would not know the evaluation was done, and would do it again."""
+        if self.remote:
+            self.commit_journal(Store(self.location))
+
     def commit_journal(self, store: Store) -> None:
         """Write the journal over the version this attempt last saw, or stop: LeaseLostError."""
         self.lease.check()

@@ -2,10 +2,12 @@
 
 ``run_one`` knows nothing of Ray or MLflow. It reports through an ``emit`` callback (the
 scheduler forwards events to the driver, the only MLflow writer) and keeps a small journal of
-those events in the run directory, next to the checkpoint. Evaluation happens before the
-checkpoint of the same epoch is written, so after an interruption the journal holds every
-event up to the checkpoint; the resumed attempt replays them first and the driver, which keeps
-the first value per (metric, step), ends up with exactly one complete history.
+those events in the run directory, next to the checkpoint. The checkpoint of an
+evaluated epoch is written before its evaluation: after an interruption the journal holds every
+event up to the checkpoint except, perhaps, that evaluation; the resumed attempt replays them
+first, evaluates the checkpoint's epoch if its evaluation is missing (only that: not the epochs
+since the previous checkpoint), and the driver, which keeps the first value per (metric, step),
+ends up with exactly one complete history.
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ class RunResult:
     duration_s: float
     host: str = field(default_factory=socket.gethostname)
     phase_s: dict[str, float] = field(default_factory=dict)  # seconds per phase (see Phases)
+    # Seconds of every attempt of this run, this one last (earlier ones from the journal).
+    attempt_s: list[float] = field(default_factory=list)
 
 
 def run_device(gpus: float) -> str:
@@ -114,7 +118,9 @@ def run_one(
                 progress=False,
             )  # fmt: skip
         evaluation = _Evaluation(run, bench, state, last_epoch=train_cfg.epochs)
-        session = _Session(run, Journal(state.journal_path), send, evaluation)
+        journal = Journal(state.journal_path)
+        earlier = journal.begin_attempt(started)
+        session = _Session(run, journal, send, evaluation, synced=state.sync_journal)
         session.eval_epochs = set(run.eval.eval_epochs(train_cfg.epochs))
         session.phases = phases
         succeeded = False
@@ -123,7 +129,7 @@ def run_one(
                 run.policy, train_cfg, dataset.path, checkpoint_dir=state.dir, log=session.log,
                 on_epoch_end=session.on_epoch_end, device=device,
                 checkpoint_every=run.eval.every_epochs, on_checkpoint=state.on_checkpoint,
-                record_checkpoint=state.record_checkpoint,
+                record_checkpoint=state.record_checkpoint, on_resume=session.on_resume,
             )  # fmt: skip
             succeeded = True
         finally:
@@ -140,6 +146,7 @@ def run_one(
         resumed_from_epoch=result.resumed_from_epoch,
         duration_s=duration,
         phase_s=dict(phases.seconds),
+        attempt_s=[*earlier, duration],
     )
 
 
@@ -166,8 +173,12 @@ class _Session:
     earlier attempt, so their journal events are replayed (marked) before anything new.
     """
 
-    def __init__(self, run: RunSpec, journal: Journal, send: Emit, evaluator: _Evaluation):
+    def __init__(
+        self, run: RunSpec, journal: Journal, send: Emit, evaluator: _Evaluation,
+        synced: Callable[[], None] = lambda: None,
+    ) -> None:  # fmt: skip
         self.run, self.journal, self.send, self.evaluator = run, journal, send, evaluator
+        self.synced = synced  # makes the journal durable in storage (object stores)
         self.resumed: int | None = None
         self.eval_epochs: set[int] = set()
         self.phases = Phases()
@@ -176,27 +187,44 @@ class _Session:
         self.journal.append(event)
         self.send(event)
 
-    def replay(self, resumed: int) -> None:
+    def replay(self, resumed: int) -> list[Event]:
+        """Send the journal's events up to epoch ``resumed`` again (once); the events sent."""
+        if self.resumed is not None:
+            return []
         self.resumed = resumed
-        for event in self.journal.keep_until(resumed):
+        events = self.journal.keep_until(resumed)
+        for event in events:
             self.send({**event, "replayed": True, "resumed_from": resumed})
+        return events
 
     def log(self, metrics: dict[str, float], step: int) -> None:
         if self.resumed is None:
             self.replay(step - 1)
         event = {"type": "train", "run_key": self.run.run_key, "step": step, "metrics": metrics}
-        self.record({**event, "resumed_from": self.resumed})
+        self.record({**event, "resumed_from": self.resumed, "t": time.time()})
 
     def on_epoch_end(self, epoch: int, policy: Any) -> dict[str, float] | None:
         for hook in EPOCH_HOOKS:
             hook(self.run, epoch)
+        return self._evaluate(epoch, policy)
+
+    def on_resume(self, epoch: int, policy: Any) -> dict[str, float] | None:
+        """Resumed from the checkpoint of ``epoch``: replay the journal up to it, and evaluate
+        ``epoch`` if it is evaluated and the journal holds no evaluation of it (the checkpoint
+        is written before the evaluation, which the interrupted attempt did not finish)."""
+        replayed = self.replay(epoch)
+        done = any(e.get("type") == "eval" and e.get("step") == epoch for e in replayed)
+        return None if done else self._evaluate(epoch, policy)
+
+    def _evaluate(self, epoch: int, policy: Any) -> dict[str, float] | None:
         if epoch not in self.eval_epochs:
             return None
         with self.phases.timed("eval"):
             event = self.evaluator(epoch, policy)
         if event is None:
             return None
-        self.record(event)
+        self.record({**event, "t": time.time()})
+        self.synced()
         return {"success": event["mean"]}
 
     def finish(self, resumed_from_epoch: int) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import shutil
 import time
@@ -33,6 +34,8 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 # run ends (and fetches the run to do so): dozens of lines through ablate's progress display.
 # `ablate ui STUDY` gives the one link that matters, the study's run comparison.
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+
+log = logging.getLogger(__name__)
 
 # MLflow 3's UI picks an experiment's landing page from this tag.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
@@ -122,14 +125,21 @@ def create_sqlite_store_atomically(tracking_uri: str) -> None:
     if not tracking_uri.startswith("sqlite:///"):
         return
     path = Path(tracking_uri.removeprefix("sqlite:///"))
-    if path.exists():
+    if _whole(path):
         return
     from filelock import FileLock
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(path.with_name(f".{path.name}.create.lock"))):
-        if path.exists():
+        if _whole(path):
             return
+        if path.exists():  # 0 bytes: no store at all; say so, then make one in its place
+            log.warning(
+                "warning: %s was an empty file (0 bytes), not a tracking store: replaced by a "
+                "new store; runs are read again from their run directories (checkpoints resume, "
+                "the rest train); `ablate import DIR` brings back a study's run records",
+                path,
+            )
         for stale in path.parent.glob(f".{path.name}.creating-*"):
             stale.unlink(missing_ok=True)
         tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
@@ -138,6 +148,20 @@ def create_sqlite_store_atomically(tracking_uri: str) -> None:
             _build_empty_store(tmp, artifacts)
         os.replace(tmp, path)
         _fsync_dir(path.parent)
+
+
+def _whole(path: Path) -> bool:
+    """The store file exists and is a store (a damaged one is a WorkdirError naming it)."""
+    from ablate.workdir import EMPTY, WorkdirError, damaged_store_message, sqlite_store_problem
+
+    if not path.exists():
+        return False
+    problem = sqlite_store_problem(path)
+    if problem == EMPTY:
+        return False
+    if problem is not None:
+        raise WorkdirError(damaged_store_message(path, problem))
+    return True
 
 
 def _build_empty_store(path: Path, artifact_root: Path) -> None:

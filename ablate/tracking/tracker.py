@@ -86,6 +86,7 @@ class Tracker:
         # run id -> epoch -> (epoch, task, eval seed, env seed) -> row: what each table holds
         self._episodes: dict[str, dict[int, dict[tuple, list[Any]]]] = {}
         self._lease: StudyLease | None = None
+        self._prior_attempts: dict[str, int] = {}  # run id -> launches by earlier drivers
 
     @staticmethod
     def store_exists(workdir: Workdir) -> bool:
@@ -194,6 +195,12 @@ class Tracker:
             run_id = existing.info.run_id
             self.client.update_run(run_id, status="RUNNING")
             self._load_logged(existing)
+            tags = existing.data.tags
+            # Launched again: the earlier launches count, and their error is history now.
+            self._prior_attempts[run_id] = int(tags.get(R.TAG_ATTEMPTS) or 1) if attempt else 0
+            if tags.get(R.TAG_ERROR):
+                self._tags(run_id, {R.TAG_PREVIOUS_ERROR: tags[R.TAG_ERROR]})
+                self.client.delete_tag(run_id, R.TAG_ERROR)
         else:
             tags = {**run_tags(run), "mlflow.parentRunId": parent_id}
             run_id = self.client.create_run(exp_id, run_name=run.name, tags=tags).info.run_id
@@ -204,8 +211,14 @@ class Tracker:
                 self.client.log_batch(run_id, params=params[i : i + 100])
             config = yaml.safe_dump({"name": run.name, **run.identity()}, sort_keys=False)
             self.client.log_text(run_id, config, R.ARTIFACT_CONFIG)
-        self._tags(run_id, {R.TAG_ATTEMPTS: str(attempt)})
+            self._prior_attempts[run_id] = 0
+        self.note_attempt(run_id, attempt)
         return run_id
+
+    def note_attempt(self, run_id: str, attempt: int) -> None:
+        """``attempt``: this driver's launch count of the run; the tag counts every launch,
+        earlier drivers' included (a resumed run's first launch here is its second)."""
+        self._tags(run_id, {R.TAG_ATTEMPTS: str(self._prior_attempts.get(run_id, 0) + attempt)})
 
     def log_metrics(self, run_id: str, metrics: dict[str, float], step: int) -> None:
         ts = _now()
@@ -264,6 +277,8 @@ class Tracker:
         if resumed_from:
             tags[R.TAG_RESUMED_FROM] = str(resumed_from)
         self._tags(run_id, tags)
+        if self.client.get_run(run_id).data.tags.get(R.TAG_ERROR):  # a retry that succeeded
+            self.client.delete_tag(run_id, R.TAG_ERROR)
         if checkpoint:
             with tempfile.TemporaryDirectory() as tmp:
                 local = fetch(checkpoint, Path(tmp))

@@ -169,6 +169,19 @@ def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -
     assert resumed
     for child in resumed:
         assert int(child.data.tags[R.TAG_RESUMED_FROM]) >= 2
+        # Finished after a resume: no error left on it, both launches counted, and its time
+        # is both attempts' (the killed one's up to its last journaled event).
+        tags = child.data.tags
+        assert (
+            R.TAG_ERROR not in tags and tags[R.TAG_PREVIOUS_ERROR] == "driver stopped while running"
+        )
+        assert tags[R.TAG_ATTEMPTS] == "2"
+        per_attempt = client.get_metric_history(child.info.run_id, R.METRIC_ATTEMPT_SECONDS)
+        assert sorted(m.step for m in per_attempt) == [1, 2] and all(
+            m.value > 0 for m in per_attempt
+        )
+        total = child.data.metrics[R.METRIC_RUN_SECONDS]
+        assert abs(total - sum(m.value for m in per_attempt)) < 1e-6
     for child in children:  # one complete history: every step exactly once
         loss = [m.step for m in client.get_metric_history(child.info.run_id, "loss")]
         assert sorted(loss) == list(range(1, 9))

@@ -1,6 +1,6 @@
 """TEST-ONLY: a Ray worker_process_setup_hook that makes the attempt running on the node with
-the custom resource ``isolated`` stop at the end of epoch ``$ABLATE_TESTS_STALL_EPOCH`` (before
-that epoch's checkpoint) until the test kills the node. Attempts elsewhere are untouched."""
+the custom resource ``isolated`` stop at the end of epoch ``$ABLATE_TESTS_STALL_EPOCH`` (after
+that epoch's checkpoint, before its evaluation) until the test kills the node. Attempts elsewhere are untouched."""
 
 from __future__ import annotations
 

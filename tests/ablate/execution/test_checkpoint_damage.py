@@ -53,7 +53,8 @@ def test_a_damaged_latest_checkpoint_falls_back_a_generation(
         run_one(run, run_dir=interrupted, cache_dir=workdir.data_dir)
     monkeypatch.setattr(worker, "EPOCH_HOOKS", [])
     assert (interrupted / CHECKPOINT).is_file() and (interrupted / PREVIOUS).is_file()
-    assert [r["step"] for r in Journal(interrupted / "events.jsonl").checkpoints()] == [1, 2, 3]
+    # The hook runs after the epoch's checkpoint: epoch 4's is the latest, epoch 3's the previous.
+    assert [r["step"] for r in Journal(interrupted / "events.jsonl").checkpoints()] == [1, 2, 3, 4]
 
     cases = {**DAMAGE, SCRATCH: None}
     results, notes = {}, {}
@@ -75,8 +76,8 @@ def test_a_damaged_latest_checkpoint_falls_back_a_generation(
         assert len(notes[name]) == 1 and notes[name][0] in caplog.text, name
 
     for name in DAMAGE:
-        assert results[name].resumed_from_epoch == 2, name
-        assert "resumed from the previous generation (epoch 2)" in notes[name][0]
+        assert results[name].resumed_from_epoch == 3, name
+        assert "resumed from the previous generation (epoch 3)" in notes[name][0]
     assert "missing" in notes["deleted"][0] and "sha256" in notes["truncated"][0]
     scratch = results[SCRATCH]
     assert scratch.resumed_from_epoch == 0 and "restarted from scratch" in notes[SCRATCH][0]

@@ -39,7 +39,7 @@ from tests.ablate.conftest import tiny_study
 
 RAY = str(Path(sys.executable).with_name("ray"))
 ROOT = Path(__file__).resolve().parents[3]
-STALL_EPOCH = 3  # the isolated attempt stops after the checkpoint of epoch 2
+STALL_EPOCH = 3  # the isolated attempt stops after the checkpoint of epoch 3, before its eval
 LEASE_TTL_S = "3"
 
 
@@ -182,7 +182,8 @@ def _kill_after_checkpoint(store: Store, node: subprocess.Popen, epoch: int, tmp
                 if _checkpoint_epoch(store, tmp) == epoch:
                     journal = (tmp / "journal").with_suffix(".jsonl")
                     store.download("events.jsonl", journal)
-                    seen["journal_steps"] = [json.loads(x)["step"] for x in journal.open()]
+                    records = [json.loads(x) for x in journal.open()]
+                    seen["journal_steps"] = [r["step"] for r in records if "step" in r]
                     seen["killed_at"] = time.time()
                     _kill(node, signal.SIGKILL)
                     return
@@ -245,7 +246,7 @@ def test_a_run_survives_losing_a_node_that_shares_no_disk(
         _wait_for_nodes(2)
         t_up = time.time()
         assert _sees_workdir(workdir.root) == []  # nothing of the driver's disk, not even data/
-        killer = _kill_after_checkpoint(store, isolated, STALL_EPOCH - 1, tmp)
+        killer = _kill_after_checkpoint(store, isolated, STALL_EPOCH, tmp)
         outcome = run_study(spec, [run], wd, address=address, retries=1)
         killer["thread"].join(timeout=5)
         print(f"cluster up in {t_up - t0:.0f}s, study in {time.time() - t_up:.0f}s")
@@ -259,7 +260,7 @@ def test_a_run_survives_losing_a_node_that_shares_no_disk(
         reap(tmp)
         shutil.rmtree(tmp, ignore_errors=True)
     assert "killed_at" in killer, "the isolated attempt never reached its checkpoint in S3"
-    assert killer["journal_steps"][-1] == STALL_EPOCH - 1  # journal and checkpoint agree
+    assert killer["journal_steps"][-1] == STALL_EPOCH  # journal and checkpoint agree
     assert outcome.ok and outcome.count("finished") == 1, [o.detail for o in outcome.outcomes]
 
     client_ = MlflowClient(wd.tracking_uri)
@@ -269,7 +270,7 @@ def test_a_run_survives_losing_a_node_that_shares_no_disk(
     )
     assert child.info.status == "FINISHED"
     assert child.data.tags[R.TAG_ATTEMPTS] == "2"
-    assert child.data.tags[R.TAG_RESUMED_FROM] == str(STALL_EPOCH - 1)  # the resumed epoch
+    assert child.data.tags[R.TAG_RESUMED_FROM] == str(STALL_EPOCH)  # the resumed epoch
     assert [m.step for m in client_.get_metric_history(child.info.run_id, "loss")] == [1, 2, 3, 4]
     # The checkpoint artifact came from S3: no run state was ever written to the driver's disk.
     assert not wd.run_dir(run.run_key).exists()

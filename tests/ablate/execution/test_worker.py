@@ -148,3 +148,49 @@ def test_a_worker_process_reuses_the_evaluators_of_its_last_run(tiny_run, workdi
     finally:
         worker.EPOCH_HOOKS[:] = hooks
     assert POOL.held() == {}
+
+
+def test_a_run_stopped_in_its_final_evaluation_redoes_only_that_evaluation(
+    tiny_run, workdir, monkeypatch
+) -> None:
+    """The final checkpoint is written before the final evaluation: a run stopped half-way
+    through that evaluation resumes at the last epoch, trains nothing, evaluates once more,
+    and ends with the episode rows and final loss of a run that was never stopped."""
+    import core_policy.evaluate as evaluation
+
+    whole: list[dict] = []
+    run_one(tiny_run, run_dir=workdir.root / "whole", cache_dir=workdir.data_dir, emit=whole.append)
+
+    real = evaluation.evaluate
+    calls = {"n": 0}
+
+    def stopped_in_the_final_evaluation(*args, **kwargs):
+        calls["n"] += 1
+        for i, record in enumerate(real(*args, **kwargs)):
+            if calls["n"] == 2 and i == 0:  # epoch 4's evaluation (the second): mid-way
+                raise KeyboardInterrupt("stopped during the final evaluation")
+            yield record
+
+    run_dir = workdir.root / "stopped"
+    first: list[dict] = []
+    monkeypatch.setattr(evaluation, "evaluate", stopped_in_the_final_evaluation)
+    with pytest.raises(KeyboardInterrupt):
+        run_one(tiny_run, run_dir=run_dir, cache_dir=workdir.data_dir, emit=first.append)
+    monkeypatch.setattr(evaluation, "evaluate", real)
+    assert [e["step"] for e in first if e["type"] == "eval"] == [2]
+
+    second: list[dict] = []
+    result = run_one(tiny_run, run_dir=run_dir, cache_dir=workdir.data_dir, emit=second.append)
+    assert result.resumed_from_epoch == 4  # not 2: the epochs 3 and 4 are not trained again
+    assert [e["step"] for e in second if e["type"] == "train" and not e.get("replayed")] == []
+    fresh = [e for e in second if e["type"] == "eval" and not e.get("replayed")]
+    assert [e["step"] for e in fresh] == [4]
+
+    def final(events: list[dict]) -> tuple:
+        (ev,) = [e for e in events if e["type"] == "eval" and e["step"] == 4]
+        (tr,) = [e for e in events if e["type"] == "train" and e["step"] == 4]
+        return ev["rows"], tr["metrics"]["loss"]
+
+    assert final(second) == final(whole)
+    steps = [(e["type"], e["step"]) for e in Journal(run_dir / "events.jsonl").keep_until(99)]
+    assert steps == [(e["type"], e["step"]) for e in whole if e["type"] != "started"]
