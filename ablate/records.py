@@ -83,6 +83,9 @@ METRIC_STUDY_WALL = "study/wall_s"  # on the parent: wall time of each `ablate r
 # Detail columns `ablate report` writes after the value columns of per_task.csv, named
 # "<column> <detail>"; the reference importer skips them, so that CSV imports again.
 PER_TASK_DETAILS = ("std", "ci_low", "ci_high", "interim")
+# The study's state on every row of per_task.csv and summary.csv (interim: planned runs are
+# still missing; complete; unplanned: no plan to measure against); also skipped on import.
+STUDY_STATUS_COLUMN = "study_status"
 # Row labels of per_task.csv's averages, which the reference importer skips.
 CATEGORY_AVG = "Category Avg."
 OVERALL = "Overall"

@@ -245,23 +245,28 @@ def ui(
 ) -> None:
     """Serve the MLflow UI over the work directory's store on 127.0.0.1 (a tracking server
     serves its own: its address is printed instead)."""
+    from ablate.tracking.store import home_url
     from ablate.tracking_server import is_server_uri
 
     with user_errors():
         wd = Workdir.resolve(workdir, tracking_uri)
         server = wd.tracking_uri.rstrip("/") if is_server_uri(wd.tracking_uri) else None
         base = server or f"http://127.0.0.1:{port}"
-        page = base
+        pages = None
         if study is not None:
             from ablate.spec.reading import extends_anywhere
             from ablate.tracking.ui import study_page
 
             with extends_anywhere(allow_extends_outside):
-                page = study_page(wd, study, base)
+                pages = study_page(wd, study, base)
+    lines = [f"experiments: {redact(home_url(base))}"]
+    if pages is not None:
+        lines = [f"compare the runs of {study}: {pages.comparison}",
+                 f"the runs of {study}: {pages.experiment}"]  # fmt: skip
+    lines.append("(these open MLflow's Model training view; its toggle at the top left switches)")
     if server is not None:
         typer.echo(f"MLflow UI of the tracking server: {redact(server)}")
-        if study is not None:
-            typer.echo(f"compare the runs of {study}: {redact(page)}")
+        typer.echo("\n".join(lines))
         return
     # The store's URI travels in the environment (`mlflow ui` reads MLFLOW_BACKEND_STORE_URI):
     # a database password in argv is readable by every user of the machine (ps, /proc).
@@ -276,8 +281,7 @@ def ui(
     if wd.tracking_uri_override is None:
         cmd += ["--default-artifact-root", wd.artifact_root.as_uri()]
     typer.echo(f"MLflow UI on {base} (store {redact(wd.tracking_uri)})")
-    if study is not None:
-        typer.echo(f"compare the runs of {study}: {redact(page)}")
+    typer.echo("\n".join(lines))
     sys.stdout.flush()
     _exec(cmd, env)
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ablate import records as R
+from ablate.report.best import ResolvedBest
 from ablate.report.captions import interim_notes, missing_lines, write_captions
 from ablate.report.categories import resolve_categories
 from ablate.report.changes import write_changes
@@ -178,6 +179,14 @@ def build_report(
     summary = build_summary(
         selected, columns, categories, base_label, method_label, posterior, options.digits
     )
+    status = (
+        "unplanned" if scope.planned is None or scope.all_configs
+        else "interim" if scope.unfinished else "complete"
+    )  # fmt: skip
+    table.study_status = summary.study_status = status
+    best = ResolvedBest(posterior)  # bold only what is resolved
+    best.mark_table(table)
+    best.mark_summary(summary.rows, options.digits)
     summary.checkpoint = str(rule)
     missing = missing_lines(records, selected, columns, list(categories), rule, scope.absent)
     report = StudyReport(
@@ -224,7 +233,9 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
         note = note.replace("; every", ";\nevery") if note else None  # two lines under the panels
         paths += save(ablation_figure(s, note), out_dir / "ablation", description=s.caption)
         sections = [(axis, [r.info.label for r in rows]) for axis, rows in s.sections()]
-        fig = checkpoint_figure(report.tidy, sections, _curve_title(report), s.baseline, s.method)
+        fig = checkpoint_figure(
+            report.tidy, sections, _curve_title(report), s.baseline, s.method, note
+        )  # fmt: skip
         paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)
     spec = report.scope.spec if report.scope is not None else None
     return paths + write_changes(spec, report.summary.method, out_dir, options.formats)

@@ -11,9 +11,11 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+import numpy as np
 import pandas as pd
 
 from ablate import records as R
+from ablate.report.best import RULE as BOLD_RULE
 from ablate.report.checkpoints import CheckpointRule
 from ablate.report.formatting import span
 from ablate.tracking.results import label_of
@@ -101,24 +103,45 @@ def _selection_note(rule: CheckpointRule) -> str:
     )
 
 
+def family_sizes(summary) -> list[int]:
+    """How many comparisons each family holds: the rows of one axis compared with one reference
+    (the baseline, or the method), as the Holm adjustment counts them."""
+    sizes = []
+    for _, rows in summary.sections():
+        for which in ("delta", "delta_method"):
+            n = sum(1 for r in rows if getattr(r, which) is not None)
+            if n:
+                sizes.append(n)
+    return sizes
+
+
+def _families_text(sizes: list[int]) -> str:
+    if not sizes:
+        return "no comparisons"
+    low, high = min(sizes), max(sizes)
+    count = f"{low}" if low == high else f"{low} to {high}"
+    return f"{count} comparison{'' if high == 1 else 's'} per family"
+
+
 def _comparison_note(report: StudyReport, base_label: str) -> str:
     """What Δ is against, how verdicts are adjusted, and which comparisons are unpaired."""
     summary, post = report.summary, report.posterior
     method = summary.method
+    has_method = bool(method and method != base_label)
     refs = f"against {base_label} (the baseline)" + (
         f" and against {method} (the study's method: does changing a part hurt the full model?)"
-        if method and method != base_label
+        if has_method
         else ""
     )
-    families = max((len([r for r in rows if r.delta or r.delta_method]) for _, rows in
-                    summary.sections()), default=0)  # fmt: skip
+    per_task = f"against {base_label}" + (f" and against {method}" if has_method else "")
     text = (
         f"Δ (pp) is {refs}, on the tasks both have, paired on the shared evaluation states. "
         f"A verdict is better/worse when Δ is resolved after Holm adjustment across its family "
-        f"(the rows of one axis compared with one reference; up to {families} per family), "
-        f"else not resolved; the intervals shown are per comparison. P(improve) and the "
-        f"per-task counts are against {base_label}; per-task verdicts are Holm-adjusted over "
-        f"the tasks compared."
+        f"(the rows of one axis compared with one reference; "
+        f"{_families_text(family_sizes(summary))}), else not resolved; the intervals shown are "
+        f"per comparison. P(improve) is against {base_label}; an interval that spans all of "
+        f"[0, 1] is marked 'no information'. The per-task counts are {per_task}; per-task "
+        f"verdicts are Holm-adjusted over the tasks compared."
     )
     unpaired = sorted(post.unpaired & set(report.columns))
     if unpaired:
@@ -127,6 +150,63 @@ def _comparison_note(report: StudyReport, base_label: str) -> str:
             f"'unpaired'): {', '.join(unpaired)}."
         )
     return text
+
+
+def conclusion_note(summary) -> str:
+    """What the design can and cannot conclude, from its own intervals: the comparisons an
+    ablation asks (vs the method; vs the baseline when there is no other variant)."""
+    rows = [r for _, section in summary.sections() for r in section]
+    which = "delta_method" if any(r.role == "variant" for r in rows) and summary.method else "delta"
+    reference = summary.method if which == "delta_method" else summary.baseline
+    deltas = {r.info.label: getattr(r, which) for r in rows if getattr(r, which) is not None}
+    if not deltas:
+        return ""
+    resolved = sorted(f"{k} {d.verdict}" for k, d in deltas.items() if d.verdict != "not resolved")
+    open_ = [d.interval for d in deltas.values() if d.verdict == "not resolved"]
+    parts = []
+    if resolved:
+        parts.append(f"resolved against {reference}: {', '.join(resolved)}")
+    if open_:
+        harm = -100 * min(ci.low for ci in open_)
+        gain = 100 * max(ci.high for ci in open_)
+        half = 100 * float(np.median([(ci.high - ci.low) / 2 for ci in open_]))
+        n = len(open_)
+        one = n == 1
+        parts.append(
+            f"the {'' if one else f'{n} '}unresolved comparison{'' if one else 's'} with "
+            f"{reference} rule{'s' if one else ''} out harms larger than about {harm:.0f} pp and "
+            f"gains larger than about {gain:.0f} pp, and say{'s' if one else ''} nothing of "
+            f"smaller differences (a Δ here is resolved only beyond about ±{half:.0f} pp, the "
+            f"median 95% half-width)"
+        )
+    return "What this design can conclude: " + "; ".join(parts) + "."
+
+
+def numerics_note(records: Sequence[R.RunRecord]) -> str:
+    """A caption sentence when the compared runs were trained by code of different numerics
+    (their ``numerics_digest`` tags differ): a Δ between such runs spans a code change."""
+    by_variant: dict[str, set[str]] = {}
+    for rec in records:
+        if rec.imported:
+            continue
+        digest = rec.tags.get(R.TAG_ENV_PREFIX + "numerics_digest", "unrecorded")
+        by_variant.setdefault(rec.variant, set()).add(digest)
+    digests = sorted({d for ds in by_variant.values() for d in ds})
+    if len(digests) < 2:
+        return ""
+    groups = []
+    for digest in digests:
+        names = [v for v, ds in by_variant.items() if ds == {digest}]
+        if names:
+            groups.append(f"{', '.join(names)} at numerics digest {digest}")
+    mixed = [v for v, ds in by_variant.items() if len(ds) > 1]
+    if mixed:
+        groups.append(f"{', '.join(mixed)} with runs at several")
+    return (
+        f"Code: the runs compared here were trained by code of {len(digests)} numerics digests "
+        f"({'; '.join(groups)}): a Δ between variants of different digests spans a code change "
+        f"as well as the variant."
+    )
 
 
 def write_captions(report: StudyReport, base_label: str, interim: list[str], reps: int) -> None:
@@ -149,6 +229,9 @@ def write_captions(report: StudyReport, base_label: str, interim: list[str], rep
         if published
         else ""
     )
+    code = numerics_note(report.records)
+    if code:
+        tail += f" {code}"
     if report.scope is not None:  # which configuration, and what of the study was left out
         tail += f" {report.scope.caption()}"
     table.caption = (
@@ -156,14 +239,14 @@ def write_captions(report: StudyReport, base_label: str, interim: list[str], rep
         f"seeds where a cell has several; where one run stands behind a cell, [low, high] is "
         f"that run's 95% interval over its evaluation episodes (Jeffreys"
         f"{'; the best-of-K selection re-applied' if rule.kind == 'best_k_mean' else ''}). "
-        f"Category and overall averages are unweighted over tasks. Best value per row in "
-        f"bold.{tail}"
+        f"Category and overall averages are unweighted over tasks. {BOLD_RULE}{tail}"
     )
     summary.caption = (
         f"Overall success (%) per variant of study {study} by ablation axis ({protocol}). "
         f"95% intervals: {report.posterior.method}; {reps} replicates, percentile, widened "
         f"where needed to contain the estimate.{_selection_note(rule)} IQM = interquartile "
-        f"mean over runs × tasks. {_comparison_note(report, base_label)}{tail}"
+        f"mean over runs × tasks. {_comparison_note(report, base_label)} {BOLD_RULE} "
+        f"{conclusion_note(summary)}{tail}"
     )
     notes = [f"Incomplete — {m}" for m in report.missing]
     notes += [f"‡ Interim — {line}" for line in interim]

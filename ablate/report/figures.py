@@ -127,11 +127,13 @@ def checkpoint_figure(
     title: str = "",
     baseline: str | None = None,
     method: str | None = None,
+    note: str | None = None,
 ) -> Figure:
     """Success vs epoch per variant: per seed the mean over tasks, then the mean over seeds
     with a band of +-1 sample std across seeds (no band with a single seed). Measured runs
     only: published numbers have no training history. A variant keeps its colour in every
-    panel (baseline grey, method red) and one shared legend sits below the panels."""
+    panel (baseline grey, method red) and one shared legend sits below the panels. ``note``
+    (an interim study's progress) is printed in red under the title, on the figure itself."""
     measured = tidy[~tidy["imported"].astype(bool)] if not tidy.empty else tidy
     labels = list(dict.fromkeys(lab for _, labs in sections for lab in labs))
     cycle = iter(c for c in ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown",
@@ -169,6 +171,11 @@ def checkpoint_figure(
         )  # fmt: skip
     if title:
         fig.suptitle(title, fontsize=FONT)
+    if note:
+        axes[0].annotate(
+            note, (0.0, 1.0), xycoords="figure fraction", xytext=(4, -4),
+            textcoords="offset points", va="top", fontsize=SMALL, color="tab:red",
+        )  # fmt: skip
     return fig
 
 

@@ -37,6 +37,7 @@ class VarianceEstimate:
     between: float
     episode_part: float
     df: int
+    parts: int = 1  # how many cells (or policies) the estimate pools
 
     @property
     def value(self) -> float:
@@ -75,7 +76,11 @@ class SeedVariance:
                 f"{100 * self.prior_sd:.1f} pp ({self.prior_source}), so the intervals "
                 f"under-cover if the real seed SD is larger"
             )
-        by = "by policy: one per seed and variant, mixed training" if self.mixed else "per cell"
+        n = self.cell.parts
+        by = (
+            "by policy: one per seed and variant, mixed training" if self.mixed
+            else f"pooled over {n} cell{'' if n == 1 else 's'} (variant × task)"
+        )  # fmt: skip
         text = f"seed-to-seed SD estimated at {100 * self.sd:.1f} pp ({self.df} df {by})"
         if self.policy is not None:
             text += f"; {100 * np.sqrt(self.policy.value):.1f} pp for a policy's mean over tasks"
@@ -141,8 +146,9 @@ def _pool(parts: list[tuple[float, float, int]]) -> VarianceEstimate | None:
     if df == 0:
         return None
     return VarianceEstimate(
-        sum(b * d for b, _, d in parts) / df, sum(e * d for _, e, d in parts) / df, df
-    )
+        sum(b * d for b, _, d in parts) / df, sum(e * d for _, e, d in parts) / df, df,
+        sum(1 for _, _, d in parts if d),
+    )  # fmt: skip
 
 
 def _measured(runs) -> list[RunEvidence]:
@@ -183,8 +189,8 @@ def estimate_seed_variance(
     if not mixed or cell is None:
         return SeedVariance(cell, None, prior_sd, prior_source, mixed)
     # Degrees of freedom by policy: the cells of one policy share its seed effect.
-    cell = VarianceEstimate(cell.between, cell.episode_part, policy_df)
+    cell = VarianceEstimate(cell.between, cell.episode_part, policy_df, cell.parts)
     policy = _pool(policies)
     if policy is not None:
-        policy = VarianceEstimate(policy.between, policy.episode_part, policy_df)
+        policy = VarianceEstimate(policy.between, policy.episode_part, policy_df, policy.parts)
     return SeedVariance(cell, policy, prior_sd, prior_source, mixed)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
+from ablate import records as R
 from ablate.report import stats
 from ablate.report.formatting import (
     fmt_number,
@@ -27,7 +28,7 @@ from ablate.report.formatting import (
     tex_escape,
     tex_table_end,
 )
-from ablate.report.tables import TEX_PREAMBLE, Cell, group_cell, mark_best, per_seed_values
+from ablate.report.tables import TEX_PREAMBLE, Cell, group_cell, per_seed_values
 from ablate.report.uncertainty import DeltaResult, Posterior, holm
 
 
@@ -60,6 +61,7 @@ class SummaryRow:
     seeds: int = 0  # distinct seeds among the label's selected results
     episodes: str = ""  # episodes per task and evaluation ('20', or '10-20' if mixed)
     interim: bool = False  # some of its results come from unfinished runs
+    best: bool = False  # the section's highest success, resolved above the rest (report.best)
 
     @property
     def compared(self) -> int:
@@ -76,6 +78,7 @@ class Summary:
     digits: int = 1
     label: str = "tab:summary"
     checkpoint: str = ""  # canonical rule string, repeated on every CSV row
+    study_status: str = ""  # interim | complete | unplanned, repeated on every CSV row
 
     def sections(self) -> list[tuple[str, list[SummaryRow]]]:
         out: dict[str, list[SummaryRow]] = {}
@@ -234,14 +237,11 @@ def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
         + ("" if published else " " + _pct_ci(row.iqm_ci, d)),
         "delta": _delta_text(delta, d),
         "verdict": "" if delta is None else delta.verdict,
-        "tasks": ""
-        if delta is None
-        else f"{delta.count('better')} / {delta.count('worse')} / {delta.count('not resolved')}",
-        "poi": ""
-        if poi is None or not np.isfinite(poi.point)
-        else (f"{fmt_number(poi.point, 2)} [{fmt_number(poi.low, 2)}, {fmt_number(poi.high, 2)}]"),
+        "tasks": _task_counts(delta),
+        "poi": _poi_text(poi),
         "delta_method": _delta_text(row.delta_method, d),
         "verdict_method": "" if row.delta_method is None else row.delta_method.verdict,
+        "tasks_method": _task_counts(row.delta_method),
         "params": fmt_params(row.info.params),
         "overhead": ""
         if row.overhead is None
@@ -250,6 +250,25 @@ def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
             f"({fmt_signed(row.overhead_pct, 2)}%)"
         ),
     }
+
+
+def _task_counts(delta: DeltaResult | None) -> str:
+    if delta is None:
+        return ""
+    return f"{delta.count('better')} / {delta.count('worse')} / {delta.count('not resolved')}"
+
+
+def uninformative(poi: stats.Interval) -> bool:
+    """A P(improve) interval over all of [0, 1]: the design says nothing about it."""
+    return poi.low <= 0.0 and poi.high >= 1.0
+
+
+def _poi_text(poi: stats.Interval | None) -> str:
+    if poi is None or not np.isfinite(poi.point):
+        return ""
+    if uninformative(poi):
+        return f"{fmt_number(poi.point, 2)} [0, 1: no information]"
+    return f"{fmt_number(poi.point, 2)} [{fmt_number(poi.low, 2)}, {fmt_number(poi.high, 2)}]"
 
 
 HEADERS = {
@@ -262,18 +281,10 @@ HEADERS = {
     "poi": "P(improve) [95% CI]",
     "delta_method": "Δ vs {m} (pp) [95% CI]",
     "verdict_method": "Verdict vs {m}",
+    "tasks_method": "Tasks better / worse / n.r. vs {m}",
     "params": "Params",
     "overhead": "Overhead",
 }
-
-
-def _mark_best_success(rows: list[SummaryRow], digits: int) -> set[int]:
-    cells = {
-        str(i): Cell(r.success.mean, missing_tasks=r.success.missing_tasks)
-        for i, r in enumerate(rows)
-    }
-    mark_best(cells, digits)
-    return {int(k) for k, c in cells.items() if c.best}
 
 
 def summary_markdown(s: Summary) -> str:
@@ -281,12 +292,11 @@ def summary_markdown(s: Summary) -> str:
              for h in HEADERS.values()]  # fmt: skip
     lines = [f"**Summary.** {s.caption}"]
     for axis, rows in s.sections():
-        best = _mark_best_success(rows, s.digits)
         lines += ["", f"### {md_escape(axis)}", "", "| Variant | " + " | ".join(heads) + " |"]
         lines.append("|:--|" + "--:|" * len(heads))
-        for i, row in enumerate(rows):
+        for row in rows:
             f = _fields(row, s)
-            if i in best and f["success"]:
+            if row.best and f["success"]:
                 f["success"] = f"**{f['success']}**"
             lines.append(f"| {md_escape(row.info.label)} | " + " | ".join(f.values()) + " |")
     if s.notes:
@@ -300,8 +310,9 @@ CSV_COLUMNS = [
     "mean_ci_high", "iqm", "iqm_ci_low", "iqm_ci_high", "delta_vs_baseline", "delta_ci_low",
     "delta_ci_high", "verdict", "tasks_better", "tasks_worse", "tasks_not_resolved",
     "compared_tasks", "delta_paired", "delta_vs_method", "delta_method_ci_low",
-    "delta_method_ci_high", "verdict_vs_method", "prob_improvement", "poi_ci_low", "poi_ci_high", "params",
-    "param_overhead", "param_overhead_pct", "ci_method",
+    "delta_method_ci_high", "verdict_vs_method", "tasks_better_vs_method", "tasks_worse_vs_method",
+    "tasks_not_resolved_vs_method", "prob_improvement", "poi_ci_low", "poi_ci_high", "params",
+    "param_overhead", "param_overhead_pct", "ci_method", R.STUDY_STATUS_COLUMN,
 ]  # fmt: skip
 
 
@@ -327,10 +338,12 @@ def summary_csv(s: Summary) -> str:
             *((delta.count(v) for v in ("better", "worse", "not resolved")) if delta else ("",) * 3),
             r.compared if delta else "", "" if delta is None else str(delta.paired).lower(),
             *(_csv_delta(r.delta_method, pct)),
+            *((r.delta_method.count(v) for v in ("better", "worse", "not resolved"))
+              if r.delta_method else ("",) * 3),
             machine_number(poi.point if poi else None), machine_number(poi.low if poi else None),
             machine_number(poi.high if poi else None), r.info.params or "",
             "" if r.overhead is None else r.overhead, machine_number(r.overhead_pct),
-            "" if pub else r.mean_ci.method,
+            "" if pub else r.mean_ci.method, s.study_status,
         ])  # fmt: skip
     return buf.getvalue()
 
@@ -351,14 +364,13 @@ def summary_latex(s: Summary) -> str:
     out += [f"\\begin{{tabular}}{{@{{}}l{'c' * len(heads)}@{{}}}}", "\\toprule"]
     out += ["Variant & " + " & ".join(heads) + " \\\\"]
     for axis, rows in s.sections():
-        best = _mark_best_success(rows, s.digits)
         out += [
             "\\midrule",
             f"\\multicolumn{{{width}}}{{l}}{{\\textit{{{tex_escape(axis)}}}}} \\\\",
         ]
-        for i, row in enumerate(rows):
+        for row in rows:
             vals = [tex_escape(v) for v in _fields(row, s).values()]
-            if i in best and vals[0]:
+            if row.best and vals[0]:
                 vals[0] = f"\\bestcell{{{vals[0]}}}"
             out.append(tex_escape(row.info.label) + " & " + " & ".join(vals) + " \\\\")
     out += tex_table_end(list(s.notes))

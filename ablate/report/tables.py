@@ -23,7 +23,6 @@ from ablate.report.formatting import (
     fmt_number,
     machine_number,
     md_escape,
-    round_half_up,
     tex_escape,
     tex_table_end,
 )
@@ -65,6 +64,7 @@ class PerTaskTable:
     notes: list[str] = field(default_factory=list)
     digits: int = 1
     label: str = "tab:per_task"
+    study_status: str = ""  # interim | complete | unplanned, on every CSV row
 
     @property
     def categories(self) -> list[str]:
@@ -103,23 +103,6 @@ def group_cell(per_task: Sequence[dict[int, float] | None]) -> Cell:
         std = float(np.std(per_seed, ddof=1))
     missing = len(per_task) - len(present)
     return Cell(mean, std, len(common), missing > 0 or common != all_seeds, missing)
-
-
-def mark_best(cells: Mapping[str, Cell], digits: int) -> None:
-    """Mark every cell whose displayed (rounded) mean equals the row maximum: ties share it.
-
-    An average over fewer tasks than the row's group is not comparable, so it never competes.
-    """
-    shown = {
-        k: round_half_up(c.mean, digits)
-        for k, c in cells.items()
-        if c.mean is not None and not c.missing_tasks
-    }
-    if not shown:
-        return
-    top = max(shown.values())
-    for k, v in shown.items():
-        cells[k].best = v == top
 
 
 def _mark_interim(cells: dict[str, Cell], tasks: Sequence[str], interim: set) -> dict[str, Cell]:
@@ -170,9 +153,7 @@ def build_per_task_table(
     all_tasks = list(categories)
     cells = {c: group_cell([values.get((c, t)) for t in all_tasks]) for c in columns}
     rows.append(Row("overall", OVERALL, OVERALL_AVG, _mark_interim(cells, all_tasks, interim)))
-    for row in rows:
-        mark_best(row.cells, digits)
-    return PerTaskTable(list(columns), rows, digits=digits)
+    return PerTaskTable(list(columns), rows, digits=digits)  # bold: ablate.report.best
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -233,7 +214,7 @@ def per_task_csv(table: PerTaskTable) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     cols = table.columns
     extra = [f"{c} {detail}" for c in cols for detail in R.PER_TASK_DETAILS]
-    writer.writerow(["category", "task", *cols, *extra])
+    writer.writerow(["category", "task", *cols, *extra, R.STUDY_STATUS_COLUMN])
     for row in table.rows:
         cells = [row.cells[c] for c in cols]
         details = [
@@ -245,8 +226,9 @@ def per_task_csv(table: PerTaskTable) -> str:
             )
         ]  # fmt: skip
         writer.writerow(
-            [row.category, row.task, *(machine_number(c.mean) for c in cells), *details]
-        )
+            [row.category, row.task, *(machine_number(c.mean) for c in cells), *details,
+             table.study_status]
+        )  # fmt: skip
     return buf.getvalue()
 
 

@@ -97,6 +97,7 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
         ti = lower.index("task")
         ci = lower.index("category") if "category" in lower else None
         details = {f"{h} {d}" for h in header for d in R.PER_TASK_DETAILS}
+        details.add(R.STUDY_STATUS_COLUMN)
         sys_cols = [i for i in range(len(header)) if i not in (ti, ci) and header[i] not in details]
         if not sys_cols:
             raise ReferenceImportError(f"{path}: no system columns after category/task")

@@ -5,7 +5,7 @@
 - ``get_or_create_experiment``: a study's experiment, created tagged as a model-training
   experiment, so MLflow 3's UI opens it on its runs (not on the GenAI tracing page); read-only
   for readers (``create=False``);
-- ``comparison_url``: the UI page that compares a study's runs side by side;
+- ``comparison_url``, ``experiment_url``, ``home_url``: UI pages (in the model-training view);
 - ``create_sqlite_store_atomically``: a work directory's store exists whole or not at all.
 """
 
@@ -96,17 +96,36 @@ def get_or_create_experiment(
     return exp.experiment_id
 
 
+# MLflow 3.x's UI opens every page in its GenAI view ("Send your first trace") unless the page's
+# URL asks for the model-training one; the experiment tag above does not change that (the UI's
+# workflow selector decides). Every URL ablate prints asks for it.
+MODEL_TRAINING_VIEW = "workflowType=machine_learning"
+
+
+def home_url(base_url: str) -> str:
+    """The UI's experiment list, in the model-training view."""
+    return f"{base_url}/#/experiments?{MODEL_TRAINING_VIEW}"
+
+
+def experiment_url(base_url: str, experiment_id: str) -> str:
+    """An experiment's runs table, in the model-training view."""
+    return f"{base_url}/#/experiments/{experiment_id}/runs?{MODEL_TRAINING_VIEW}"
+
+
 def comparison_url(client: MlflowClient, base_url: str, study: str) -> str:
     """The UI's run-comparison page for every trained run of the study (its experiment page
-    when it has none yet)."""
+    when it has none yet), in the model-training view."""
     runs = search_runs(client, all_experiment_ids(client), f"tags.`{R.TAG_STUDY}` = '{study}'")
     trained = [r for r in runs if r.data.tags.get(R.TAG_KIND) == R.KIND_RUN]
     if not trained:
         exp = client.get_experiment_by_name(study)
-        return f"{base_url}/#/experiments/{exp.experiment_id}" if exp else base_url
+        return experiment_url(base_url, exp.experiment_id) if exp else home_url(base_url)
     ids = json.dumps([r.info.run_id for r in trained], separators=(",", ":"))
     exps = json.dumps(sorted({r.info.experiment_id for r in trained}), separators=(",", ":"))
-    return f"{base_url}/#/compare-runs?runs={url_quote(ids)}&experiments={url_quote(exps)}"
+    return (
+        f"{base_url}/#/compare-runs?runs={url_quote(ids)}&experiments={url_quote(exps)}"
+        f"&{MODEL_TRAINING_VIEW}"
+    )
 
 
 def create_sqlite_store_atomically(tracking_uri: str) -> None:

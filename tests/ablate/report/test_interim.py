@@ -3,10 +3,14 @@ plan has come (ablate/report/build.py, scope.py). Real MLflow on sqlite, no trai
 
 from __future__ import annotations
 
+import csv
+import io
+
 import pytest
 
 from ablate.plan.runs import plan
 from ablate.report.build import ReportOptions, build_report, write_report
+from ablate.report.figures import checkpoint_figure
 from ablate.spec.loading import load_spec
 from tests.ablate._study_store import write_planned
 from tests.ablate.conftest import tiny_study
@@ -39,6 +43,15 @@ def test_never_started_variants_are_empty_columns_and_the_caption_says_interim(
     paths = write_report(report, tmp_path, ReportOptions(reps=20, figure=True))
     assert (tmp_path / "ablation.png") in paths
     assert "| no_gate |" in (tmp_path / "summary.md").read_text()
+    # INTERIM is on every file, not only in a caption or a figure's metadata: each CSV row says
+    # the study is unfinished, and the training-curve figure prints it on the figure itself.
+    for name in ("per_task.csv", "summary.csv"):
+        rows = list(csv.DictReader(io.StringIO((tmp_path / name).read_text())))
+        assert rows and {r["study_status"] for r in rows} == {"interim"}, name
+    sections = [(axis, [r.info.label for r in rows]) for axis, rows in report.summary.sections()]
+    fig = checkpoint_figure(report.tidy, sections, "curves", note=report.scope.progress())
+    shown = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert any(t.startswith("INTERIM: 3 of") for t in shown)
 
 
 def test_a_finished_plan_is_not_interim(write_yaml, workdir) -> None:
@@ -46,3 +59,4 @@ def test_a_finished_plan_is_not_interim(write_yaml, workdir) -> None:
     write_planned(workdir, spec, plan(spec), success=0.5)
     report = build_report(workdir.tracking_uri, "whole", ReportOptions(reps=20))
     assert "INTERIM" not in report.summary.caption and report.scope.progress() is None
+    assert report.summary.study_status == report.per_task.study_status == "complete"

@@ -112,7 +112,8 @@ def test_reimport_replaces_and_published_sits_beside_measured(store, tmp_path):
     assert list(rep.columns) == ["ours", "DP3* (published)", "Ours* (published)", "RDT (published)"]
     reach = rep.per_task.rows[0]
     assert reach.task == "reach" and reach.cells["ours"].mean == pytest.approx(99.0)
-    assert reach.cells["Ours* (published)"].best and not reach.cells["ours"].best  # 100 > 99
+    # 100 vs 99 (one run of 10 episodes): nothing resolved, so nothing is bold
+    assert not any(c.best for c in reach.cells.values())
     # The baseline named by the parent run resolves to the published column of that name.
     assert rep.summary.baseline == "DP3* (published)"
 

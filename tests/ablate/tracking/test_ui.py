@@ -24,7 +24,7 @@ from ablate import records as R
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
-from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, MODEL_TRAINING_VIEW
 from tests.ablate.conftest import tiny_study
 
 pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess, pytest.mark.browser]
@@ -77,13 +77,16 @@ def _wait_for(port: int, proc: subprocess.Popen, seconds: float = 90) -> None:
     raise AssertionError("MLflow UI did not start")
 
 
-def test_comparison_page_shows_every_variant_and_its_success(finished_study) -> None:
+def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp_path) -> None:
+    """The pages `ablate ui STUDY` prints open in MLflow 3's Model training view (its default
+    is the GenAI view, "Send your first trace to MLflow"), and show the study's runs; each is
+    checked in the page's text and kept as a screenshot."""
     from playwright.sync_api import sync_playwright
 
     wd = finished_study
     client = MlflowClient(wd.tracking_uri)
     exp = client.get_experiment_by_name("uistudy")
-    assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND  # the UI opens on training runs
+    assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
     runs = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
     expected = {r.info.run_name: r.data.metrics[R.METRIC_SUCCESS] for r in runs}
     assert len(expected) == 2
@@ -94,22 +97,40 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study) -> 
         [*cmd, "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     try:
-        first = proc.stdout.readline() + proc.stdout.readline()
-        url = re.search(r"compare the runs of uistudy: (\S+)", first).group(1)
-        assert url.startswith(f"http://127.0.0.1:{port}/#/compare-runs?runs=")
+        first = "".join(proc.stdout.readline() for _ in range(4))
+        compare = re.search(r"compare the runs of uistudy: (\S+)", first).group(1)
+        table = re.search(r"^the runs of uistudy: (\S+)", first, re.MULTILINE).group(1)
+        assert compare.startswith(f"http://127.0.0.1:{port}/#/compare-runs?runs=")
+        assert (
+            table
+            == f"http://127.0.0.1:{port}/#/experiments/{exp.experiment_id}/runs?{MODEL_TRAINING_VIEW}"
+        )
+        assert compare.endswith(MODEL_TRAINING_VIEW) and "Model training view" in first
         _wait_for(port, proc)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = browser.new_page()
-            page.goto(url, wait_until="domcontentloaded", timeout=60_000)  # the UI keeps polling
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(compare, wait_until="domcontentloaded", timeout=60_000)  # the UI polls
             for name in expected:
                 page.get_by_text(name).first.wait_for(timeout=90_000)
             page.get_by_text(R.METRIC_SUCCESS).first.wait_for(timeout=60_000)
             text = page.inner_text("body")
+            page.screenshot(path=str(tmp_path / "compare.png"))
+            page.goto(table, wait_until="domcontentloaded", timeout=60_000)
+            page.get_by_text("matching runs").first.wait_for(timeout=90_000)
+            runs_text = page.inner_text("body")
+            page.screenshot(path=str(tmp_path / "runs.png"))
             browser.close()
         for name, success in expected.items():
             assert name in text
             assert f"{success:g}" in text or str(success) in text, (name, success)
+        for shown in (text, runs_text):  # the model-training navigation, not the GenAI one
+            assert "Send your first trace" not in shown and "AI Gateway" not in shown
+            assert "Model registry" in shown
+        assert "uistudy" in runs_text and "3 matching runs" in runs_text  # parent + 2 runs
+        for shot in ("compare.png", "runs.png"):
+            png = (tmp_path / shot).read_bytes()
+            assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000, shot
     finally:
         proc.terminate()
         proc.wait(timeout=30)
