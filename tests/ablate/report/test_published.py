@@ -1,0 +1,80 @@
+"""The reports committed under reports/: each is recomputed from its own run records, or says
+plainly that it has none; and the README's sentence about a report's state is its provenance's.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from ablate.report.build import ReportOptions, make_report_from
+from ablate.report.unrecorded import MARK, stamp, status_of
+
+ROOT = Path(__file__).resolve().parents[3]
+REPORTS = ROOT / "reports"
+PUBLISHED = sorted(d for d in REPORTS.iterdir() if (d / "provenance.json").is_file())
+WITH_RECORDS = [d for d in PUBLISHED if (d / "records").is_dir()]
+TABLES = ("per_task.md", "per_task.csv", "summary.md", "summary.csv", "changes.md")
+
+
+def _provenance(folder: Path) -> dict:
+    return json.loads((folder / "provenance.json").read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("folder", WITH_RECORDS, ids=lambda d: d.name)
+def test_a_published_report_is_recomputed_from_its_records(folder: Path, tmp_path) -> None:
+    """Every table of the committed report, from its records alone (no tracking store), with
+    the options and replicate seed it was made with (its provenance's report_options)."""
+    chosen = _provenance(folder)["report_options"]
+    options = ReportOptions(formats=("md", "csv"), **chosen)
+    make_report_from(folder / "records", None, tmp_path, options)
+    for name in TABLES:
+        if (folder / name).is_file():
+            assert (tmp_path / name).read_text() == (folder / name).read_text(), name
+
+
+def test_at_least_one_published_report_carries_its_records() -> None:
+    assert WITH_RECORDS, "no report under reports/ has records/: the recompute test checks none"
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize(
+    "folder", [d for d in PUBLISHED if d not in WITH_RECORDS], ids=lambda d: d.name
+)
+def test_a_report_without_records_says_so(folder: Path) -> None:
+    provenance = _provenance(folder)
+    assert provenance["records"]["available"] is False and provenance["records"]["reason"]
+    assert provenance["status"] == status_of({**provenance, "status": None})
+    for name in ("per_task.md", "summary.md", "per_task.tex", "summary.tex"):
+        if (folder / name).is_file():
+            assert MARK in (folder / name).read_text(), name
+    if (folder / "rollouts.md").is_file():
+        assert "](/" not in (folder / "rollouts.md").read_text()  # no local paths linked
+
+
+@pytest.mark.fast
+def test_a_status_sentence_in_the_readme_is_its_reports_provenance() -> None:
+    """A paragraph of README.md or docs/results.md that names a published report states its
+    state exactly as the report's provenance does (never "training" from memory)."""
+    for doc in (ROOT / "README.md", ROOT / "docs" / "results.md"):
+        paragraphs = re.split(r"\n\s*\n|\n(?=- )", doc.read_text(encoding="utf-8"))
+        for folder in PUBLISHED:
+            status = _provenance(folder)["status"]
+            naming = [p for p in paragraphs if f"**`reports/{folder.name}/`**" in p]
+            for paragraph in naming:
+                assert status in " ".join(paragraph.split()), (doc.name, folder.name, status)
+
+
+@pytest.mark.fast
+def test_stamping_is_idempotent_and_refuses_a_report_with_records(tmp_path) -> None:
+    legacy = next(d for d in PUBLISHED if d not in WITH_RECORDS)
+    copy = tmp_path / legacy.name
+    shutil.copytree(legacy, copy)
+    assert stamp(copy, "gone.") == []  # already stamped: nothing changes
+    (copy / "records").mkdir()
+    with pytest.raises(SystemExit, match="has records"):
+        stamp(copy, "gone.")
