@@ -72,7 +72,7 @@ def test_a_damaged_store_is_one_line_naming_the_file(stored, tmp_path, damage) -
     wd, spec = stored
     db = wd.root / "mlflow.db"
     damage(db)
-    for args in COMMANDS:
+    for args in [*COMMANDS, ["run", "SPEC"]]:  # run: refused before Ray or training start
         result = _run(args, wd, spec, tmp_path)
         text = result.output + (result.stderr or "")
         assert result.exit_code == 2, (args, text)
