@@ -151,7 +151,7 @@ def test_checkpoint_resume_gives_the_identical_next_loss(
 
     def interrupt(epoch: int, _policy: object) -> None:
         if epoch == 2:
-            raise KeyboardInterrupt  # dies right after epoch 2, before its checkpoint
+            raise KeyboardInterrupt  # dies in epoch 2's evaluation, after its checkpoint
 
     ckpt = tmp_path / "ckpt"
     with pytest.raises(KeyboardInterrupt):
@@ -164,8 +164,8 @@ def test_checkpoint_resume_gives_the_identical_next_loss(
         checkpoint_dir=ckpt,
         log=lambda m, s: resumed.__setitem__(s, m["loss"]),
     )
-    assert result.resumed_from_epoch == 1 and sorted(resumed) == [2, 3]
-    assert resumed[2] == full[2] and resumed[3] == full[3]
+    assert result.resumed_from_epoch == 2 and sorted(resumed) == [3]
+    assert resumed[3] == full[3]
     reloaded = load_policy(result.checkpoint)
     assert reloaded.cfg.backbone == "act"
     obs = _batch()["obs"]

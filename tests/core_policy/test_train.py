@@ -42,7 +42,7 @@ def test_checkpoint_resume_gives_the_identical_next_loss(
             on_epoch_end=interrupt,
             checkpoint_every=1,
         )
-    # epoch 2's checkpoint is written after the hook, so the saved state is epoch 1's
+    # epoch 2's checkpoint is written before the hook: the saved state is epoch 2's
     resumed: dict[int, float] = {}
     result = train(
         cfg,
@@ -51,9 +51,9 @@ def test_checkpoint_resume_gives_the_identical_next_loss(
         checkpoint_dir=ckpt_dir,
         log=lambda m, s: resumed.__setitem__(s, m["loss"]),
     )
-    assert result.resumed_from_epoch == 1
-    assert sorted(resumed) == [2, 3]
-    assert resumed[2] == full[2] and resumed[3] == full[3]
+    assert result.resumed_from_epoch == 2
+    assert sorted(resumed) == [3]
+    assert resumed[3] == full[3]
 
 
 def test_hooks_and_checkpoint_reload(synthetic_zarr: Path, tmp_path: Path) -> None:

@@ -117,7 +117,7 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp
             text = page.inner_text("body")
             page.screenshot(path=str(tmp_path / "compare.png"))
             page.goto(table, wait_until="domcontentloaded", timeout=60_000)
-            page.get_by_text("matching runs").first.wait_for(timeout=90_000)
+            page.get_by_text("3 matching runs").first.wait_for(timeout=90_000)  # parent + 2
             runs_text = page.inner_text("body")
             page.screenshot(path=str(tmp_path / "runs.png"))
             browser.close()
