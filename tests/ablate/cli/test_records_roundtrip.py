@@ -18,6 +18,7 @@ from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.report.build import ReportOptions, make_report
 from ablate.spec.loading import load_spec
+from ablate.tracking.mlflow_reader import MlflowReader
 from ablate.workdir import Workdir
 from tests.ablate.conftest import tiny_study
 
@@ -65,13 +66,19 @@ def test_a_study_moved_whole_trains_nothing_and_reports_the_same(
 ) -> None:
     wd_a, spec_path, report_a = trained_a
     records = tmp_path / "records"
-    out = runner.invoke(
-        app, ["export", str(spec_path), "--workdir", str(wd_a.root), "--out", str(records)]
-    )
+    args = ["export", str(spec_path), "--workdir", str(wd_a.root), "--out", str(records)]
+    out = runner.invoke(app, [*args, "--checkpoints"])  # a move: the checkpoints travel too
     assert out.exit_code == 0, out.output
+    carried = {p.read_bytes() for p in (records / "checkpoints").iterdir()}
+    assert len(carried) == 2
     wd_b = _workdir(tmp_path / "b", demo_cache)
     done = runner.invoke(app, ["import", str(records), "--workdir", str(wd_b.root)])
     assert done.exit_code == 0 and "2 run(s) imported" in done.output, done.output
+    print(f"ablate import: {done.output.strip()}")
+    reader = MlflowReader(wd_b.tracking_uri)
+    for rec in reader.runs("moved"):  # B holds A's final checkpoints, byte for byte
+        local = reader.checkpoint(rec, tmp_path / "ckpt" / rec.run_key)
+        assert local is not None and local.read_bytes() in carried
     spec = load_spec(spec_path)
     outcome = run_study(spec, plan(spec), wd_b, max_parallel=2)
     print(f"ablate run in B: {[(o.run.name, o.status) for o in outcome.outcomes]}")
