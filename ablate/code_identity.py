@@ -29,22 +29,18 @@ import core_policy
 
 # Bump by hand whenever training, sampling or evaluation numbers can change, so old results are
 # not reused (the numerics digest below is the tripwire that makes forgetting it fail a test).
+# -6: common random numbers within a seed (core_policy.streams): initial weights keyed by (seed,
+#     module path), each training step's draws by (seed, purpose, step);
 # -5: GEMM convolutions (training and sampling), critical-point PointNet backward, lerp EMA,
 #     channels-last max-pool (same maths, new rounding; never bumped when they landed);
 # -4: MetaWorld episode seeds re-seed one env (new initial states, demos GENERATOR_VERSION 2);
 # -3: fused AdamW, foreach EMA, reordered float sums in the policy (same maths, new rounding);
 # -2: per-episode diffusion noise in evaluation.
-CODE_VERSION = "2026.12-5"
+CODE_VERSION = "2026.12-6"
 
-# Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed.
-# Reviewed without a bump: core_policy/ema.py holding diffusers' EMA schedule and state itself
-# (the same decays and lerp update; tests/core_policy/test_ema.py), 2026-12-23; MetaWorld's MT1
-# built with one goal instead of 50 (reset replaces the goal; the same episodes frame for frame,
-# tests/core_policy/test_envs_metaworld_reset.py), 2026-12-23; the checkpoint of an evaluated
-# epoch written before its evaluation, which runs on the training RNG streams saved and restored
-# (evaluation draws nothing from them: a tiny dp3 and ours, 6 epochs and 3 evaluations, gave
-# the same losses and episode rows before and after), 2026-12-23.
-NUMERICS_DIGEST = "62dc1cb8f8f353ee"
+# Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed:
+# set with the bump to -6 (2026-12-23).
+NUMERICS_DIGEST = "42f41d1c782d0a69"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from core_policy.config import ACTConfig, PolicyConfig
+from core_policy.streams import ACT_STYLE, StepDraws, normal_like
 
 
 def sinusoid_table(n_positions: int, dim: int) -> torch.Tensor:
@@ -65,6 +66,10 @@ class CVAEEncoder(nn.Module):
         self.register_buffer("pos", sinusoid_table(horizon + 2, d), persistent=False)
         self.encoder = _encoder(cfg, cfg.cvae_layers)
         self.to_latent = nn.Linear(d, 2 * cfg.latent_dim)
+
+    def reset_parameters(self) -> None:
+        """The CLS token's initial value (zeros; the layers reset themselves)."""
+        nn.init.zeros_(self.cls)
 
     def forward(
         self, state: torch.Tensor, action: torch.Tensor
@@ -109,6 +114,12 @@ class ACTBackbone(nn.Module):
         self.head = nn.Linear(d, cfg.action_dim)
         self.cvae = CVAEEncoder(a, cfg.state_dim, cfg.action_dim, h.horizon)
 
+    def reset_parameters(self) -> None:
+        """The learned positions and queries, N(0, 0.02^2) as at construction (the layers
+        reset themselves)."""
+        nn.init.normal_(self.token_pos, std=0.02)
+        nn.init.normal_(self.queries, std=0.02)
+
     def tokens(
         self,
         frames: torch.Tensor,
@@ -148,11 +159,12 @@ class ACTBackbone(nn.Module):
         action: torch.Tensor,
         task: torch.Tensor | None = None,
         trend: torch.Tensor | None = None,
+        draws: StepDraws | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(L1 over the chunk, KL of the style posterior); ``action`` (B, H, A) normalized,
         ``state`` (B, D_s) the current frame's normalized state."""
         mu, logvar = self.cvae(state, action)
-        style = mu + torch.randn_like(mu) * (0.5 * logvar).exp()  # reparameterised z
+        style = mu + normal_like(mu, draws, ACT_STYLE) * (0.5 * logvar).exp()  # reparameterised
         pred = self(frames, style, task, trend)
         return F.l1_loss(pred.float(), action), kl_to_standard_normal(mu.float(), logvar.float())
 

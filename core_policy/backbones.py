@@ -15,7 +15,8 @@ says:
   token, projected inside the backbone (``act.trend_proj``) from ``Encoded.trend``.
 - ``condition(enc, hook)``: its condition for one window, computed once per call (the UNet's is
   shared by every denoising step).
-- ``training_loss(cond, action)``: its loss and named loss terms (metrics); the policy adds the
+- ``training_loss(cond, action, draws)``: its loss and named loss terms (metrics), its random
+  numbers from ``draws`` (core_policy.streams; None: torch's global stream); the policy adds the
   trend pathway's future-target loss, the same for every backbone.
 - ``generate(cond, generator, noise)``: a chunk of H normalized actions (B, H, A).
 - ``executable(actions, episode)``: which of the chunk's actions (env units) to execute.
@@ -47,6 +48,13 @@ from torch import nn
 
 from core_policy.act import ACTBackbone, TemporalEnsembler
 from core_policy.config import PolicyConfig
+from core_policy.streams import (
+    DIFFUSION_NOISE,
+    DIFFUSION_TIMESTEPS,
+    StepDraws,
+    integers,
+    normal_like,
+)
 from core_policy.unet import ConditionalUnet1D, CrossAttention, GatedFiLM
 
 
@@ -96,9 +104,10 @@ class PolicyBackbone(nn.Module):
         raise NotImplementedError
 
     def training_loss(
-        self, cond: Any, action: torch.Tensor
+        self, cond: Any, action: torch.Tensor, draws: StepDraws | None = None
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """(loss, named terms) for ``action`` (B, H, A), normalized."""
+        """(loss, named terms) for ``action`` (B, H, A), normalized; random numbers from
+        ``draws``, one stream per purpose (None: torch's global stream)."""
         raise NotImplementedError
 
     def generate(
@@ -212,11 +221,11 @@ class UNetBackbone(ConditionalUnet1D, PolicyBackbone):
         return UNetCondition(torch.cat(parts, dim=-1), frames)
 
     def training_loss(
-        self, cond: UNetCondition, action: torch.Tensor
+        self, cond: UNetCondition, action: torch.Tensor, draws: StepDraws | None = None
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        noise = torch.randn_like(action)  # (B, H, A); drawn before the timesteps (RNG order)
+        noise = normal_like(action, draws, DIFFUSION_NOISE)  # (B, H, A); before the timesteps
         steps = self.noise_scheduler.config.num_train_timesteps
-        t = torch.randint(0, steps, (len(action),), device=action.device)
+        t = integers(steps, len(action), action.device, draws, DIFFUSION_TIMESTEPS)  # (B,)
         noisy = self.noise_scheduler.add_noise(action, noise, t)
         pred = self(noisy, t, cond.global_cond, cond.tokens)
         target = action if self.policy_cfg.diffusion.prediction_type == "sample" else noise
@@ -279,10 +288,10 @@ class ACTPolicyBackbone(ACTBackbone, PolicyBackbone):
         return enc  # the tokens are built in ACTBackbone.tokens: [style; task; u_t; frames]
 
     def training_loss(
-        self, cond: Encoded, action: torch.Tensor
+        self, cond: Encoded, action: torch.Tensor, draws: StepDraws | None = None
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         current = cond.state[:, -1]  # (B, D_s): the frame the chunk starts acting from
-        l1, kl = self.loss(cond.frames, current, action, cond.task, cond.trend)
+        l1, kl = self.loss(cond.frames, current, action, cond.task, cond.trend, draws)
         return l1 + self.cfg.kl_weight * kl, {"loss_action": l1, "loss_kl": kl}
 
     def generate(

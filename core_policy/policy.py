@@ -12,6 +12,7 @@ from core_policy.config import PolicyConfig
 from core_policy.encoders import FrameEncoder
 from core_policy.kernels import set_fast_kernels
 from core_policy.normalizer import LimitsNormalizer
+from core_policy.streams import StepDraws
 from core_policy.trend import TrendPathway
 
 
@@ -90,28 +91,38 @@ class MTGPolicy(nn.Module):
         return Encoded(torch.cat([f_p, f_q], dim=-1), state, task, z, u)
 
     # --- training -----------------------------------------------------------------------------
-    def compute_loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+    def compute_loss(
+        self, batch: dict[str, Any], draws: StepDraws | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """The backbone's loss + lambda_future * L_future; metrics: ``loss``, the backbone's
-        terms (UNet: loss_diff; ACT: loss_action, loss_kl), ``loss_future``."""
+        terms (UNet: loss_diff; ACT: loss_action, loss_kl), ``loss_future``. ``draws``: the
+        step's random numbers by purpose (core_policy.streams; train() passes them, so that
+        variants of one seed share them); None draws from torch's global stream."""
+        if draws is not None:
+            draws.seed_dropout()
         enc = self.encode(batch["obs"])
         backbone = self.backbone
         cond = backbone.condition(enc, self.fuse)
         action = self.normalizer.normalize("action", batch["action"])  # (B, H, A)
-        loss, terms = backbone.training_loss(cond, action)
-        loss, loss_future = self._with_future_loss(loss, enc.z, batch["future"])
+        loss, terms = backbone.training_loss(cond, action, draws)
+        loss, loss_future = self._with_future_loss(loss, enc.z, batch["future"], draws)
         metrics = {"loss": float(loss.detach())}
         metrics |= {name: float(term.detach()) for name, term in terms.items()}
         metrics["loss_future"] = float(loss_future.detach())
         return loss, metrics
 
     def _with_future_loss(
-        self, loss: torch.Tensor, z: torch.Tensor | None, future: torch.Tensor
+        self,
+        loss: torch.Tensor,
+        z: torch.Tensor | None,
+        future: torch.Tensor,
+        draws: StepDraws | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(loss + lambda_future * L_future, L_future): the trend pathway's auxiliary term, the
         same for either backbone; L_future is logged even when lambda is 0 (no_future_loss)."""
         if self.trend is None or z is None:
             return loss, torch.zeros((), device=loss.device)
-        loss_future = self.trend.future_loss(z.float(), future)
+        loss_future = self.trend.future_loss(z.float(), future, draws)
         if self.cfg.trend.lambda_future > 0:
             loss = loss + self.cfg.trend.lambda_future * loss_future
         return loss, loss_future

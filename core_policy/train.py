@@ -32,6 +32,7 @@ from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.data import ReplayBuffer, WindowSampler, iterate_batches
 from core_policy.ema import LerpEMAModel
 from core_policy.policy import MTGPolicy
+from core_policy.streams import StepDraws, init_parameters
 
 LogFn = Callable[[dict[str, float], int], None]
 EpochHook = Callable[[int, MTGPolicy], dict[str, float] | None]
@@ -119,7 +120,8 @@ def train(
     _seed_everything(train_cfg.seed)
     buffer = ReplayBuffer.load(dataset_path)
     sampler = build_sampler(policy_cfg, train_cfg, buffer)
-    policy = fit_policy(policy_cfg, buffer).to(device)
+    # Initial weights keyed by (seed, module path): a module two variants share starts equal.
+    policy = init_parameters(fit_policy(policy_cfg, buffer), train_cfg.seed).to(device)
     ema_policy = copy.deepcopy(policy).eval() if train_cfg.use_ema else None
     steps_per_epoch = -(-len(sampler) // train_cfg.batch_size)
     step = make_train_step(
@@ -293,8 +295,12 @@ class TrainStep:
         )
 
     def __call__(self, batch: dict[str, Any]) -> dict[str, float]:
+        # This step's random numbers, keyed by (run seed, purpose, step): the same in every
+        # variant of the seed wherever it has the same parts, and in a resumed run (the
+        # schedule's step count is restored with it). core_policy.streams.
+        draws = StepDraws(self.cfg.seed, self.lr_scheduler.last_epoch)
         with self.autocast:
-            loss, metrics = self.policy.compute_loss(batch)
+            loss, metrics = self.policy.compute_loss(batch, draws)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {float(loss.detach())}")
         self.optimizer.zero_grad(set_to_none=True)

@@ -14,6 +14,7 @@ from torch import nn
 
 from core_policy.config import PolicyConfig
 from core_policy.encoders import FrameEncoder
+from core_policy.streams import TREND_NOISE, TREND_TIMESTEPS, StepDraws, integers, normal_like
 from core_policy.unet import SinusoidalPosEmb
 
 
@@ -27,7 +28,9 @@ class MLPHead(nn.Module):
     def predict(self, z: torch.Tensor) -> torch.Tensor:
         return self.linear(z)  # (B, 8K)
 
-    def loss(self, z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    def loss(
+        self, z: torch.Tensor, target: torch.Tensor, draws: StepDraws | None = None
+    ) -> torch.Tensor:
         return F.mse_loss(self.predict(z), target)
 
 
@@ -59,9 +62,11 @@ class DiffusionHead(nn.Module):
     def _denoise(self, y: torch.Tensor, t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([y, self.time(t), z], dim=-1))
 
-    def loss(self, z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        noise = torch.randn_like(target)
-        t = torch.randint(0, self.steps, (len(target),), device=target.device)
+    def loss(
+        self, z: torch.Tensor, target: torch.Tensor, draws: StepDraws | None = None
+    ) -> torch.Tensor:
+        noise = normal_like(target, draws, TREND_NOISE)  # the trend pathway's own streams
+        t = integers(self.steps, len(target), target.device, draws, TREND_TIMESTEPS)
         noisy = self.scheduler.add_noise(target, noise, t)
         return F.mse_loss(self._denoise(noisy, t, z), target)
 
@@ -126,9 +131,11 @@ class TrendPathway(nn.Module):
             return self.psi(self.head.predict(z))
         return self.psi(z)
 
-    def future_loss(self, z: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
+    def future_loss(
+        self, z: torch.Tensor, future: torch.Tensor, draws: StepDraws | None = None
+    ) -> torch.Tensor:
         # future: (B, K, 2, 4) in the benchmark's own frame, not normalized (paper)
-        return self.head.loss(z, future.flatten(1))
+        return self.head.loss(z, future.flatten(1), draws)
 
 
 _TIME_DIM = 32  # the denoiser's timestep embedding

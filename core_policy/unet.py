@@ -114,10 +114,15 @@ class GatedFiLM(nn.Module):
         self.alpha = nn.Linear(cond_dim, channels)
         self.beta = nn.Linear(cond_dim, channels)
         self.gate = nn.Linear(cond_dim, channels)
+        self.gate_bias = gate_bias
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Over the Linear layers' own init: alpha, beta zero (the identity), the gate's bias."""
         for lin in (self.alpha, self.beta):
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
-        nn.init.constant_(self.gate.bias, gate_bias)
+        nn.init.constant_(self.gate.bias, self.gate_bias)
 
     def condition(
         self, cond: torch.Tensor, act: torch.Tensor | None = None
@@ -155,6 +160,10 @@ class CrossAttention(nn.Module):
         self.attn = nn.MultiheadAttention(
             channels, heads, kdim=token_dim, vdim=token_dim, batch_first=True
         )
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Over the attention's own init: the output projection zero (the identity)."""
         nn.init.zeros_(self.attn.out_proj.weight)
         nn.init.zeros_(self.attn.out_proj.bias)
 

@@ -50,7 +50,7 @@ class ChunkMLP(PolicyBackbone):
         return torch.cat(parts, dim=-1)  # (B, N * d + te + psi)
 
     def training_loss(
-        self, cond: torch.Tensor, action: torch.Tensor
+        self, cond: torch.Tensor, action: torch.Tensor, draws: Any = None
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         loss = F.mse_loss(self.generate(cond, None, None), action)
         return loss, {"loss_mlp": loss}

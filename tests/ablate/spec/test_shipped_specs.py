@@ -115,7 +115,7 @@ def test_ablations_spec_plans_every_run_of_the_three_axis_studies(tmp_path: Path
 
     combined = keys("ablations.yaml")
     planned = set().union(*combined.values())
-    for name in ("guidance.yaml", "offsets.yaml", "injection.yaml"):
+    for name in ("guidance.yaml", "offsets.yaml", "injection.yaml", "seed_blocks.yaml"):
         for variant, wanted in keys(name).items():
             assert wanted <= planned, f"{name}: {variant} is not planned by ablations.yaml"
     spec = load_spec(SPECS / "ablations.yaml")
