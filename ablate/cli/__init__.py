@@ -109,6 +109,16 @@ def plan(
             help="with --design: also estimate the wall time on N Ray nodes like this machine",
         ),
     ] = None,
+    seed_correlation: Annotated[
+        float | None,
+        typer.Option(
+            "--seed-correlation",
+            min=0.0,
+            max=0.99,
+            help="with --design: the correlation of two variants' seed effects at one seed "
+            "(seeds as blocks; default: measured by earlier studies in the work directory)",
+        ),
+    ] = None,
 ) -> None:
     """List the runs a spec expands to (before anything trains), with their status."""
     from ablate.execution.progress import print_rows
@@ -118,7 +128,8 @@ def plan(
     with user_errors():
         study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         if design:
-            _print_design(study, Workdir.resolve(workdir, tracking_uri), effect, nodes, json_)
+            wd = Workdir.resolve(workdir, tracking_uri)
+            _print_design(study, wd, effect, nodes, json_, seed_correlation)
             return
         rows = plan_rows(study, make_plan(study), Workdir.resolve(workdir, tracking_uri))
     if json_:
@@ -128,11 +139,14 @@ def plan(
 
 
 def _print_design(
-    study: StudySpec, wd: Workdir, effect: float | None, nodes: int | None, json_: bool
-) -> None:
+    study: StudySpec, wd: Workdir, effect: float | None, nodes: int | None, json_: bool,
+    seed_correlation: float | None = None,
+) -> None:  # fmt: skip
     from ablate.report.design import design_and_cost
 
-    report, cost = design_and_cost(study, wd, effect, nodes, note=err.print)
+    report, cost = design_and_cost(
+        study, wd, effect, nodes, note=err.print, seed_corr=seed_correlation
+    )
     if json_:
         typer.echo(json.dumps(report.to_json() | cost.to_json(), indent=2))
     else:

@@ -249,6 +249,8 @@ class CostReport:
     by_seeds: DesignCost | None = None
     by_episodes: DesignCost | None = None
     seed_floor_pp: float | None = None  # MDE with unlimited episodes at the current seeds
+    seeds_independent: int | None = None  # the seeds the effect needs assuming independence
+    blocked: bool = False  # the smallest designs assume seeds as blocks
 
     def to_json(self) -> dict[str, Any]:
         here = self.current.here if self.current else None
@@ -277,6 +279,8 @@ class CostReport:
                 "seed_floor_pp": None
                 if self.seed_floor_pp is None
                 else round(self.seed_floor_pp, 3),
+                "seeds_as_blocks": self.blocked,
+                "seeds_independent": self.seeds_independent,
             }
         return out
 
@@ -298,13 +302,20 @@ class CostReport:
         if self.effect_pp is None:
             return out
         d, e = self.design, f"{self.effect_pp:g} pp"
+        how = " with seeds as blocks" if self.blocked else ""
         if self.by_seeds is not None:
             out.append(
-                f"a {e} effect needs {self.by_seeds.seeds} seed(s) at {d.tasks} task(s) x "
+                f"a {e} effect needs {self.by_seeds.seeds} seed(s){how} at {d.tasks} task(s) x "
                 f"{d.episodes} episodes: {self.by_seeds.when(self.nodes)}"
             )
         else:
             out.append(f"a {e} effect is out of reach of any number of seeds up to the limit")
+        if self.blocked:
+            alone = (
+                "out of reach" if self.seeds_independent is None
+                else f"{self.seeds_independent} seed(s)"
+            )  # fmt: skip
+            out.append(f"assuming independent seeds it needs {alone}")
         if self.by_episodes is not None:
             out.append(
                 f"a {e} effect needs {self.by_episodes.episodes} episodes per task and "

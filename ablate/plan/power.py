@@ -8,9 +8,13 @@ report's intervals carry (see :mod:`ablate.uncertainty`):
   2 p (1 - p) (1 - rho) / n, with p the success rate and rho the correlation of the paired
   outcomes (rho = 0 by default: no credit for pairing, the conservative choice);
 - seeds: each variant's run differs from its expectation by a seed effect of SD sigma, so a
-  difference of two cells with S seeds each carries 2 sigma^2 / S. With per-task training each
-  task's runs have their own seed effects (the variance of the mean over M tasks is divided by
-  M); one mixed-training run serves every task, so its seed effect is not averaged away.
+  difference of two cells with S seeds each carries 2 sigma^2 / S when the variants of a seed
+  share nothing (independent seeds), and 2 sigma^2 (1 - r) / S when their seed effects are
+  correlated at r (seeds as blocks: ablate.report.seed_blocks; the report measures r from 2
+  seeds on, the planner takes it from earlier studies or ``--seed-correlation``). With
+  per-task training each task's runs have their own seed effects (the variance of the mean
+  over M tasks is divided by M); one mixed-training run serves every task, so its seed effect
+  is not averaged away.
 
 Repeated evaluations of one run (``best_k_mean`` over K epochs) are not independent draws and
 are not counted: a run contributes one evaluation's episodes. p and sigma are stated defaults
@@ -42,6 +46,14 @@ class Assumptions:
     seed_sd: float = DEFAULT_SEED_SD
     episode_corr: float = 0.0
     source: str = "ablate defaults (p = 0.5, seed SD 10 pp, no pairing credit)"
+    seed_corr: float | None = None  # two variants' seed effects at one seed; None: unknown
+    seed_corr_source: str = ""
+
+    def independent(self) -> Assumptions:
+        """The same, with the variants of a seed assumed to share nothing."""
+        from dataclasses import replace
+
+        return replace(self, seed_corr=None, seed_corr_source="")
 
 
 @dataclass(frozen=True)
@@ -63,11 +75,18 @@ class Design:
         )
 
 
+def blocked(design: Design, a: Assumptions) -> bool:
+    """Whether the report will treat seeds as blocks: a correlation is assumed and at least
+    two seeds let the report measure the interaction (one seed: independent seeds)."""
+    return a.seed_corr is not None and design.seeds >= 2
+
+
 def delta_sd(design: Design, a: Assumptions) -> float:
     """SD of the paired difference of two variants' mean success (fractions)."""
     p, n, s, m = a.success_rate, design.episodes, design.seeds, design.tasks
     episode = 2 * p * (1 - p) * (1 - a.episode_corr) / n
-    seed = 2 * a.seed_sd**2
+    share = (a.seed_corr or 0.0) if blocked(design, a) else 0.0
+    seed = 2 * a.seed_sd**2 * (1 - share)
     if design.training == "mixed":
         return math.sqrt(seed / s + episode / (s * m))
     return math.sqrt((seed + episode) / (s * m))
@@ -84,6 +103,8 @@ class DesignReport:
     variants: list[dict[str, Any]] = field(default_factory=list)
     effect_pp: float | None = None
     clipping: dict[str, Clipping] = field(default_factory=dict)
+    independent_half_width_pp: float | None = None  # the same, assuming independent seeds
+    independent_mde_pp: float | None = None
 
     @property
     def resolvable(self) -> bool | None:
@@ -99,6 +120,11 @@ class DesignReport:
             "baseline": self.baseline,
             "delta_half_width_pp": round(self.delta_half_width_pp, 3),
             "min_detectable_effect_pp": round(self.min_detectable_effect_pp, 3),
+            "seeds_as_blocks": blocked(self.design, self.assumptions),
+            "independent_seeds": {
+                "delta_half_width_pp": _r3(self.independent_half_width_pp),
+                "min_detectable_effect_pp": _r3(self.independent_mde_pp),
+            },
             "effect_pp": self.effect_pp,
             "resolvable": self.resolvable,
             "seed_sd_observable": self.design.seeds >= 2,
@@ -120,7 +146,19 @@ class DesignReport:
             f"{100 * a.seed_sd:.1f} pp, paired-episode correlation {a.episode_corr:.2f} "
             f"[{a.source}]",
             f"Δ vs {self.baseline}: expected 95% half-width ±{self.delta_half_width_pp:.1f} pp; "
-            f"minimum detectable effect at 80% power {self.min_detectable_effect_pp:.1f} pp",
+            f"minimum detectable effect at 80% power {self.min_detectable_effect_pp:.1f} pp"
+            + (
+                f" (seeds as blocks: variants of one seed correlated at {a.seed_corr:.2f} "
+                f"[{a.seed_corr_source}]); assuming independent seeds "
+                f"±{self.independent_half_width_pp:.1f} pp, {self.independent_mde_pp:.1f} pp"
+                if blocked(d, a)
+                else " (independent seeds"
+                + (
+                    "; one seed cannot show how much the variants of a seed share)"
+                    if d.seeds < 2
+                    else "; --seed-correlation R shows what seeds as blocks would gain)"
+                )
+            ),
         ]
         if d.seeds < 2:
             out.append(
@@ -152,6 +190,7 @@ def design_report(
     a = assumptions or Assumptions()
     design = Design.of(spec)
     sd = 100 * delta_sd(design, a)
+    independent = 100 * delta_sd(design, a.independent())
     variants = [
         {"variant": v.name, "axis": v.axis}
         | ({} if v.name == spec.baseline else {
@@ -169,4 +208,10 @@ def design_report(
         variants,
         effect_pp,
         clipping or {},
+        Z_95 * independent,
+        (Z_95 + Z_80) * independent,
     )
+
+
+def _r3(value: float | None) -> float | None:
+    return None if value is None else round(value, 3)

@@ -362,6 +362,11 @@ def study_cost(
     if effect_pp is None:
         return report
     seeds = smallest(design, assumptions, effect_pp, "seeds", MAX_SEEDS)
+    report.blocked = assumptions.seed_corr is not None
+    if report.blocked:
+        report.seeds_independent = smallest(
+            design, assumptions.independent(), effect_pp, "seeds", MAX_SEEDS
+        )
     if seeds is not None:
         ws = None if works is None else with_seeds(works, seeds)
         report.by_seeds = costed(seeds, design.episodes, ws)

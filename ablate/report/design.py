@@ -8,12 +8,14 @@ checkpoint rules and seed-variance estimate; the planner's models (:mod:`ablate.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
 from ablate.plan.cost import CostReport
 from ablate.plan.power import Assumptions, DesignReport, design_report
 from ablate.plan.throughput import study_cost
+from ablate.records import MIXED
 from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.seed_variance import estimate_seed_variance
@@ -39,6 +41,7 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
     """
     wanted = set(tasks)
     rates, between, episode, df, names = [], 0.0, 0.0, 0, []
+    corr_sum, corr_df = 0.0, 0  # the studies' seed-block correlations, weighted by their df
     for study in list_studies(tracking_uri):
         rule = CheckpointRule.parse(load_study_info(tracking_uri, study).checkpoint_rule)
         records = [r for r in load_study_runs(tracking_uri, study) if not r.imported]
@@ -49,7 +52,13 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
         if candidates.empty:
             continue
         evidence = build_evidence(candidates, load_episode_outcomes(tracking_uri, records))
-        sv = estimate_seed_variance(evidence, best_k(rule))
+        mixed = any(r.task == MIXED for r in records)
+        sv = estimate_seed_variance(evidence, best_k(rule), mixed=mixed)
+        rho = sv.correlation()
+        level = sv.blocks.level if sv.blocks is not None else None
+        if rho is not None and level is not None:
+            corr_sum += rho * level.df
+            corr_df += level.df
         rates += [r.point(best_k(rule)) for t in evidence.values() for rs in t.values() for r in rs]
         if sv.cell is not None:
             between += sv.cell.between * sv.df
@@ -65,13 +74,18 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
     else:
         sd = DEFAULT_SEED_SD
         source = f"success measured in {', '.join(names)}; seed SD 10 pp default (one seed)"
-    return Assumptions(rate, sd, 0.0, source)
+    seed_corr = corr_sum / corr_df if corr_df else None
+    where = f"measured in {', '.join(names)} ({corr_df} interaction df)" if corr_df else ""
+    return Assumptions(rate, sd, 0.0, source, seed_corr, where)
 
 
-def design_report_in(spec: StudySpec, wd: Workdir, effect_pp: float | None) -> DesignReport:
+def design_report_in(
+    spec: StudySpec, wd: Workdir, effect_pp: float | None, seed_corr: float | None = None
+) -> DesignReport:
     """The design report of ``spec`` in work directory ``wd``: assumptions measured by its earlier
-    studies when there are any, clipped-target fractions from its demo cache or the benchmark's
-    expert-length table."""
+    studies when there are any (``seed_corr``, the correlation of two variants' seed effects at
+    one seed, given overrides the measured one), clipped-target fractions from its demo cache or
+    the benchmark's expert-length table."""
     from ablate.plan.clipping import clipped_fractions
     from ablate.spec.loading import resolve_variants
     from ablate.tracking.tracker import Tracker
@@ -82,6 +96,10 @@ def design_report_in(spec: StudySpec, wd: Workdir, effect_pp: float | None) -> D
         else None
     )
     clipping = clipped_fractions(spec, resolve_variants(spec), wd.data_dir)
+    if seed_corr is not None:
+        measured = dataclasses.replace(
+            measured or Assumptions(), seed_corr=seed_corr, seed_corr_source="--seed-correlation"
+        )
     return design_report(spec, measured, effect_pp, clipping)
 
 
@@ -91,12 +109,13 @@ def design_and_cost(
     effect_pp: float | None,
     nodes: int | None,
     note: Callable[[str], None] = print,
+    seed_corr: float | None = None,
 ) -> tuple[DesignReport, CostReport]:
     """What `ablate plan SPEC --design` prints: the design report and the study's cost."""
     from ablate.plan.runs import plan
     from ablate.tracking.timings import finished_runs
 
-    report = design_report_in(spec, wd, effect_pp)
+    report = design_report_in(spec, wd, effect_pp, seed_corr)
     finished, measured = finished_runs(wd)
     cost = study_cost(
         spec, plan(spec), wd.data_dir, finished, measured, report.design, report.assumptions,

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ablate.report.run_draws import Evidence, RunEvidence, task_states
+from ablate.report.seed_blocks import BlockEstimate, estimate_blocks
 from ablate.types import DEFAULT_SEED_SD
 
 
@@ -60,6 +61,7 @@ class SeedVariance:
     prior_sd: float = DEFAULT_SEED_SD
     prior_source: str = "ablate default"
     mixed: bool = False  # one policy per seed serves every task
+    blocks: BlockEstimate | None = None  # the seed x variant interaction (seed_blocks.py)
 
     @property
     def df(self) -> int:
@@ -75,7 +77,7 @@ class SeedVariance:
                 f"seed-to-seed SD not observable with one seed per cell; assumed "
                 f"{100 * self.prior_sd:.1f} pp ({self.prior_source}), so the intervals "
                 f"under-cover if the real seed SD is larger"
-            )
+            ) + self.describe_blocks()
         n = self.cell.parts
         by = (
             "by policy: one per seed and variant, mixed training" if self.mixed
@@ -84,7 +86,70 @@ class SeedVariance:
         text = f"seed-to-seed SD estimated at {100 * self.sd:.1f} pp ({self.df} df {by})"
         if self.policy is not None:
             text += f"; {100 * np.sqrt(self.policy.value):.1f} pp for a policy's mean over tasks"
+        return text + self.describe_blocks()
+
+    @property
+    def level_value(self) -> float:
+        """The seed variance a Δ over tasks meets: per policy (mixed), else per cell."""
+        est = self.policy if self.policy is not None else self.cell
+        return est.value if est is not None else self.prior_sd**2
+
+    def correlation(self) -> float | None:
+        """The estimated correlation of two variants' run means at one seed (None: unknown)."""
+        level = self.blocks.level if self.blocks is not None else None
+        if level is None or self.level_value <= 0:
+            return None
+        return float(min(max(1.0 - level.value / self.level_value, 0.0), 1.0))
+
+    def describe_blocks(self) -> str:
+        """What the report assumes of the variants of one seed, for every caption."""
+        level = self.blocks.level if self.blocks is not None else None
+        if level is None:
+            return (
+                "; variants of one seed are assumed to share no seed effect (the seed x variant "
+                "interaction is not observable here), so each Δ keeps both variants' whole seed "
+                "variance"
+            )
+        rho = self.correlation()
+        text = (
+            f"; seeds as blocks: a Δ keeps the seed x variant interaction only, estimated at "
+            f"{100 * np.sqrt(level.value):.1f} pp ({level.df} df)"
+        )
+        if rho is not None:
+            text += f", a correlation of {rho:.2f} between two variants of one seed"
+        odd = sorted(self.blocks.heterogeneous) if self.blocks else []
+        if odd:
+            text += f"; {', '.join(odd)}: interaction larger than the others', its own estimate"
         return text
+
+    def interaction_draws(
+        self, reps: int, rng: np.random.Generator, tasks: int, label: str,
+        totals: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """(shared, task-specific) seed x variant interaction variance per replicate for
+        ``label``: all of the seed variance (``totals``) when it is not observable. Drawn from
+        its own estimate and never capped by the whole variance's draws (two noisy estimates
+        of one quantity at low correlation: a cap would cut the interaction's upper tail);
+        the block part is what the whole variance leaves, at least 0."""
+        shared_tot, specific_tot = totals
+        blocks = self.blocks
+        level = blocks.level if blocks is not None else None
+        if blocks is None or level is None:
+            return shared_tot, specific_tot
+        own = blocks.heterogeneous.get(label, level)
+        chi2 = rng.chisquare(own.df, size=reps)
+        drawn = np.maximum(own.ms * own.df / chi2 - own.noise, 0.0)
+        if not self.mixed or blocks.policy is None:
+            return np.zeros(reps), drawn
+        # One draw for both levels, as for the whole seed variance: they rest on the same
+        # policies, and independent draws would often invent a task-specific part.
+        cell = (
+            np.maximum(blocks.cell.ms * own.df / chi2 - blocks.cell.noise, 0.0)
+            if blocks.cell is not None else drawn
+        )  # fmt: skip
+        t = max(tasks, 2)
+        specific = np.minimum(np.maximum(cell - drawn, 0.0) * t / (t - 1), t * drawn)
+        return np.maximum(drawn - specific / t, 0.0), specific
 
     def draws(
         self, reps: int, rng: np.random.Generator, tasks: int
@@ -186,11 +251,12 @@ def estimate_seed_variance(
             between, part = _two_way(np.concatenate(tables, axis=1))
             policies.append((between, part, tables[0].shape[0] - 1))
     cell = _pool(cells)
+    blocks = estimate_blocks(evidence, best_k, mixed) if cell is not None else None
     if not mixed or cell is None:
-        return SeedVariance(cell, None, prior_sd, prior_source, mixed)
+        return SeedVariance(cell, None, prior_sd, prior_source, mixed, blocks)
     # Degrees of freedom by policy: the cells of one policy share its seed effect.
     cell = VarianceEstimate(cell.between, cell.episode_part, policy_df, cell.parts)
     policy = _pool(policies)
     if policy is not None:
         policy = VarianceEstimate(policy.between, policy.episode_part, policy_df, policy.parts)
-    return SeedVariance(cell, policy, prior_sd, prior_source, mixed)
+    return SeedVariance(cell, policy, prior_sd, prior_source, mixed, blocks)

@@ -137,8 +137,10 @@ class Posterior:
             strata.setdefault(cats.get(t, ""), []).append(i)
         self._strata = list(strata.values())
         self._cell_cache: dict[str, list[np.ndarray | None]] = {}
+        self._split_cache: dict[str, tuple[np.ndarray, ...]] = {}
+        self._z_cache: dict[tuple[str, ...], np.ndarray] = {}
 
-    @property
+    @cached_property
     def method(self) -> str:
         tasks = "tasks resampled within categories" if self.resample_tasks else "tasks fixed"
         return f"{METHOD}; {tasks}; {self.seed_variance.describe()}"
@@ -184,13 +186,46 @@ class Posterior:
         """(shared, task-specific) seed variance per replicate."""
         return self.seed_variance.draws(self.reps, self._rng("sigma"), len(self.tasks))
 
-    def _shift(self, label: str, task: str, seeds: int) -> np.ndarray:
-        """(reps,) seed noise of a cell's mean over ``seeds`` runs: shared by the label's tasks
-        (mixed training) plus the cell's own part."""
-        shared, specific = self._variance
-        z_shared = self._rng("seed effect", label).standard_normal(self.reps)
-        z_cell = self._rng("seed effect", label, task).standard_normal(self.reps)
-        return (z_shared * np.sqrt(shared) + z_cell * np.sqrt(specific)) / np.sqrt(seeds)
+    def _split(self, label: str) -> tuple[np.ndarray, ...]:
+        """(block shared, block task-specific, interaction shared, interaction task-specific)
+        seed variance per replicate for ``label``: the block part is common to every variant
+        of a seed, the interaction part its own (ablate.report.seed_blocks)."""
+        if label not in self._split_cache:
+            shared, specific = self._variance
+            own = self.seed_variance.blocks is not None and label in (
+                self.seed_variance.blocks.heterogeneous
+            )  # fmt: skip
+            rng = self._rng("interaction", label) if own else self._rng("interaction")
+            i_shared, i_specific = self.seed_variance.interaction_draws(
+                self.reps, rng, len(self.tasks), label, (shared, specific)
+            )
+            self._split_cache[label] = (
+                np.maximum(shared - i_shared, 0.0), np.maximum(specific - i_specific, 0.0),
+                i_shared, i_specific,
+            )  # fmt: skip
+        return self._split_cache[label]
+
+    def _z(self, *names: str) -> np.ndarray:
+        """(reps,) standard normals of their own stream (a seed's block effect: the same for
+        every label that asks)."""
+        if names not in self._z_cache:
+            self._z_cache[names] = self._rng(*names).standard_normal(self.reps)
+        return self._z_cache[names]
+
+    def _shift(self, label: str, task: str, seeds: Sequence[int]) -> np.ndarray:
+        """(reps,) seed noise of a cell's mean over the runs of ``seeds``: per seed, the
+        seed's block effect (common to every variant of that seed: it cancels in a paired Δ
+        over the same seeds) plus the label's interaction with it, each shared by the label's
+        tasks (mixed training) and the cell's own part."""
+        b_shared, b_specific, i_shared, i_specific = self._split(label)
+        total = np.zeros(self.reps)
+        for seed in seeds:
+            s = str(seed)
+            total += np.sqrt(b_shared) * self._z("seed block", s)
+            total += np.sqrt(b_specific) * self._z("seed block", task, s)
+            total += np.sqrt(i_shared) * self._z("seed effect", label, s)
+            total += np.sqrt(i_specific) * self._z("seed effect", label, task, s)
+        return total / len(seeds)
 
     def _cells(self, label: str) -> list[np.ndarray | None]:
         """Per task, the label's (reps, S) replicate scores, or None where it has no run.
@@ -218,7 +253,7 @@ class Posterior:
         if any(r.fixed is None for r in runs):
             # Not clipped to [0, 1]: clipping a replicate truncates the seed noise of
             # cells near 0 or 1 and under-covers; interval ends are clamped instead.
-            draws = draws + self._shift(label, task, len(runs))[:, None]
+            draws = draws + self._shift(label, task, [r.seed for r in runs])[:, None]
         return draws
 
     def _interval(

@@ -33,6 +33,21 @@ def test_closed_form_per_task_and_mixed():
     assert delta_sd(per_task, Assumptions(episode_corr=0.5)) < delta_sd(per_task, a)
 
 
+@pytest.mark.fast
+def test_seeds_as_blocks_keep_only_the_interactions_share_of_the_seed_variance():
+    """Variants of one seed correlated at r: a Δ keeps 2 sigma^2 (1 - r) / S of the seed level;
+    with one seed the report cannot measure r, so the planner keeps independent seeds too."""
+    mixed = Design(tasks=6, seeds=3, episodes=20, training="mixed", checkpoint="last")
+    blocked = Assumptions(success_rate=0.5, seed_sd=0.1, seed_corr=0.75)
+    expected = np.sqrt(2 * 0.01 * 0.25 / 3 + 2 * 0.25 / 20 / (3 * 6))
+    assert delta_sd(mixed, blocked) == pytest.approx(expected)
+    assert delta_sd(mixed, blocked.independent()) == pytest.approx(
+        delta_sd(mixed, Assumptions(success_rate=0.5, seed_sd=0.1))
+    )
+    one = Design(tasks=6, seeds=1, episodes=20, training="mixed", checkpoint="last")
+    assert delta_sd(one, blocked) == delta_sd(one, blocked.independent())
+
+
 def test_planned_half_width_matches_the_report_intervals():
     """The planned half-width, with the simulation's own p(1-p), is the width the posterior
     then reports on studies of that design (within 15%)."""
@@ -64,6 +79,20 @@ def test_cli_design_json_and_effect_warning(write_yaml, tmp_path: Path) -> None:
     assert text.exit_code == 0
     assert "minimum detectable effect" in text.output
     assert "warning: this design cannot resolve an effect of 5 pp" in text.output
+    # Both ways: independent seeds, and seeds as blocks at a stated correlation.
+    both = runner.invoke(
+        app, ["plan", str(spec), "--design", "--json", "--seed-correlation", "0.7",
+              "--effect", "20", "--set", "eval.episodes=100", *wd],
+    )  # fmt: skip
+    assert both.exit_code == 0, both.output
+    both = json.loads(both.stdout)
+    assert both["seeds_as_blocks"] and both["assumptions"]["seed_corr"] == 0.7
+    alone = both["independent_seeds"]
+    assert both["min_detectable_effect_pp"] < alone["min_detectable_effect_pp"]
+    smallest = both["smallest_designs"]
+    assert (
+        smallest["seeds_as_blocks"] and smallest["seeds_independent"] >= smallest["seeds"]["seeds"]
+    )
     one = runner.invoke(app, ["plan", str(spec), "--design", "--set", "seeds=[0]", *wd])
     assert one.exit_code == 0, one.output
     assert "one seed per cell" in one.output and "under-cover" in one.output

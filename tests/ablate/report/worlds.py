@@ -19,6 +19,11 @@ the logit scale, as a real benchmark does:
 - paired outcomes share their random numbers with probability ``rho`` ~ U(0, 1) per study
   (the same diffusion noise makes two policies' outcomes correlated beyond the state).
 
+- ``a`` splits into a block part common to the variants of one seed and each variant's own
+  seed x variant interaction, at a correlation ``block_rho`` (0, 0.3, 0.6, 0.9, or drawn per
+  study); a heterogeneous layout gives x 3x the others' interaction SD, a missing one leaves y
+  untrained at the last seed.
+
 The truth is the estimand the report claims: success over the state distribution and the
 seed distribution (integrated by Gauss-Hermite quadrature and Monte Carlo over seeds), with the
 rule applied per run to its checkpoints' true rates.
@@ -48,6 +53,12 @@ class Layout:
     mixed: bool = False
     best_k: int | None = None  # None: `last`; else best_k_mean:K over len(CURVE) evaluations
     variants: int = 2  # x, y and further ablations (they pool seed degrees of freedom)
+    # Seeds as blocks: the correlation of two variants' seed effects at one seed (None: drawn
+    # per study from U(0, 0.9)); x's seed x variant interaction SD 3x the others' (hetero);
+    # y not trained at the last seed (missing: a block with a missing run).
+    rho: float | None = 0.0
+    hetero: bool = False
+    missing: bool = False
 
     @property
     def evaluations(self) -> int:
@@ -57,9 +68,13 @@ class Layout:
     def name(self) -> str:
         rule = "last" if self.best_k is None else f"best_k_mean:{self.best_k}"
         training = "mixed" if self.mixed else "per task"
+        blocks = "rho U(0,0.9)" if self.rho is None else f"rho {self.rho:g}"
+        extra = (", x 3x interaction" if self.hetero else "") + (
+            ", y misses a seed" if self.missing else ""
+        )
         return (
             f"{self.tasks}t x {self.seeds}s x {self.episodes}ep, {training}, {rule}, "
-            f"{self.variants} variants"
+            f"{self.variants} variants, {blocks}{extra}"
         )
 
 
@@ -73,6 +88,13 @@ class World:
     specific_sd: float  # task-specific seed SD in mixed training (logit)
     eta: float  # checkpoint noise SD (logit)
     rho: float  # probability that paired outcomes share their random number
+    block_rho: float = 0.0  # correlation of two variants' seed effects at one seed
+    scale: np.ndarray | None = None  # (V,) each variant's interaction SD, in units of the rest
+
+    def seed_sd_of(self, v: int) -> float:
+        """Variant v's whole seed SD (logit): its block part and its interaction part."""
+        scale = 1.0 if self.scale is None else float(self.scale[v])
+        return self.seed_sd * np.sqrt(self.block_rho + (1 - self.block_rho) * scale**2)
 
 
 def draw_world(rng: np.random.Generator, layout: Layout) -> World:
@@ -90,6 +112,8 @@ def draw_world(rng: np.random.Generator, layout: Layout) -> World:
         specific_sd=0.3 * seed_sd if layout.mixed else 0.0,
         eta=0.3,
         rho=rng.uniform(0.0, 1.0),
+        block_rho=rng.uniform(0.0, 0.9) if layout.rho is None else layout.rho,
+        scale=np.where(np.arange(layout.variants) == 0, 3.0 if layout.hetero else 1.0, 1.0),
     )
 
 
@@ -101,9 +125,9 @@ def truth(world: World, layout: Layout, rng: np.random.Generator) -> np.ndarray:
     """(2, T) true success of variants x (0) and y (1) per task under the layout's rule."""
     out = np.empty((2, layout.tasks))
     state_sd = np.hypot(world.tau, world.inter)
-    seed_sd = np.hypot(world.seed_sd, world.specific_sd)
     curve = _curve(layout)
     for v in (0, 1):
+        seed_sd = np.hypot(world.seed_sd_of(v), world.specific_sd)
         centre = world.mu + world.delta[v]  # (T,)
         if layout.best_k is None:
             spread = np.sqrt(state_sd**2 + seed_sd**2 + world.eta**2)
@@ -130,10 +154,19 @@ def simulate(rng: np.random.Generator, layout: Layout) -> tuple[dict, World, np.
         layout.variants,
     )
     difficulty = rng.normal(0, w.tau, (t, n))  # shared by every run
+    # A seed's effect: a block part common to the variants of the seed, and each variant's own
+    # interaction (x's 3x the others' in a heterogeneous layout).
+    scale = w.scale[:, None, None]  # (V, 1, 1)
+    rho = w.block_rho
     if layout.mixed:  # one policy per (variant, seed), plus a little per task
-        seed = rng.normal(0, w.seed_sd, (nv, 1, s)) + rng.normal(0, w.specific_sd, (nv, t, s))
+        block = rng.normal(0, w.seed_sd, (1, 1, s))
+        own = rng.normal(0, w.seed_sd, (nv, 1, s)) * scale
+        seed = np.sqrt(rho) * block + np.sqrt(1 - rho) * own
+        seed = seed + rng.normal(0, w.specific_sd, (nv, t, s))
     else:
-        seed = rng.normal(0, w.seed_sd, (nv, t, s))
+        block = rng.normal(0, w.seed_sd, (1, t, s))
+        own = rng.normal(0, w.seed_sd, (nv, t, s)) * scale
+        seed = np.sqrt(rho) * block + np.sqrt(1 - rho) * own
     noise = rng.normal(0, w.eta, (nv, t, s, e))
     u = rng.random((t, s, e, n))
     share = rng.random((t, s, e, n)) < w.rho
@@ -150,10 +183,11 @@ def simulate(rng: np.random.Generator, layout: Layout) -> tuple[dict, World, np.
                 + noise[v, ti][..., None]
             )  # fmt: skip
             outcomes = draws[ti] < expit(logit)  # (S, E, n)
+            trained = range(s - 1) if layout.missing and v == 1 else range(s)
             evidence[label][f"t{ti}"] = [
                 RunEvidence(si, tuple(_evaluation(10 * (ei + 1), outcomes[si, ei])
                                       for ei in range(e)))
-                for si in range(s)
+                for si in trained
             ]  # fmt: skip
     return evidence, w, truth(w, layout, rng)
 
@@ -169,35 +203,62 @@ def _states(n: int) -> tuple[tuple[int, int], ...]:
 
 
 LAYOUTS = (
-    Layout(6, 1, 20),
-    Layout(4, 3, 20),  # specs/main.yaml
-    Layout(6, 3, 10, mixed=True, variants=8),  # specs/offsets.yaml: dp3 + 7 offset sets
-    Layout(6, 3, 10, mixed=True),  # a two-variant mixed study: 4 seed df only
-    Layout(6, 1, 20, mixed=True),  # specs/act_small.yaml
-    Layout(4, 3, 20, best_k=3),
-    Layout(6, 3, 10, mixed=True, best_k=3, variants=8),
+    Layout(6, 1, 20),  # one seed: nothing about the seeds is observable (bench only)
+    Layout(4, 3, 20, rho=0.0),  # specs/main.yaml, variants of a seed sharing nothing
+    Layout(4, 3, 20, rho=0.9),
+    Layout(4, 2, 20, rho=0.6),
+    Layout(4, 5, 20, rho=0.3),
+    Layout(6, 3, 10, mixed=True, variants=8, rho=0.6),  # specs/offsets.yaml: dp3 + 7 offsets
+    Layout(6, 2, 20, mixed=True, variants=4, rho=0.9),
+    Layout(4, 3, 20, variants=4, rho=0.6, hetero=True),
+    Layout(6, 3, 10, mixed=True, variants=8, rho=0.3, hetero=True),
+    Layout(4, 3, 20, variants=4, rho=0.6, missing=True),
+    Layout(6, 3, 10, mixed=True, variants=4, rho=0.6, missing=True),
+    Layout(4, 3, 20, best_k=3, rho=0.3),
+    Layout(6, 3, 10, mixed=True, best_k=3, variants=8, rho=None),
+    Layout(6, 1, 20, mixed=True),  # specs/act_small.yaml (bench only)
 )
+# Printed by bench/interval_coverage.py beside LAYOUTS, not tested: two seeds of a mixed policy
+# on 10 episodes per task cover 0.976-0.992 (1000 studies, two study seeds): conservative, the
+# independent-seed method too (0.990), from the few states the bootstrap resamples.
+BENCH_LAYOUTS = (Layout(6, 2, 10, mixed=True, variants=4, rho=0.9),)
 
 
-def coverage(layout: Layout, studies: int, reps: int, seed: int = 7) -> dict:
-    """Coverage and mean width of the 95% intervals of x's mean and of Δ = x - y."""
+def coverage(
+    layout: Layout, studies: int, reps: int, seed: int = 7, independent: bool = False
+) -> dict:
+    """Coverage and mean width of the 95% intervals of x's mean and of Δ = x - y; with
+    ``independent`` also of Δ by the method before seeds were blocks (the variants of a seed
+    assumed to share nothing), on the same studies."""
+    import dataclasses
+
     from ablate.report.uncertainty import Posterior, estimate_seed_variance
 
     rng = np.random.default_rng(
-        [seed, layout.tasks, layout.seeds, layout.episodes, layout.variants]
-    )
-    hits, widths = np.zeros(2), np.zeros(2)
+        [seed, layout.tasks, layout.seeds, layout.episodes, layout.variants,
+         int(100 * (layout.rho if layout.rho is not None else 1.5)), layout.hetero, layout.missing,
+         layout.mixed, layout.best_k or 0]
+    )  # fmt: skip
+    hits, widths = np.zeros(3), np.zeros(3)
     for i in range(studies):
         evidence, _, true = simulate(rng, layout)
         sv = estimate_seed_variance(evidence, layout.best_k, mixed=layout.mixed)
         tasks = sorted(evidence["x"])
         post = Posterior(evidence, tasks, layout.best_k, sv, reps=reps, seed=i)
-        for j, (ci, target) in enumerate(
-            ((post.mean("x"), true[0].mean()), (post.delta("x", "y").interval,
-                                                 (true[0] - true[1]).mean()))
-        ):  # fmt: skip
-            hits[j] += ci.low <= target <= ci.high
+        target = (true[0] - true[1]).mean()
+        checks = [(post.mean("x"), true[0].mean()), (post.delta("x", "y").interval, target)]
+        if independent:
+            alone = dataclasses.replace(sv, blocks=None)
+            plain = Posterior(evidence, tasks, layout.best_k, alone, reps=reps, seed=i)
+            checks.append((plain.delta("x", "y").interval, target))
+        for j, (ci, want) in enumerate(checks):
+            hits[j] += ci.low <= want <= ci.high
             widths[j] += ci.high - ci.low
+    extra = (
+        {"independent_delta_coverage": hits[2] / studies,
+         "independent_delta_width_pp": 100 * widths[2] / studies}
+        if independent else {}
+    )  # fmt: skip
     return {
         "layout": layout.name,
         "tasks": layout.tasks,
@@ -210,6 +271,7 @@ def coverage(layout: Layout, studies: int, reps: int, seed: int = 7) -> dict:
         "delta_coverage": hits[1] / studies,
         "mean_width_pp": 100 * widths[0] / studies,
         "delta_width_pp": 100 * widths[1] / studies,
+        **extra,
     }
 
 
