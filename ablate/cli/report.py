@@ -63,6 +63,14 @@ def report(
             help="also resample tasks within categories (claims about the task distribution)",
         ),
     ] = False,
+    independent_seeds: Annotated[
+        bool,
+        typer.Option(
+            "--independent-seeds",
+            help="treat the variants of one seed as sharing no seed effect (the method before "
+            "seeds were blocks; wider Δ intervals, to compare with)",
+        ),
+    ] = False,
     all_configs: Annotated[
         bool,
         typer.Option(
@@ -112,6 +120,7 @@ def report(
             method=method,
             seed_sd=seed_sd / 100,
             resample_tasks=resample_tasks,
+            independent_seeds=independent_seeds,
             optuna_storage=wd.existing_optuna_storage if wd is not None else None,
             all_configs=all_configs,
             include_extra_evals=include_extra_evals,

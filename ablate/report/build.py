@@ -37,6 +37,7 @@ from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.model import FORMATS, Evidence, ReportOptions, StudyReport
 from ablate.report.provenance import write_provenance
+from ablate.report.seed_variance import without_blocks
 from ablate.report.summary import (
     ColumnInfo,
     build_summary,
@@ -170,6 +171,8 @@ def build_report(
     evidence = build_evidence(candidates, reader.episode_outcomes(records))
     mixed = any(r.task == R.MIXED for r in records if not r.imported)
     seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd, mixed=mixed)
+    if options.independent_seeds:
+        seed_variance = without_blocks(seed_variance)
     posterior = Posterior(
         evidence, list(categories), best_k(rule), seed_variance, categories,
         resample_tasks=options.resample_tasks, reps=options.reps,

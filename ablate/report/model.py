@@ -50,6 +50,7 @@ class ReportOptions:
     reps: int = 2000
     seed_sd: float = DEFAULT_SEED_SD  # prior seed-to-seed SD (fraction) when one seed per cell
     resample_tasks: bool = False  # also resample tasks within categories (claims about tasks)
+    independent_seeds: bool = False  # treat the variants of a seed as sharing nothing
     optuna_storage: str | None = None  # with figure: add the tuning figures of a tuned study
     all_configs: bool = False  # every configuration of the study, not only the spec's run keys
     include_extra_evals: bool = False  # also list `ablate eval` results (extra_evals.md)

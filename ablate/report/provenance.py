@@ -203,6 +203,7 @@ def provenance(
         "report_options": None if options is None else {
             "reps": options.reps, "seed_sd": options.seed_sd, "digits": options.digits,
             "resample_tasks": options.resample_tasks, "all_configs": options.all_configs,
+            "independent_seeds": options.independent_seeds,
             "checkpoint": options.checkpoint, "baseline": options.baseline,
             "method": options.method,
         },

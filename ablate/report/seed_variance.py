@@ -62,6 +62,7 @@ class SeedVariance:
     prior_source: str = "ablate default"
     mixed: bool = False  # one policy per seed serves every task
     blocks: BlockEstimate | None = None  # the seed x variant interaction (seed_blocks.py)
+    independent: bool = False  # blocks set aside on purpose (report --independent-seeds)
 
     @property
     def df(self) -> int:
@@ -105,10 +106,13 @@ class SeedVariance:
         """What the report assumes of the variants of one seed, for every caption."""
         level = self.blocks.level if self.blocks is not None else None
         if level is None:
+            why = (
+                "--independent-seeds" if self.independent
+                else "the seed x variant interaction is not observable here"
+            )  # fmt: skip
             return (
-                "; variants of one seed are assumed to share no seed effect (the seed x variant "
-                "interaction is not observable here), so each Δ keeps both variants' whole seed "
-                "variance"
+                f"; variants of one seed are assumed to share no seed effect ({why}), so each "
+                f"Δ keeps both variants' whole seed variance"
             )
         rho = self.correlation()
         text = (
@@ -260,3 +264,11 @@ def estimate_seed_variance(
     if policy is not None:
         policy = VarianceEstimate(policy.between, policy.episode_part, policy_df, policy.parts)
     return SeedVariance(cell, policy, prior_sd, prior_source, mixed, blocks)
+
+
+def without_blocks(sv: SeedVariance) -> SeedVariance:
+    """The same estimate with the variants of a seed treated as sharing nothing (the method
+    before seeds were blocks; ``ablate report --independent-seeds`` shows it beside)."""
+    import dataclasses
+
+    return dataclasses.replace(sv, blocks=None, independent=True)

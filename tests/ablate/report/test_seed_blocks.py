@@ -87,3 +87,18 @@ def test_a_variant_with_a_larger_interaction_gets_its_own_estimate() -> None:
     dx, dz = post.delta("x", "y").interval, post.delta("z", "y").interval
     assert (dx.high - dx.low) > 1.5 * (dz.high - dz.low)
     assert "x: interaction larger than the others'" in post.method
+
+
+def test_independent_seeds_is_the_method_before_blocks_and_says_so() -> None:
+    """`ablate report --independent-seeds`: the same study with the variants of a seed treated
+    as sharing nothing (wider Δ where they share their seed effects), captioned so."""
+    from ablate.report.seed_variance import without_blocks
+
+    common = {0: -0.15, 1: 0.0, 2: 0.15}
+    evidence = _study(lambda v, s: common[s])
+    sv = estimate_seed_variance(evidence, None)
+    blocked = Posterior(evidence, ["t0", "t1"], None, sv, reps=2000, seed=1)
+    plain = Posterior(evidence, ["t0", "t1"], None, without_blocks(sv), reps=2000, seed=1)
+    d_blocked, d_plain = blocked.delta("x", "y").interval, plain.delta("x", "y").interval
+    assert (d_plain.high - d_plain.low) > 2 * (d_blocked.high - d_blocked.low)
+    assert "(--independent-seeds)" in plain.method
