@@ -4,6 +4,7 @@ the one way a command turns its STUDY|SPEC argument into a spec (:func:`load_stu
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
@@ -12,8 +13,6 @@ from rich.markup import escape
 from ablate.cli.errors import err
 
 if TYPE_CHECKING:
-    from pathlib import Path
-
     from ablate.spec.models import StudySpec
     from ablate.workdir import Workdir
 
@@ -25,6 +24,11 @@ TrackingUriOption = Annotated[
         "(default: $MLFLOW_TRACKING_URI, else the work directory's mlflow.db)",
         show_default=False,
     ),
+]
+
+WorkdirOption = Annotated[
+    Path | None,
+    typer.Option("--workdir", help="work directory with the MLflow store (default ./.ablate)"),
 ]
 
 AllowExtendsOutsideOption = Annotated[

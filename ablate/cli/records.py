@@ -12,13 +12,13 @@ from typing import Annotated
 import typer
 
 from ablate.cli.errors import err, fail, user_errors
-from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption, announce_study
+from ablate.cli.options import (
+    AllowExtendsOutsideOption,
+    TrackingUriOption,
+    WorkdirOption,
+    announce_study,
+)
 from ablate.workdir import Workdir
-
-WorkdirOption = Annotated[
-    Path | None,
-    typer.Option("--workdir", help="work directory with the MLflow store (default ./.ablate)"),
-]
 
 
 def export(

@@ -13,15 +13,15 @@ from typing import Annotated
 import typer
 
 from ablate.cli.errors import fail, user_errors
-from ablate.cli.options import AllowExtendsOutsideOption, TrackingUriOption, announce_study
+from ablate.cli.options import (
+    AllowExtendsOutsideOption,
+    TrackingUriOption,
+    WorkdirOption,
+    announce_study,
+)
 from ablate.records import DEFAULT_REFERENCE_AXIS
 from ablate.types import DEFAULT_SEED_SD
 from ablate.workdir import Workdir
-
-WorkdirOption = Annotated[
-    Path | None,
-    typer.Option("--workdir", help="work directory with the MLflow store (default ./.ablate)"),
-]
 
 
 def report(

@@ -215,24 +215,17 @@ class _Writer:
         return run_id, True
 
     def run(self, decision: _Decision, parent_id: str) -> str:
-        from mlflow.entities import Metric, Param, RunTag
+        """A trained run: tags, params and config.yaml, metrics, episode tables, checkpoint."""
+        from mlflow.entities import Param
 
         from ablate.tracking.reader import flatten
         from ablate.tracking.tracker import episode_tables
 
         row = decision.row
-        tags = {**json.loads(row["tags_json"]), **self.origin, "mlflow.parentRunId": parent_id}
+        extra = {"mlflow.parentRunId": parent_id}
         if decision.planned_key is not None:
-            tags[R.TAG_RECORDS_PLANNED_KEY] = decision.planned_key
-        run = self.client.create_run(
-            self.exp_id, start_time=row["start_time"], run_name=row["name"],
-            tags={TAG_PENDING: "true"},
-        )  # fmt: skip
-        run_id = run.info.run_id
-        self.created.append(run_id)
-        batch = [RunTag(k, v) for k, v in tags.items()]
-        for i in range(0, len(batch), 900):
-            self.client.log_batch(run_id, tags=batch[i : i + 900])
+            extra[R.TAG_RECORDS_PLANNED_KEY] = decision.planned_key
+        run_id = self._open(row, extra)
         config = json.loads(row["config_json"]) if row["config_json"] else None
         if config is not None:
             params = [Param(k, v) for k, v in flatten(config).items()]
@@ -240,12 +233,6 @@ class _Writer:
                 self.client.log_batch(run_id, params=params[i : i + 100])
             text = yaml.safe_dump({"name": row["name"], **config}, sort_keys=False)
             self.client.log_text(run_id, text, R.ARTIFACT_CONFIG)
-        points = [
-            Metric(m["key"], m["value"], m["timestamp"], m["step"])
-            for m in self.bundle.metrics if m["run_id"] == row["run_id"]
-        ]  # fmt: skip
-        for i in range(0, len(points), 900):
-            self.client.log_batch(run_id, metrics=points[i : i + 900])
         rows = [e for e in self.bundle.episodes if e["run_id"] == row["run_id"]]
         for artifact, table in episode_tables(rows).items():
             self.client.log_text(run_id, json.dumps(table), artifact)
@@ -254,27 +241,35 @@ class _Writer:
                 target = Path(tmp) / "latest.ckpt"
                 target.write_bytes((self.bundle.path / row["checkpoint"]).read_bytes())
                 self.client.log_artifact(run_id, str(target), R.ARTIFACT_CHECKPOINT_DIR)
-        self.client.delete_tag(run_id, TAG_PENDING)
-        self.client.set_terminated(run_id, "FINISHED", end_time=row["end_time"])
-        return run_id
+        return self._close(run_id, row)
 
     def reference(self, row: dict[str, Any]) -> str:
+        """Published numbers: tags and metrics only."""
+        return self._close(self._open(row, {}), row)
+
+    def _open(self, row: dict[str, Any], extra: dict[str, str]) -> str:
+        """The run, created pending with its original start time, its tags and its metrics."""
         from mlflow.entities import Metric, RunTag
 
-        tags = {**json.loads(row["tags_json"]), **self.origin}
         run = self.client.create_run(
             self.exp_id, start_time=row["start_time"], run_name=row["name"],
             tags={TAG_PENDING: "true"},
         )  # fmt: skip
         run_id = run.info.run_id
         self.created.append(run_id)
-        self.client.log_batch(run_id, tags=[RunTag(k, v) for k, v in tags.items()])
+        tags = {**json.loads(row["tags_json"]), **self.origin, **extra}
+        batch = [RunTag(k, v) for k, v in tags.items()]
+        for i in range(0, len(batch), 900):
+            self.client.log_batch(run_id, tags=batch[i : i + 900])
         points = [
             Metric(m["key"], m["value"], m["timestamp"], m["step"])
             for m in self.bundle.metrics if m["run_id"] == row["run_id"]
         ]  # fmt: skip
         for i in range(0, len(points), 900):
             self.client.log_batch(run_id, metrics=points[i : i + 900])
+        return run_id
+
+    def _close(self, run_id: str, row: dict[str, Any]) -> str:
         self.client.delete_tag(run_id, TAG_PENDING)
         self.client.set_terminated(run_id, "FINISHED", end_time=row["end_time"])
         return run_id
