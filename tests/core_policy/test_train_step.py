@@ -25,6 +25,7 @@ from core_policy.conv1d import Downsample1d, SameConv1d, Upsample1d
 from core_policy.data import ReplayBuffer
 from core_policy.encoders import PointNetEncoder
 from core_policy.policy import MTGPolicy
+from core_policy.streams import StepDraws
 from core_policy.train import build_sampler, fit_policy, make_train_step
 from core_policy.variants import GUIDANCE_VARIANTS, INJECTION_VARIANTS
 
@@ -65,7 +66,8 @@ def plain_step(policy: torch.nn.Module, tc: Any) -> tuple[Any, EMAModel]:
     )
 
     def step(batch: dict[str, Any]) -> float:
-        loss, _ = policy.compute_loss(batch)
+        # The same keyed draws a TrainStep takes at this step (core_policy.streams).
+        loss, _ = policy.compute_loss(batch, StepDraws(tc.seed, sched.last_epoch))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

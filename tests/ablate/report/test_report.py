@@ -318,13 +318,21 @@ def test_captions_say_family_sizes_and_what_the_design_concludes(study) -> None:
     )
     assert "The per-task counts are against dp3 and against ours" in caption
     summary = build_summary_rows(rep)
-    assert summary["no_gate"]["tasks_method"] == "0 / 1 / 2"  # per task vs the method too
-    # Bold only what is resolved: ours is above dp3 and no_gate overall, but not on every task.
+    # Per task vs the method too. The two seeds' shifts are common to every variant (the study
+    # adds 0.02 x seed to each): seeds as blocks cancel them, and no_gate's 20 pp deficit is
+    # resolved on every task.
+    assert summary["no_gate"]["tasks_method"] == "0 / 3 / 0"
+    # Bold only what is resolved: ours above dp3 and no_gate (guidance), above dp3 and short
+    # (offsets), and overall above every column; a task row's bold needs ours resolved above
+    # short on that task too, which 2 seeds do not give.
     assert [r.info.label for r in rep.summary.rows if r.best] == ["ours", "ours"]
-    overall = rep.per_task.rows[-1]
-    assert overall.cells["ours"].best and not any(
-        c.best for c in rep.per_task.rows[0].cells.values()
-    )
+    assert [c for c, cell in rep.per_task.rows[-1].cells.items() if cell.best] == ["ours"]
+    short_resolved = {t.task for t in rep.posterior.delta("ours", "short").tasks
+                      if t.verdict == "better"}  # fmt: skip
+    for row in rep.per_task.rows[:-1]:
+        above = row.task in short_resolved or row.cells["short"].mean is None  # pick: no short
+        expected = ["ours"] if above else []
+        assert [c for c, cell in row.cells.items() if cell.best] == expected, row.task
 
 
 def build_summary_rows(rep) -> dict[str, dict[str, str]]:
