@@ -128,10 +128,12 @@ def plan(
     with user_errors():
         study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         if design:
-            wd = Workdir.resolve(workdir, tracking_uri)
+            wd = Workdir.resolve(workdir, tracking_uri, create=False)  # planning only reads
             _print_design(study, wd, effect, nodes, json_, seed_correlation)
             return
-        rows = plan_rows(study, make_plan(study), Workdir.resolve(workdir, tracking_uri))
+        rows = plan_rows(
+            study, make_plan(study), Workdir.resolve(workdir, tracking_uri, create=False)
+        )
     if json_:
         typer.echo(json.dumps(rows, indent=2))
     else:

@@ -43,7 +43,7 @@ def test_plan_json_before_anything_ran(write_yaml, tmp_path: Path) -> None:
         set(r) == {"variant", "axis", "task", "seed", "params", "run_key", "status"} for r in rows
     )
     assert {r["status"] for r in rows} == {"pending"}
-    assert not (tmp_path / "wd" / "mlflow.db").exists()  # reading never creates a store
+    assert not (tmp_path / "wd").exists()  # planning creates no store, not even the folder
     table = runner.invoke(
         app, ["plan", str(spec), "--workdir", str(tmp_path / "wd"), "--set", "seeds=[3]"]
     )
