@@ -75,6 +75,7 @@ DEFAULT_REFERENCE_AXIS = "published"  # the axis imported reference columns are 
 METRIC_SUCCESS = "eval/success"  # mean over the evaluated tasks
 METRIC_TASK_SUCCESS = "eval/success/{task}"
 METRIC_TASK_EPISODES = "eval/episodes/{task}"
+METRIC_MECHANISM_PREFIX = "mech/"  # mech/gate, mech/trend_effect... (execution.mechanism)
 METRIC_PHASE_PREFIX = "time/"  # time/demos_s, eval_s, train_s of the attempt that finished
 METRIC_RUN_SECONDS = "time/run_s"  # wall seconds of every attempt together
 METRIC_ATTEMPT_SECONDS = "time/attempt_s"  # wall seconds of one attempt, step = attempt number

@@ -14,7 +14,13 @@
 #   on the guidance axis, as the method every panel is drawn against;
 # - `dp3` (no trend pathway) is the baseline of all three and sits on the guidance axis too.
 #
-# Budget: 15 variants x 3 seeds = 45 mixed-training runs, each the base's ~3,200 AdamW steps
+# - `dp3_matched` is a capacity control, not a paper variant: at this scale the trend pathway
+#   adds +34% parameters to dp3 (2,193,316 -> 2,941,508; the paper's: +3.5%), so dp3 vs ours
+#   mixes capacity with guidance. dp3_matched is dp3 with every UNet width scaled by 1.25
+#   (down_dims [32, 64, 128] -> [40, 80, 160], multiples of the 8 GroupNorm groups):
+#   2,989,212 parameters, +1.6% of ours. ours vs dp3_matched is the guidance at equal capacity.
+#
+# Budget: 16 variants x 3 seeds = 48 mixed-training runs, each the base's ~3,200 AdamW steps
 # (120 epochs at stride 4, batch 64, the [32, 64, 128] UNet) and 3 evaluations of 20 episodes
 # per task (120 per evaluation, reported at the last one). Measured on one core (seed 0, 20
 # episodes per task): dp3 19.5 min, ours 26.5 min; the other variants cost about what ours
@@ -33,6 +39,7 @@ variants:
   # guidance construction and training (guidance.yaml)
   - {name: dp3, axis: guidance, diff: {policy: {trend: {enabled: false}}}}
   - {name: ours, axis: guidance}
+  - {name: dp3_matched, axis: guidance, diff: {policy: {trend: {enabled: false}, unet: {down_dims: [40, 80, 160]}}}}
   - {name: no_gate, axis: guidance, diff: {policy: {trend: {injection: none}}}}
   - {name: diffusion_predictor, axis: guidance, diff: {policy: {trend: {predictor: diffusion}}}}
   - {name: no_input_norm, axis: guidance, diff: {policy: {trend: {input_norm: false}}}}

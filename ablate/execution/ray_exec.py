@@ -247,6 +247,8 @@ class RayExecutor:
             self.tracker.log_eval(
                 run_id, event["step"], event["success"], event["episodes"], event["rows"]
             )
+            if event.get("mechanism"):  # what each part does (ablate.execution.mechanism)
+                self.tracker.log_mechanism(run_id, event["mechanism"], event["step"])
             self.progress.update(item.run.run_key, success=event["mean"])
             if event.get("media"):  # rollout videos the worker recorded (eval.record)
                 from ablate.tracking.rollouts import log_rollouts

@@ -27,6 +27,7 @@ from ablate.code_identity import run_environment
 from ablate.execution.evaluators import POOL, Key, evaluator_key
 from ablate.execution.journal import Journal
 from ablate.execution.lease import RunBusyError
+from ablate.execution.mechanism import MechanismProbe
 from ablate.execution.rollouts import publish, recorder, records_at
 from ablate.execution.run_state import node_cache, open_run_state
 from ablate.plan.runs import RunSpec
@@ -118,6 +119,7 @@ def run_one(
                 progress=False,
             )  # fmt: skip
         evaluation = _Evaluation(run, bench, state, last_epoch=train_cfg.epochs)
+        evaluation.probe = MechanismProbe(run.policy, train_cfg, dataset.path, run.seed)
         journal = Journal(state.journal_path)
         earlier = journal.begin_attempt(started)
         session = _Session(run, journal, send, evaluation, synced=state.sync_journal)
@@ -243,6 +245,7 @@ class _Evaluation:
         self.bench = bench
         self.evaluators: dict[str, Any] = {}
         self.state, self.last_epoch = state, last_epoch  # where rollout media go; final epoch
+        self.probe: MechanismProbe | None = None  # what each part does (metrics only)
 
     def _key(self, task: str) -> Key:
         return evaluator_key(self.run.benchmark.name, dict(self.run.benchmark.options), task)
@@ -278,6 +281,7 @@ class _Evaluation:
         if not success:
             return None
         mean = sum(success.values()) / len(success)
+        mechanism = self.probe(policy) if self.probe is not None else {}
         return {
             "type": "eval",
             "run_key": self.run.run_key,
@@ -287,6 +291,7 @@ class _Evaluation:
             "mean": mean,
             "rows": rows,
             **({"media": media} if media else {}),
+            **({"mechanism": mechanism} if mechanism else {}),
         }
 
     def close(self, succeeded: bool) -> None:

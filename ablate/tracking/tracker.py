@@ -260,6 +260,11 @@ class Tracker:
             data = _episode_table(tables[e].values())
             self.client.log_text(run_id, json.dumps(data), episodes_artifact(e))
 
+    def log_mechanism(self, run_id: str, values: dict[str, float], epoch: int) -> None:
+        """The mechanism probe's values at ``epoch``, each as ``mech/<name>``."""
+        prefix = R.METRIC_MECHANISM_PREFIX
+        self.log_metrics(run_id, {prefix + k: float(v) for k, v in values.items()}, epoch)
+
     def set_tags(self, run_id: str, tags: dict[str, str]) -> None:
         self._tags(run_id, tags)
 

@@ -71,6 +71,8 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         assert sorted(m.step for m in loss) == [1, 2, 3, 4]
         success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
         assert sorted(m.step for m in success) == [2, 4]
+        latency = client.get_metric_history(child.info.run_id, "mech/latency_ms")
+        assert sorted(m.step for m in latency) == [2, 4]  # the mechanism probe, per evaluation
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
         assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES_DIR, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
         # What it trained with, from the worker: code, numerics digest, commit, libraries.

@@ -38,6 +38,9 @@ def test_run_one_streams_train_and_eval_events(tiny_run, workdir) -> None:
     assert evals[0]["episodes"] == {"drawer-open-v3": 1}
     row = evals[0]["rows"][0]
     assert row["task"] == "drawer-open-v3" and row["eval_seed"] == 100_000 and row["steps"] <= 40
+    mechanism = evals[-1]["mechanism"]  # what each part does, beside every evaluation
+    assert {"gate", "film_rel", "trend_effect", "future_probe_r2", "latency_ms"} <= set(mechanism)
+    assert 0 < mechanism["gate"] < 1
 
 
 def test_resume_replays_the_journal_up_to_the_checkpoint(tiny_run, workdir, monkeypatch) -> None:

@@ -18,6 +18,10 @@ pytestmark = pytest.mark.fast
 
 SPECS = Path(__file__).resolve().parents[3] / "specs"
 
+# Study-level controls that are not paper variants (so not in the catalogue): dp3 at the
+# widths that give it ours's parameter count on the mixed base (specs/ablations.yaml).
+CONTROLS = {"dp3_matched": {"trend": {"enabled": False}, "unet": {"down_dims": [40, 80, 160]}}}
+
 
 def _policy_diffs(name: str) -> dict[str, dict]:
     raw = yaml.safe_load((SPECS / name).read_text())
@@ -95,13 +99,15 @@ def test_act_spec_matches_the_catalogue() -> None:
 
 def test_ablations_spec_plans_every_run_of_the_three_axis_studies(tmp_path: Path) -> None:
     """specs/ablations.yaml holds every variant of guidance, offsets and injection under the same
-    run keys (so each of those studies is then answered from the cache), with 15 distinct
+    run keys (so each of those studies is then answered from the cache), with 16 distinct
     configs and each config under one name only."""
     import json
 
     from typer.testing import CliRunner
 
     from ablate.cli import app
+
+    params: dict[str, int] = {}
 
     def keys(name: str) -> dict[str, set[str]]:
         out = CliRunner().invoke(
@@ -111,6 +117,7 @@ def test_ablations_spec_plans_every_run_of_the_three_axis_studies(tmp_path: Path
         by_variant: dict[str, set[str]] = {}
         for row in json.loads(out.stdout):
             by_variant.setdefault(row["variant"], set()).add(row["run_key"])
+            params[row["variant"]] = row["params"]
         return by_variant
 
     combined = keys("ablations.yaml")
@@ -120,13 +127,14 @@ def test_ablations_spec_plans_every_run_of_the_three_axis_studies(tmp_path: Path
             assert wanted <= planned, f"{name}: {variant} is not planned by ablations.yaml"
     spec = load_spec(SPECS / "ablations.yaml")
     assert (spec.baseline, spec.method, spec.seeds) == ("dp3", "ours", (0, 1, 2))
-    assert len(combined) == 15 and len(planned) == 15 * 3  # no config under two names
+    assert len(combined) == 16 and len(planned) == 16 * 3  # no config under two names
     assert spec.eval.episodes * len(spec.eval.seeds) == 20 and spec.eval.checkpoint == "last"
     diffs = _policy_diffs("ablations.yaml")  # the catalogue's own diffs, nothing else
     offsets = {n: {"trend": {"offsets": o}} for n, o in OFFSET_SETS.items() if n != "default"}
     injection = {n: d for n, d in INJECTION_VARIANTS.items() if n != "bottleneck"}
-    assert diffs == {**GUIDANCE_VARIANTS, **offsets, **injection}
+    assert diffs == {**GUIDANCE_VARIANTS, **CONTROLS, **offsets, **injection}
+    assert abs(params["dp3_matched"] / params["ours"] - 1) <= 0.02  # capacity within 2% of ours
     axes = {v.name: v.axis for v in spec.variants}
-    assert {axes[n] for n in GUIDANCE_VARIANTS} == {"guidance"}
+    assert {axes[n] for n in [*GUIDANCE_VARIANTS, *CONTROLS]} == {"guidance"}
     assert {axes[n] for n in INJECTION_VARIANTS if n != "bottleneck"} == {"injection"}
     assert {axes[n] for n in OFFSET_SETS if n != "default"} == {"offsets"}
