@@ -35,6 +35,7 @@ from ablate.report.checkpoints import (
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
+from ablate.report.mechanism import write_mechanism
 from ablate.report.model import FORMATS, Evidence, ReportOptions, StudyReport
 from ablate.report.provenance import write_provenance
 from ablate.report.seed_variance import without_blocks
@@ -307,6 +308,7 @@ def make_report(
     out_dir = out or default_report_dir(study)
     paths = write_report(report, out_dir, options)
     paths += write_extras(reader, study, report, out_dir, options.include_extra_evals)
+    paths += write_mechanism(reader, report, out_dir, options.formats, options.figure)
     if options.figure:
         paths += tuning_figures(options.optuna_storage, study, out_dir)
     evidence = write_evidence(reader, report, hints, out_dir / RECORDS_DIR)
