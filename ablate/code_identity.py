@@ -29,13 +29,8 @@ import core_policy
 
 # Bump by hand whenever training, sampling or evaluation numbers can change, so old results are
 # not reused (the numerics digest below is the tripwire that makes forgetting it fail a test).
-# -6: common random numbers within a seed (core_policy.streams): initial weights keyed by (seed,
-#     module path), each training step's draws by (seed, purpose, step);
-# -5: GEMM convolutions (training and sampling), critical-point PointNet backward, lerp EMA,
-#     channels-last max-pool (same maths, new rounding; never bumped when they landed);
-# -4: MetaWorld episode seeds re-seed one env (new initial states, demos GENERATOR_VERSION 2);
-# -3: fused AdamW, foreach EMA, reordered float sums in the policy (same maths, new rounding);
-# -2: per-episode diffusion noise in evaluation.
+# Now: common random numbers within a seed (core_policy.streams). Why each earlier version was
+# bumped is in the history of this line (`git log -L '/^CODE_VERSION/,+1:ablate/code_identity.py'`).
 CODE_VERSION = "2026.12-6"
 
 # Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed:

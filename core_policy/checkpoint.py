@@ -12,7 +12,7 @@ run's journal, which then names every generation that can ever be the latest), a
 moved into place: the old latest becomes the previous by a hard link (so a latest exists at
 every instant), the new one replaces the latest, and the directory is fsynced so the renames
 survive a power cut. Which generation is sound is decided by whoever holds those checksums
-(``ablate.execution.generations``); ``train()`` reads ``latest.ckpt``.
+(``ablate.execution.journal.settle_generations``); ``train()`` reads ``latest.ckpt``.
 """
 
 from __future__ import annotations

@@ -290,8 +290,7 @@ def ui(
     cmd = [sys.executable, "-m", "mlflow", "ui"]
     # A local, single-user UI: one worker, and no server-side job runner (MLflow's GenAI jobs,
     # which ablate never submits). MLflow's defaults start 4 workers plus a job runner, each
-    # importing MLflow: seconds of a laptop's CPU at every start, and a SIGTERM beside a study
-    # took 41 s to stop them.
+    # importing MLflow: seconds of a laptop's CPU at every start, and slow to stop on SIGTERM.
     cmd += ["--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
     env.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")
     if wd.tracking_uri_override is None:

@@ -4,7 +4,7 @@ The driver is the single writer of MLflow state. For every planned run it decide
 - FINISHED in this study under the same key: skip ("cached");
 - FINISHED anywhere else in the work directory (another study, or a same-config variant):
   copy its results into a child run of this study, tagged with the source ("cached");
-- otherwise train it on Ray (:mod:`ablate.ray_exec`); runs sharing a key train once.
+- otherwise train it on Ray (:mod:`ablate.execution.ray_exec`); runs sharing a key train once.
 A task that raises, hits a NaN loss or whose worker dies becomes a FAILED run (after
 ``retries`` relaunches, each resuming from the last checkpoint) while the others continue.
 

@@ -166,7 +166,7 @@ def train_step_seconds(policy: PolicyConfig, train: TrainConfig, threads: int) -
         model = MTGPolicy(policy)
         step = make_train_step(model, train)
         b = train.batch_size
-        batch = {
+        batch: dict[str, Any] = {
             "obs": _random_obs(policy, b),
             "action": torch.empty(b, policy.horizon.horizon, policy.action_dim).uniform_(-1, 1),
             "future": torch.randn(b, len(policy.trend.offsets), 2, 4),
@@ -208,7 +208,9 @@ def env_step_seconds(
     def random_policy(obs: dict[str, Any]) -> Any:
         return rng.uniform(-1, 1, (len(obs["state"]), n_action, action_dim)).astype(np.float32)
 
-    cfg = EvalConfig(episodes=1, n_envs=1, max_steps=ENV_STEP_CYCLES * n_action, seed=seed)
+    cfg = EvalConfig.model_validate(
+        {"episodes": 1, "n_envs": 1, "max_steps": ENV_STEP_CYCLES * n_action, "seed": seed}
+    )
     per_step = []
     try:
         evaluator.evaluate(random_policy, n_obs=n_obs, cfg=cfg)  # builds the env

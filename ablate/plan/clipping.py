@@ -48,10 +48,11 @@ def clipped_fractions(
         key = (v.data.demos, v.data.seed)
         if key not in lengths_of:
             found = [lengths(d, *key, cache_dir) if lengths else None for d in datasets]
+            read = [f for f in found if f is not None]
             lengths_of[key] = (
                 None
-                if any(f is None for f in found)
-                else ([n for f in found for n in f[0]], ", ".join(sorted({f[1] for f in found})))
+                if len(read) < len(found)
+                else ([n for f in read for n in f[0]], ", ".join(sorted({f[1] for f in read})))
             )
         trend, h = v.policy.trend, v.policy.horizon
         known = lengths_of[key]

@@ -188,7 +188,8 @@ def smallest(design: Design, a: Assumptions, effect_pp: float, what: str, limit:
     ``limit`` does not (in mixed training the seed level bounds what episodes can do)."""
 
     def resolves(n: int) -> bool:
-        return min_detectable_pp(replace(design, **{what: n}), a) <= effect_pp
+        changed = replace(design, seeds=n) if what == "seeds" else replace(design, episodes=n)
+        return min_detectable_pp(changed, a) <= effect_pp
 
     if not resolves(limit):
         return None

@@ -2,7 +2,7 @@
 
 ``ablate plan SPEC --design`` answers it from the design alone (tasks x seeds x episodes,
 per-task or mixed training) and a variance model with two levels, the same two levels the
-report's intervals carry (see :mod:`ablate.uncertainty`):
+report's intervals carry (see :mod:`ablate.report.uncertainty`):
 
 - episodes: a paired difference of two success rates on n shared episodes has variance
   2 p (1 - p) (1 - rho) / n, with p the success rate and rho the correlation of the paired

@@ -1,7 +1,7 @@
 """Selected evaluations + per-episode records -> the evidence the report's intervals rest on.
 
 The bridge between the tidy results (one row per run, task and candidate evaluation) and
-:mod:`ablate.uncertainty`, which knows nothing of MLflow or pandas.
+:mod:`ablate.report.uncertainty`, which knows nothing of MLflow or pandas.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Scores are given per task as a 1-D array of per-run success fractions (runs = se
 with a missing seed are allowed. Point estimates use ``rliable.metrics`` (IQM, probability of
 improvement); ``rliable.library``'s bootstrap is not used (it imports ``arch``, which fails to
 import under pandas 3), and a bootstrap over runs could not carry the episode-level
-uncertainty anyway: intervals come from :mod:`ablate.uncertainty`. The closed forms here serve
+uncertainty anyway: intervals come from :mod:`ablate.report.uncertainty`. The closed forms here serve
 single-run cells (Jeffreys) and the checks of the simulation against theory (Wilson).
 """
 

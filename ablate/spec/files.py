@@ -127,7 +127,7 @@ class SpecError(Exception):
                 # A model-level check names no field: blame the key it mentions that was set
                 # last (the child spec or --set that broke a base which was valid on its own).
                 below: Path_ | None = None
-                if variant is not None and diff:
+                if variant is not None and diff and root is not None:
                     key = _culprit([(*loc, *p) for p in _paths(_dig(diff, loc), ())[1:]], msg, loc)
                     if key is not None:
                         path, below = ("variants", variant[0], "diff", root, *key), key[len(loc) :]

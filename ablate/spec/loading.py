@@ -102,7 +102,8 @@ def _diff_issues(
                     for field, why in _AUTO_TRAIN.items()
                     if field in part
                 ]
-            below = base.get(root) if isinstance(base.get(root), dict) else {}
+            found_below = base.get(root)
+            below: dict[str, Any] = found_below if isinstance(found_below, dict) else {}
             try:
                 model.model_validate(deep_merge(below, part))
             except ValidationError as e:

@@ -145,12 +145,14 @@ class EvalProtocol(_Strict):
     def configs(self) -> list[EvalConfig]:
         """One core_policy EvalConfig per eval seed."""
         return [
-            EvalConfig(
-                every_epochs=self.every_epochs,
-                episodes=self.episodes,
-                seed=s,
-                max_steps=self.max_steps,
-                n_envs=self.n_envs,
+            EvalConfig.model_validate(
+                {
+                    "every_epochs": self.every_epochs,
+                    "episodes": self.episodes,
+                    "seed": s,
+                    "max_steps": self.max_steps,
+                    "n_envs": self.n_envs,
+                }
             )
             for s in self.seeds
         ]

@@ -228,12 +228,12 @@ def read_yaml(path: Path, budget: _Budget | None = None) -> dict[str, Any]:
     budget.files += 1
     if budget.files > MAX_SPEC_FILES:
         raise SpecError(f"extends reads more than {MAX_SPEC_FILES} files in all", path)
-    data = load_yaml_text(text, shown, budget=budget)
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise SpecError([SpecIssue(shown, "<root>", "a spec must be a mapping", data)])
-    return data
+    tree = load_yaml_text(text, shown, budget=budget)
+    if tree is None:
+        tree = {}
+    if not isinstance(tree, dict):
+        raise SpecError([SpecIssue(shown, "<root>", "a spec must be a mapping", tree)])
+    return tree
 
 
 def load_yaml_chain(

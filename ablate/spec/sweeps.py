@@ -140,7 +140,8 @@ def _refusal(raw: dict[str, Any], path: str, value: Any) -> str | None:
     """What the field at ``path`` says about ``value`` over the study's base (None: accepted;
     a base that does not validate on its own is reported by the study's validation)."""
     root = path.partition(".")[0]
-    base = raw.get(root) if isinstance(raw.get(root), dict) else {}
+    found = raw.get(root)
+    base: dict[str, Any] = found if isinstance(found, dict) else {}
     model = ROOTS[root]
     try:
         model.model_validate(base)
@@ -166,7 +167,8 @@ def expand_sweeps(raw: dict[str, Any], prov: Provenance) -> tuple[dict[str, Any]
         sweeps = _Sweeps.model_validate({KEY: raw[KEY]}).sweeps
     except ValidationError as e:
         return out, SpecError.from_validation(e, prov, _Sweeps).issues
-    existing = out.get("variants") if isinstance(out.get("variants"), list) else []
+    listed = out.get("variants")
+    existing: list[Any] = listed if isinstance(listed, list) else []
     taken = {v.get("name"): f"variants[{i}]" for i, v in enumerate(existing) if isinstance(v, dict)}
     issues: list[SpecIssue] = []
     added: list[tuple[int, dict[str, Any]]] = []
