@@ -92,10 +92,14 @@ def mechanism_rows(reader: StudyReader, report: StudyReport) -> list[MechanismRo
 
 
 def _chosen_epochs(report: StudyReport) -> dict[str, int]:
-    """run id -> the epoch the report's rule chose for it (the latest over its tasks)."""
+    """run id -> the epoch the report's rule chose for it (the latest over its tasks); a rule
+    that averages several evaluations (best_k_mean) chooses no one epoch: the run's latest."""
+    latest = report.tidy.groupby("run_id")["epoch"].max()
     out: dict[str, int] = {}
     for run_id, epoch in zip(report.selected["run_id"], report.selected["epoch"], strict=True):
-        out[str(run_id)] = max(int(epoch), out.get(str(run_id), 0))
+        key = str(run_id)
+        chosen = int(latest[run_id]) if math.isnan(float(epoch)) else int(epoch)
+        out[key] = max(chosen, out.get(key, 0))
     return out
 
 
@@ -146,6 +150,11 @@ def caption_of(report: StudyReport, rows: Sequence[MechanismRow]) -> str:
         "relative change of the denoiser's output when each window's u_t is swapped for "
         "another's. Future R²: a ridge probe from z_t to the future targets, held-out half."
     )
+    if report.rule.kind == "best_k_mean":
+        text += (
+            " The rule averages several evaluations, so no one checkpoint is chosen: these are "
+            "the values at each run's latest evaluation."
+        )
     if unprobed:
         text += f" {unprobed} run(s) trained before the probe existed carry no values ('-')."
     return text

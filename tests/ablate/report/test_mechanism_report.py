@@ -65,6 +65,14 @@ def test_mechanism_table_is_recomputed_from_the_records(probed, tmp_path) -> Non
         assert (tmp_path / "a" / name).read_text() == (tmp_path / "b" / name).read_text()
 
 
+def test_a_rule_that_averages_evaluations_reads_the_latest(probed, tmp_path) -> None:
+    uri, _ = probed
+    options = ReportOptions(reps=100, checkpoint="best_k_mean:2")
+    make_report("mech", uri, tmp_path / "out", options)
+    md = (tmp_path / "out" / "mechanism.md").read_text()
+    assert cell([0.2, 0.3, 0.4], 3) in md and "each run's latest evaluation" in md
+
+
 @pytest.mark.fast
 def test_a_cell_from_one_seed_has_no_interval_and_from_none_a_dash() -> None:
     assert cell([0.25], 2) == "0.25" and cell([], 2) == "-"
