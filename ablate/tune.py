@@ -21,7 +21,6 @@ from typing import Any
 
 import optuna
 import yaml
-from mlflow import MlflowClient
 from optuna.trial import TrialState
 
 from ablate import records as R
@@ -32,8 +31,8 @@ from ablate.report.checkpoints import select_checkpoints
 from ablate.spec.models import StudySpec, VariantSpec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff, suggest
 from ablate.spec.tuning import tuning_spec
-from ablate.tracking import store
-from ablate.tracking.results import load_study_runs, quote, tidy_table
+from ablate.tracking.results import load_study_runs, tidy_table
+from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
 from core_policy.variants import deep_merge
 
@@ -141,13 +140,8 @@ def objective_value(spec: StudySpec, workdir: Workdir, variant: str) -> float | 
     search = search_of(spec)
     records = [r for r in load_study_runs(workdir.tracking_uri, spec.name) if r.variant == variant]
     if search.objective == "metric":
-        client = MlflowClient(workdir.tracking_uri)
-        vals = [
-            client.get_run(r.mlflow_run_id).data.metrics.get(str(search.metric))
-            for r in records
-            if r.mlflow_run_id
-        ]
-        vals = [v for v in vals if v is not None]
+        found = (r.metrics.get(str(search.metric)) for r in records)  # each run's latest value
+        vals = [v for v in found if v is not None]
         return sum(vals) / len(vals) if vals else None
     picked = select_checkpoints(tidy_table(records), spec.eval.checkpoint)
     picked = picked[~picked["interim"]]  # an unfinished (pruned, killed) trial has no value
@@ -232,12 +226,12 @@ def _run_batch(
     by_variant: dict[str, list[Any]] = defaultdict(list)
     for o in outcome.outcomes:
         by_variant[o.run.variant].append(o)
-    client = MlflowClient(workdir.tracking_uri)
+    tracker = Tracker(workdir)
     told = 0
     for name, (trial, _v) in variants.items():
         for o in by_variant[name]:
             if o.mlflow_run_id:
-                client.set_tag(o.mlflow_run_id, R.TAG_TRIAL, str(trial.number))
+                tracker.set_tags(o.mlflow_run_id, {R.TAG_TRIAL: str(trial.number)})
         statuses = {o.status for o in by_variant[name]}
         if name in monitor.pruned:
             study.tell(trial, state=TrialState.PRUNED)
@@ -254,12 +248,9 @@ def _run_batch(
 def _all_failed(spec: StudySpec, workdir: Workdir, batch: list[optuna.Trial]) -> str:
     """The message of a batch whose every trial failed: which trials, and the first error."""
     names = [trial_name(t.number) for t in batch]
-    failed = store.search_all_runs(
-        MlflowClient(workdir.tracking_uri),
-        f"tags.`{R.TAG_STUDY}` = {quote(spec.name)} and attributes.status = 'FAILED'",
-    )
-    errors = [r.data.tags.get(R.TAG_ERROR, "") for r in failed
-              if r.data.tags.get(R.TAG_VARIANT) in names]  # fmt: skip
+    runs = load_study_runs(workdir.tracking_uri, spec.name)
+    errors = [r.tags.get(R.TAG_ERROR, "") for r in runs
+              if r.status == "FAILED" and r.variant in names]  # fmt: skip
     first = next((e.strip().splitlines()[-1] for e in errors if e.strip()), "no error recorded")
     return (
         f"every trial of the last batch failed ({', '.join(names)}): {first}; fix the cause "

@@ -103,14 +103,23 @@ def report(
     latest `ablate run` recorded, else the plan its records keep); runs of another
     configuration are left out and counted.
     """
-    from ablate.report.build import ReportOptions, make_report_from, make_report_in, parse_formats
-    from ablate.spec.reading import extends_anywhere
+    from ablate.report.preflight import check_rule, check_store
 
     with user_errors():
         wd = None
+        check_rule(checkpoint)  # what can be refused at once, before the report code loads
         if from_records is None:
             wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads
+            check_store(wd)
             announce_study(study_or_spec, wd)
+        from ablate.report.build import (
+            ReportOptions,
+            make_report_from,
+            make_report_in,
+            parse_formats,
+        )
+        from ablate.spec.reading import extends_anywhere
+
         options = ReportOptions(
             formats=parse_formats(format),
             figure=figure,

@@ -34,14 +34,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from filelock import FileLock, Timeout
-from mlflow.entities import Run
-from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate.execution.journal import Journal
 from ablate.execution.run_state import CHECKPOINT, JOURNAL, node_cache
 from ablate.storage import is_local
-from ablate.tracking import store
 from ablate.tracking.results import UnknownStudyError, list_studies
+from ablate.tracking.run_index import IndexedRun, runs_by_key, stored_copy_of
 from ablate.tracking.studies import resolve_study
 from ablate.workdir import Workdir
 from core_policy.envs import replay_mmap
@@ -78,7 +76,7 @@ def collect(workdir: Workdir, study_or_spec: str | None = None, dry_run: bool = 
     docstring. ``study_or_spec`` limits run state to one study's run keys; caches are swept
     whatever it names (they belong to no study)."""
     result = GcResult(dry_run=dry_run)
-    runs = _runs_by_key(workdir) if workdir.store_exists else {}
+    runs = runs_by_key(workdir.tracking_uri) if workdir.store_exists else {}
     keys = None if study_or_spec is None else _study_keys(workdir, study_or_spec, runs)
     if is_local(workdir.storage):
         for run_dir in sorted(p for p in (Path(workdir.storage) / "runs").glob("*") if p.is_dir()):
@@ -98,20 +96,13 @@ def collect(workdir: Workdir, study_or_spec: str | None = None, dry_run: bool = 
 
 
 # ---------------------------------------------------------------- which runs
-def _runs_by_key(workdir: Workdir) -> dict[str, list[Run]]:
-    """Every ablate run in the store (all studies), by run key."""
-    client = MlflowClient(tracking_uri=workdir.tracking_uri)
-    out: dict[str, list[Run]] = {}
-    for run in store.search_all_runs(client, f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'"):
-        out.setdefault(run.data.tags.get(R.TAG_RUN_KEY, ""), []).append(run)
-    return out
-
-
-def _study_keys(workdir: Workdir, study_or_spec: str, runs: dict[str, list[Run]]) -> set[str]:
+def _study_keys(
+    workdir: Workdir, study_or_spec: str, runs: dict[str, list[IndexedRun]]
+) -> set[str]:
     """The run keys the study's runs carry (a spec names its study; a copied "cached" run
     carries its source's key, so the source's run directory counts as the study's too)."""
     name, _ = resolve_study(study_or_spec, workdir.tracking_uri)
-    keys = {k for k, rs in runs.items() for r in rs if r.data.tags.get(R.TAG_STUDY) == name}
+    keys = {k for k, rs in runs.items() for r in rs if r.study == name}
     if not keys:
         found = list_studies(workdir.tracking_uri) if workdir.store_exists else []
         raise UnknownStudyError(name, found)
@@ -134,8 +125,8 @@ def _lease(run_dir: Path) -> Iterator[bool]:
         lock.release()
 
 
-def _run_dir(run_dir: Path, runs: list[Run], workdir: Workdir, result: GcResult) -> None:
-    if any(r.info.status == "RUNNING" for r in runs):
+def _run_dir(run_dir: Path, runs: list[IndexedRun], workdir: Workdir, result: GcResult) -> None:
+    if any(r.status == "RUNNING" for r in runs):
         result.kept.append(Item(str(run_dir), 0, "its run is RUNNING"))
         return
     with _lease(run_dir) as free:
@@ -158,33 +149,28 @@ def _run_dir(run_dir: Path, runs: list[Run], workdir: Workdir, result: GcResult)
     result.freed.append(Item(str(run_dir), size, f"checkpoint verified in MLflow ({verified})"))
 
 
-def _why_kept(run_dir: Path, runs: list[Run]) -> str:
+def _why_kept(run_dir: Path, runs: list[IndexedRun]) -> str:
     if not runs:
         return "no run in the tracking store has this key"
-    if not any(r.info.status == "FINISHED" for r in runs):
-        return f"not finished ({runs[-1].info.status}): a resume needs it"
-    if not (run_dir / CHECKPOINT).is_file():
+    if not any(r.status == "FINISHED" for r in runs):
+        return f"not finished ({runs[-1].status}): a resume needs it"
+    local = run_dir / CHECKPOINT
+    if not local.is_file():
         return "no checkpoint here to compare with MLflow's"
+    recorded = {e.get("sha256") for e in Journal(run_dir / JOURNAL).checkpoints()}
+    if recorded and _sha256(local) not in recorded:
+        return (
+            "its checkpoint is damaged (its sha256 is none its journal recorded): kept for "
+            "inspection; the copy in MLflow is the run's checkpoint"
+        )
     return "FINISHED, but MLflow holds no identical copy of its checkpoint"
 
 
-def _verified_in_store(local: Path, runs: list[Run], workdir: Workdir) -> str | None:
+def _verified_in_store(local: Path, runs: list[IndexedRun], workdir: Workdir) -> str | None:
     """Which FINISHED run holds ``local`` as a checkpoint artifact (same size and sha256)."""
     if not local.is_file():
         return None
-    size, digest = local.stat().st_size, None
-    client = MlflowClient(tracking_uri=workdir.tracking_uri)
-    for run in (r for r in runs if r.info.status == "FINISHED"):
-        run_id = run.info.run_id
-        for art in client.list_artifacts(run_id, R.ARTIFACT_CHECKPOINT_DIR):
-            if art.is_dir or art.file_size != size:
-                continue
-            digest = digest or _sha256(local)
-            with tempfile.TemporaryDirectory() as tmp:
-                copy = Path(client.download_artifacts(run_id, art.path, tmp))
-                if _sha256(copy) == digest:
-                    return f"run {run_id[:8]}, sha256 {digest[:12]}"
-    return None
+    return stored_copy_of(workdir.tracking_uri, runs, local, _sha256)
 
 
 def _sha256(path: Path) -> str:
@@ -194,7 +180,7 @@ def _sha256(path: Path) -> str:
 
 
 # ---------------------------------------------------------------- scratch and caches
-def _scratch(runs: dict[str, list[Run]], keys: set[str] | None, result: GcResult) -> None:
+def _scratch(runs: dict[str, list[IndexedRun]], keys: set[str] | None, result: GcResult) -> None:
     """This machine's ``ablate-run-*`` folders whose run the store knows and nothing runs."""
     for folder in sorted(Path(tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*")):
         if folder.is_symlink() or not folder.is_dir() or folder.stat().st_uid != os.getuid():
@@ -202,7 +188,7 @@ def _scratch(runs: dict[str, list[Run]], keys: set[str] | None, result: GcResult
         key = _journal_key(folder / JOURNAL)
         if key is None or key not in runs or (keys is not None and key not in keys):
             continue
-        if not any(r.info.status == "RUNNING" for r in runs[key]):
+        if not any(r.status == "RUNNING" for r in runs[key]):
             _remove(folder, f"scratch of a dead attempt of run {key}", result)
 
 

@@ -28,15 +28,16 @@ from ablate.report.categories import resolve_categories
 from ablate.report.changes import write_changes
 from ablate.report.checkpoints import (
     CheckpointRule,
-    CheckpointRuleError,
     candidate_evaluations,
     select_checkpoints,
 )
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
-from ablate.report.mechanism import write_mechanism
+from ablate.report.mechanism import MECHANISM_STEM, write_mechanism
+from ablate.report.mechanism_figure import mechanism_figure
 from ablate.report.model import FORMATS, Evidence, ReportOptions, StudyReport
+from ablate.report.preflight import check_rule, check_store
 from ablate.report.provenance import write_provenance
 from ablate.report.seed_variance import without_blocks
 from ablate.report.summary import (
@@ -265,9 +266,8 @@ def make_report_in(
 ) -> ReportResult:
     """`ablate report` over a work directory: the rule is checked before the store is read,
     and a work directory without a tracking store is a clear error, not an empty report."""
-    _check_rule(options)
-    if not workdir.store_exists:
-        raise ReportError(f"no tracking store in {workdir.root}: run `ablate run SPEC` first")
+    check_rule(options.checkpoint)
+    check_store(workdir)
     return make_report(study_or_spec, workdir.tracking_uri, out, options)
 
 
@@ -277,16 +277,8 @@ def make_report_from(
     """`ablate report --from DIR`: the report recomputed from run records, no store at all."""
     from ablate.tracking.bundle.read import BundleReader
 
-    _check_rule(options)
+    check_rule(options.checkpoint)
     return make_report(study_or_spec, BundleReader.open(records), out, options)
-
-
-def _check_rule(options: ReportOptions) -> None:
-    if options.checkpoint is not None:
-        try:
-            CheckpointRule.parse(options.checkpoint)
-        except CheckpointRuleError as e:
-            raise ReportError(f"--checkpoint: {e}") from None
 
 
 def make_report(
@@ -308,7 +300,10 @@ def make_report(
     out_dir = out or default_report_dir(study)
     paths = write_report(report, out_dir, options)
     paths += write_extras(reader, study, report, out_dir, options.include_extra_evals)
-    paths += write_mechanism(reader, report, out_dir, options.formats, options.figure)
+    mechanism = write_mechanism(reader, report, out_dir, options.formats)
+    if mechanism and options.figure:
+        mechanism.append(mechanism_figure(reader, report, out_dir / f"{MECHANISM_STEM}.png"))
+    paths += mechanism
     if options.figure:
         paths += tuning_figures(options.optuna_storage, study, out_dir)
     evidence = write_evidence(reader, report, hints, out_dir / RECORDS_DIR)

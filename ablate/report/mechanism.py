@@ -161,9 +161,9 @@ def caption_of(report: StudyReport, rows: Sequence[MechanismRow]) -> str:
 
 
 def write_mechanism(
-    reader: StudyReader, report: StudyReport, out_dir: Path, formats: Sequence[str], figure: bool
+    reader: StudyReader, report: StudyReport, out_dir: Path, formats: Sequence[str]
 ) -> list[Path]:
-    """mechanism.md / .csv (and mechanism.png with --figure) when some run has mech/ values."""
+    """mechanism.md / .csv when some run has mech/ values (the panel: mechanism_figure)."""
     rows = mechanism_rows(reader, report)
     if not any(r.probed for r in rows):
         return []
@@ -176,8 +176,4 @@ def write_mechanism(
         path = out_dir / f"{MECHANISM_STEM}.csv"
         path.write_text(mechanism_csv(rows), encoding="utf-8")
         paths.append(path)
-    if figure:
-        from ablate.report.mechanism_figure import mechanism_figure
-
-        paths.append(mechanism_figure(reader, report, out_dir / f"{MECHANISM_STEM}.png"))
     return paths

@@ -89,10 +89,10 @@ def load_named_spec(
 
 
 def _neither(arg: str, tracking_uri: str | None) -> str:
+    if tracking_uri is None:  # said before MLflow is imported: at once
+        return f"{arg!r} is no spec file, and there is no tracking store yet to hold a study"
     from ablate.tracking.results import list_studies
 
-    if tracking_uri is None:
-        return f"{arg!r} is no spec file, and there is no tracking store yet to hold a study"
     studies = ", ".join(list_studies(tracking_uri)) or "none"
     return (
         f"{arg!r} is no spec file and no study in the tracking store {redact(tracking_uri)} "

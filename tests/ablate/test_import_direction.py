@@ -116,3 +116,34 @@ def test_the_rule_itself() -> None:
     assert not _allowed("plan", "report") and not _allowed("spec", "report")
     assert not _allowed("report", "execution") and not _allowed("execution", "report")
     assert not _allowed("workdir", "tracking") and _allowed("report", "records")
+
+
+def test_only_tracking_talks_to_mlflow() -> None:
+    """MLflow behind one door: every other package reads and writes through tracking's
+    interfaces (the reader, the Tracker, the run index), so a store change lands in one room."""
+    bad = [
+        f"{path.relative_to(ROOT).as_posix()}:{line}: {module}"
+        for path in sorted((ROOT / "ablate").rglob("*.py"))
+        if path.relative_to(ROOT / "ablate").parts[0] != "tracking"
+        for line, module in _imports(path)
+        if module == "mlflow" or module.startswith("mlflow.")
+    ]
+    assert not bad, "MLflow imported outside ablate/tracking/:\n" + "\n".join(bad)
+
+
+HEAVY = ("mlflow", "ray", "torch")
+
+
+def test_cli_modules_import_no_heavy_library_at_module_level() -> None:
+    """`ablate --help` and a bad argument answer at once: a command imports MLflow, Ray or
+    torch inside the function that needs them, never at the top of a cli module."""
+    bad = []
+    for path in sorted((ROOT / "ablate" / "cli").rglob("*.py")):
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            names = (
+                [a.name for a in node.names] if isinstance(node, ast.Import)
+                else [node.module] if isinstance(node, ast.ImportFrom) and node.module
+                else []
+            )  # fmt: skip
+            bad += [f"{path.name}:{node.lineno}: {n}" for n in names if n.split(".")[0] in HEAVY]
+    assert not bad, "\n".join(bad)

@@ -24,6 +24,7 @@ from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
+from core_policy.checkpoint import file_sha256
 from core_policy.data import ReplayBuffer
 from core_policy.envs.replay_mmap import map_dir
 from core_policy.envs.replay_zarr import Episode, write_replay
@@ -71,8 +72,10 @@ def study(fake_benchmark, write_yaml, tmp_path: Path, monkeypatch: pytest.Monkey
         run_id = tracker.start_run(exp_id, parent_id, run, None, attempt=1)
         if name == "dp3-0":  # finished, its checkpoint logged to MLflow
             tracker.finish_run(run_id, str(d / "latest.ckpt"), 0)
-        elif name == "dp3-1":  # finished, then its checkpoint changed: not the one in MLflow
+        elif name == "dp3-1":  # finished, then its checkpoint damaged: not the one in MLflow
             tracker.finish_run(run_id, str(d / "latest.ckpt"), 0)
+            recorded = {"type": "checkpoint", "step": 4, "sha256": file_sha256(d / "latest.ckpt")}
+            (d / "events.jsonl").write_text(json.dumps(recorded) + "\n")  # what the journal knew
             (d / "latest.ckpt").write_bytes(os.urandom(4096))  # same size, other bytes
         elif name == "ours-0":  # RUNNING: a live attempt writes its checkpoint right now
             (d / "latest.tmp").write_bytes(b"t" * 100)
@@ -120,7 +123,7 @@ def test_gc_removes_only_what_no_run_needs_and_dry_run_nothing(study) -> None:
     assert (dirs["ours-1"] / "latest.ckpt").exists()  # KILLED: its checkpoint resumes it
     assert scratch["live"].exists() and (demos / "zarr.json").exists()
     assert "its run is RUNNING" in result.output and "not finished (KILLED)" in result.output
-    assert "FINISHED, but MLflow holds no identical copy of its checkpoint" in result.output
+    assert "its checkpoint is damaged (its sha256 is none its journal recorded)" in result.output
 
     again = runner.invoke(app, ["gc", "gc-study", "--workdir", str(wd.root), "--dry-run"])
     assert again.exit_code == 0 and "would free 0 B (0 bytes) in 0 items" in again.output
