@@ -61,7 +61,7 @@ INPUTS: dict[str, tuple[str | bytes, list[str]]] = {
 
 
 def _refuse(path: Path, overrides: list[str]) -> str:
-    from ablate.spec.files import SpecError
+    from ablate.spec.errors import SpecError
     from ablate.spec.loading import load_spec
 
     try:

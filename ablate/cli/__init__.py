@@ -19,8 +19,8 @@ import typer
 
 from ablate.cli.diff import diff
 from ablate.cli.errors import err, user_errors
-from ablate.cli.eval import eval_command
-from ablate.cli.gc import gc
+from ablate.cli.eval_command import eval_command
+from ablate.cli.gc_command import gc
 from ablate.cli.options import (
     AllowExtendsOutsideOption,
     SetOption,

@@ -47,13 +47,13 @@ if _last is not None and not any(isinstance(f, RedactingFilter) for f in _last.f
     _last.addFilter(RedactingFilter())
 
 USER_ERRORS = (  # exit 2
-    ("ablate.spec.files", "SpecError"),
+    ("ablate.spec.errors", "SpecError"),
     ("ablate.workdir", "WorkdirError"),
     ("ablate.storage", "StorageError"),
     ("ablate.execution.scheduler", "StudyBusyError"),
     ("ablate.execution.ray_init", "RayUnavailableError"),
-    ("ablate.types", "ReportError"),
-    ("ablate.types", "CheckpointRuleError"),
+    ("ablate.rules", "ReportError"),
+    ("ablate.rules", "CheckpointRuleError"),
     ("ablate.tracking.results", "UnknownStudyError"),
     ("ablate.tracking.reference", "ReferenceImportError"),
     ("ablate.tracking_server", "TrackingServerError"),

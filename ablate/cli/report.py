@@ -20,7 +20,7 @@ from ablate.cli.options import (
     announce_study,
 )
 from ablate.records import DEFAULT_REFERENCE_AXIS
-from ablate.types import DEFAULT_SEED_SD
+from ablate.rules import DEFAULT_SEED_SD
 from ablate.workdir import Workdir
 
 
@@ -158,7 +158,7 @@ def import_results(
     ] = DEFAULT_REFERENCE_AXIS,
 ) -> None:
     """Import published per-task success rates (percent) as reference runs of a study."""
-    from ablate.spec.files import check_name
+    from ablate.spec.errors import check_name
     from ablate.tracking.reference import import_reference, read_reference_csv
 
     try:

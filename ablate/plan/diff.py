@@ -19,9 +19,9 @@ from pydantic import BaseModel
 from pydantic_core import to_jsonable_python
 
 from ablate.plan.runs import count_params
+from ablate.rules import ReportError
 from ablate.spec.loading import resolve_variants
 from ablate.spec.models import ResolvedVariant, StudySpec
-from ablate.types import ReportError
 
 # Set per run by the orchestrator, the same for every variant of a study: never a difference.
 _PER_RUN = ("train.seed", "train.num_threads")

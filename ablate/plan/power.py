@@ -33,8 +33,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from ablate.plan.clipping import Clipping
+from ablate.rules import DEFAULT_SEED_SD
 from ablate.spec.models import StudySpec
-from ablate.types import DEFAULT_SEED_SD
 
 Z_95, Z_80 = 1.959964, 0.841621
 DEFAULT_RATE = 0.5

@@ -60,13 +60,13 @@ from ablate.report.uncertainty import (
     estimate_seed_variance,
     single_run_interval,
 )
-from ablate.spec.files import check_name
+from ablate.rules import ReportError
+from ablate.spec.errors import check_name
 from ablate.tracking.export import RECORDS_DIR, default_report_dir, plan_of, spec_text_of
 from ablate.tracking.reader import StudyReader
 from ablate.tracking.results import UnknownStudyError, label_of, study_tasks, tidy_table
 from ablate.tracking.scope import resolve_scope
 from ablate.tracking.studies import SpecHints, presented, resolve_study
-from ablate.types import ReportError
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:

@@ -1,6 +1,6 @@
 """Checkpoint selections: the rows of the tidy results a checkpoint rule keeps per run and task.
 
-The rule itself (parsing, naming) is ``ablate.types.CheckpointRule``.
+The rule itself (parsing, naming) is ``ablate.rules.CheckpointRule``.
 
 Papers in this field disagree here and the choice moves numbers by several points: DP3 reports
 the mean of the best 5 evaluations over training, others a fixed epoch or the last one. The rule
@@ -19,7 +19,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from ablate import records as R
-from ablate.types import DEFAULT_RULE, CheckpointRule, CheckpointRuleError, RuleKind
+from ablate.rules import DEFAULT_RULE, CheckpointRule, CheckpointRuleError, RuleKind
 
 if TYPE_CHECKING:  # pandas is imported by the selections below, not by spec validation
     import pandas as pd

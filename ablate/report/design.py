@@ -19,6 +19,7 @@ from ablate.records import MIXED
 from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.seed_variance import estimate_seed_variance
+from ablate.rules import DEFAULT_SEED_SD
 from ablate.spec.models import StudySpec
 from ablate.tracking.results import (
     list_studies,
@@ -27,7 +28,6 @@ from ablate.tracking.results import (
     load_study_runs,
     tidy_table,
 )
-from ablate.types import DEFAULT_SEED_SD
 from ablate.workdir import Workdir
 
 

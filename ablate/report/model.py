@@ -15,9 +15,9 @@ from ablate import records as R
 from ablate.report.summary import ColumnInfo, Summary
 from ablate.report.tables import PerTaskTable
 from ablate.report.uncertainty import Posterior
+from ablate.rules import DEFAULT_SEED_SD, CheckpointRule
 from ablate.tracking.results import StudyInfo
 from ablate.tracking.scope import Scope
-from ablate.types import DEFAULT_SEED_SD, CheckpointRule
 
 FORMATS = ("md", "csv", "tex")
 

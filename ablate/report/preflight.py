@@ -4,7 +4,7 @@ the command says so at once; ablate.report.build checks the same through these f
 
 from __future__ import annotations
 
-from ablate.types import CheckpointRule, CheckpointRuleError, ReportError
+from ablate.rules import CheckpointRule, CheckpointRuleError, ReportError
 from ablate.workdir import Workdir
 
 

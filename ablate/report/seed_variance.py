@@ -27,7 +27,7 @@ import numpy as np
 
 from ablate.report.run_draws import Evidence, RunEvidence, task_states
 from ablate.report.seed_blocks import BlockEstimate, estimate_blocks
-from ablate.types import DEFAULT_SEED_SD
+from ablate.rules import DEFAULT_SEED_SD
 
 
 @dataclass(frozen=True)

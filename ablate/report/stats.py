@@ -4,8 +4,8 @@ Scores are given per task as a 1-D array of per-run success fractions (runs = se
 with a missing seed are allowed. Point estimates use ``rliable.metrics`` (IQM, probability of
 improvement); ``rliable.library``'s bootstrap is not used (it imports ``arch``, which fails to
 import under pandas 3), and a bootstrap over runs could not carry the episode-level
-uncertainty anyway: intervals come from :mod:`ablate.report.uncertainty`. The closed forms here serve
-single-run cells (Jeffreys) and the checks of the simulation against theory (Wilson).
+uncertainty anyway: intervals come from :mod:`ablate.report.uncertainty`. The closed form here
+(Jeffreys) serves single-run cells.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from rliable import metrics as rl_metrics
-from scipy.stats import beta, norm
+from scipy.stats import beta
 
 
 @dataclass(frozen=True)
@@ -76,12 +76,3 @@ def jeffreys_interval(k: int, n: int, confidence: float = 0.95) -> Interval:
     low = 0.0 if k == 0 else float(beta.ppf(tail, k + 0.5, n - k + 0.5))
     high = 1.0 if k == n else float(beta.ppf(1 - tail, k + 0.5, n - k + 0.5))
     return Interval(k / n, low, high, JEFFREYS_METHOD)
-
-
-def wilson_interval(k: int, n: int, confidence: float = 0.95) -> Interval:
-    """Wilson score interval of a success rate (k of n episodes)."""
-    z = float(norm.ppf(1 - (1 - confidence) / 2))
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return Interval(p, float(centre - half), float(centre + half), "Wilson score interval")

@@ -52,7 +52,7 @@ from ablate.report.run_draws import (
 )
 from ablate.report.seed_variance import SeedVariance, estimate_seed_variance
 from ablate.report.stats import Interval, iqm, mean_score, poi_per_task
-from ablate.types import DEFAULT_SEED_SD
+from ablate.rules import DEFAULT_SEED_SD
 
 __all__ = [
     "DEFAULT_SEED_SD",

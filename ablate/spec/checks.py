@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import ValidationError
 
-from ablate.spec.files import Provenance, SpecIssue, has_key
+from ablate.spec.errors import Provenance, SpecIssue, has_key
 
 if TYPE_CHECKING:
     from ablate.spec.models import BenchmarkSpec, ResolvedVariant, StudySpec

@@ -15,8 +15,9 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from ablate.rules import CheckpointRule
 from ablate.spec.checks import adapter_validation_issues, option_issues, seed_issues
-from ablate.spec.files import Provenance, SpecError, SpecIssue, flatten_keys
+from ablate.spec.errors import Provenance, SpecError, SpecIssue, flatten_keys
 from ablate.spec.models import (
     _AUTO_TRAIN,
     BenchmarkInfo,
@@ -29,7 +30,6 @@ from ablate.spec.models import (
 from ablate.spec.reading import apply_overrides, load_yaml_chain
 from ablate.spec.sweeps import expand_sweeps
 from ablate.spec.tuning import tuning_seed_issues
-from ablate.types import CheckpointRule
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.variants import deep_merge  # lists replaced, mappings merged
 

@@ -27,13 +27,13 @@ from pydantic import (
     model_validator,
 )
 
-from ablate.spec.files import (
+from ablate.rules import CheckpointRule, CheckpointRuleError
+from ablate.spec.errors import (
     SpecError,
     SpecIssue,
     check_name,
 )
 from ablate.spec.search import SearchSpec
-from ablate.types import CheckpointRule, CheckpointRuleError
 from core_policy.config import (
     MAX_EPOCHS,
     MAX_SEED,

@@ -5,7 +5,7 @@ parser's event stream is checked for size, depth and absurd integers first, so a
 3000-deep nesting, a 5000-digit integer or a binary file ends in one line and exit code 2 in
 milliseconds instead of minutes of tree walks or a traceback. ``extends`` stays inside the
 spec's own folder tree and the shipped ``specs/`` unless the caller allows more. Every problem
-is a :class:`ablate.spec.files.SpecError` naming the file, key path and value.
+is a :class:`ablate.spec.errors.SpecError` naming the file, key path and value.
 """
 
 from __future__ import annotations
@@ -20,17 +20,17 @@ from typing import Any
 
 import yaml
 
-from ablate.spec.files import (
-    _KEY_PATH,
-    _MISSING,
-    _SEGMENT,
-    Path_,
+from ablate.spec.errors import (
+    KEY_PATH_PATTERN,
+    KEY_SEGMENT,
+    MISSING,
+    KeyPath,
     Provenance,
     SpecError,
     SpecIssue,
-    _display,
-    _step,
+    display_path,
     format_path,
+    step_into,
 )
 
 # Bounds on what a spec may expand to: a file, every file it extends, each --set value. Far
@@ -193,7 +193,7 @@ def load_yaml_text(
 
 def read_yaml(path: Path, budget: _Budget | None = None) -> dict[str, Any]:
     """A spec file's mapping, read within the bounds above (at most MAX_SPEC_BYTES, UTF-8)."""
-    shown = _display(path)
+    shown = display_path(path)
     if path.is_dir():
         raise SpecError("is a directory, not a spec file", path)
     if path.exists() and not path.is_file():
@@ -252,13 +252,13 @@ def load_yaml_chain(
     (default: inside :func:`extends_anywhere`) lifts that.
     """
     path = path.resolve()
-    shown = _display(path)
+    shown = display_path(path)
     budget = _budget or _Budget()
     if allow_outside is None:
         allow_outside = _EXTENDS_ANYWHERE.get()
     roots = _roots if _roots is not None else (path.parent, SHIPPED_SPECS.resolve())
     if path in _stack:
-        chain = " -> ".join(_display(p) for p in (*_stack, path))
+        chain = " -> ".join(display_path(p) for p in (*_stack, path))
         raise SpecError(f"circular extends: {chain}", path)
     data = read_yaml(path, budget)
     parents = data.pop("extends", None)
@@ -276,7 +276,7 @@ def load_yaml_chain(
         target = (path.parent / parent).resolve()
         if not allow_outside and not any(target.is_relative_to(r) for r in roots):
             msg = (
-                f"outside {_display(roots[0])} (the spec's folder) and {_display(roots[1])} "
+                f"outside {display_path(roots[0])} (the spec's folder) and {display_path(roots[1])} "
                 f"(the shipped specs); pass --allow-extends-outside to read it"
             )
             raise SpecError([SpecIssue(shown, "extends", msg, parent)])
@@ -291,7 +291,7 @@ def load_yaml_chain(
 
 
 def _merge_recording(
-    base: dict[str, Any], top: dict[str, Any], prov: Provenance, source: Any, prefix: Path_ = ()
+    base: dict[str, Any], top: dict[str, Any], prov: Provenance, source: Any, prefix: KeyPath = ()
 ) -> dict[str, Any]:
     """Deep merge (lists replaced) that keeps ``prov`` pointing at the winning file per key."""
     out = dict(base)
@@ -305,12 +305,14 @@ def _merge_recording(
     return out
 
 
-def parse_key_path(text: str) -> Path_:
+def parse_key_path(text: str) -> KeyPath:
     """A --set key: 'variants[1].diff.train.lr' or 'tasks.0' -> ('variants', 1, 'diff', ...);
     ValueError for anything else (an unclosed bracket, an empty name)."""
-    if not _KEY_PATH.fullmatch(text):
+    if not KEY_PATH_PATTERN.fullmatch(text):
         raise ValueError(text)
-    return tuple(int(i) if i else (int(n) if n.isdigit() else n) for n, i in _SEGMENT.findall(text))
+    return tuple(
+        int(i) if i else (int(n) if n.isdigit() else n) for n, i in KEY_SEGMENT.findall(text)
+    )
 
 
 def apply_overrides(
@@ -344,14 +346,14 @@ def apply_overrides(
             raise SpecError([SpecIssue("--set", key, f"nested deeper than {MAX_DEPTH} levels")])
         node: Any = raw
         for i, part in enumerate(path[:-1]):
-            child = _step(node, part)
-            if child is _MISSING and isinstance(node, dict):
+            child = step_into(node, part)
+            if child is MISSING and isinstance(node, dict):
                 child = node[part] = [] if isinstance(path[i + 1], int) else {}
-            if child is _MISSING:
+            if child is MISSING:
                 raise SpecError([SpecIssue("--set", format_path(path[: i + 1]), "no such key")])
             node = child
         last = path[-1]
-        if not (isinstance(node, dict) or _step(node, last) is not _MISSING):
+        if not (isinstance(node, dict) or step_into(node, last) is not MISSING):
             raise SpecError([SpecIssue("--set", format_path(path), "no such key")])
         node[last] = value
         prov.record(value, "--set", path)

@@ -31,7 +31,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from ablate.spec.files import Provenance, SpecError, SpecIssue, check_name, parse_path
+from ablate.spec.errors import Provenance, SpecError, SpecIssue, check_name, parse_path
 from ablate.spec.models import _AUTO_TRAIN, MAX_VARIANTS, DataSpec
 from ablate.spec.search import point_to_diff
 from core_policy.config import PolicyConfig, TrainConfig

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import ValidationError
 
-from ablate.spec.files import Provenance, SpecIssue
+from ablate.spec.errors import Provenance, SpecIssue
 from ablate.spec.models import EvalProtocol, StudySpec
 
 if TYPE_CHECKING:

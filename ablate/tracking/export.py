@@ -13,12 +13,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ablate.spec.files import check_name
+from ablate.rules import ReportError
+from ablate.spec.errors import check_name
 from ablate.tracking.bundle.write import Written, write_bundle
 from ablate.tracking.reader import RecordedPlan, StudyReader
 from ablate.tracking.scope import Scope, resolve_scope
 from ablate.tracking.studies import SpecHints, presented, resolve_study
-from ablate.types import ReportError
 
 RECORDS_DIR = "records"
 

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ablate.redact import redact
-from ablate.spec.files import NAME_PATTERN
-from ablate.types import ReportError
+from ablate.rules import ReportError
+from ablate.spec.errors import NAME_PATTERN
 
 if TYPE_CHECKING:
     from ablate.spec.models import StudySpec

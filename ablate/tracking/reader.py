@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from ablate import records as R
-from ablate.spec.files import flatten_keys
+from ablate.spec.errors import flatten_keys
 
 if TYPE_CHECKING:
     from ablate.tracking.extra_evals import ExtraEval

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
 from ablate import records as R
-from ablate.spec.files import SpecError
+from ablate.spec.errors import SpecError
 from ablate.tracking.reader import StudyReader, config_difference, config_key
 from ablate.tracking.results import StudyInfo, latest_attempts
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ablate.rules import ReportError
 from ablate.tracking.named import SPEC_SUFFIXES, names_study
 from ablate.tracking.results import StudyInfo, list_studies
-from ablate.types import ReportError
 
 if TYPE_CHECKING:
     from ablate.spec.models import StudySpec
@@ -40,7 +40,7 @@ class SpecHints:
 
 def read_spec_hints(path: Path) -> SpecHints:
     """The study name (from ``name:``) and, if ablate.spec can load it, rule and variant order.
-    The file is read within the spec bounds (ablate.spec.files): a hostile file is one line."""
+    The file is read within the spec bounds (ablate.spec.errors): a hostile file is one line."""
     from ablate.spec.loading import load_spec
     from ablate.spec.models import SpecError
     from ablate.spec.reading import MAX_SPEC_BYTES, load_yaml_text

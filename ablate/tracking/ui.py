@@ -7,11 +7,11 @@ from dataclasses import dataclass
 from mlflow.tracking import MlflowClient
 
 from ablate.redact import redact
+from ablate.rules import ReportError
 from ablate.tracking.results import UnknownStudyError, list_studies
 from ablate.tracking.store import comparison_url, experiment_url
 from ablate.tracking.studies import resolve_study
 from ablate.tracking.tracker import Tracker
-from ablate.types import ReportError
 from ablate.workdir import Workdir
 
 

@@ -1,6 +1,6 @@
 """Packages import one way: each of ablate's parts imports only what stands to its left.
 
-    leaf modules (types, records, workdir, storage, code_identity, tracking_server, redact,
+    leaf modules (rules, records, workdir, storage, code_identity, tracking_server, redact,
     machine_cache)
       -> spec -> plan -> tracking -> {execution, report} -> {tune, cli}
 
@@ -19,7 +19,7 @@ pytestmark = pytest.mark.fast
 
 ROOT = Path(__file__).resolve().parents[2]
 LEAVES = {
-    "types",
+    "rules",
     "records",
     "workdir",
     "storage",

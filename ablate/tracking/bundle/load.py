@@ -62,7 +62,7 @@ def planned_keys(bundle: Bundle) -> tuple[dict[tuple[str, str, int], str] | None
     if bundle.spec_text is None:
         return None, "the bundle records no spec"
     from ablate.plan.runs import plan
-    from ablate.spec.files import SpecError
+    from ablate.spec.errors import SpecError
     from ablate.spec.loading import load_recorded_spec
 
     try:

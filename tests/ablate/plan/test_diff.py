@@ -10,8 +10,8 @@ import pytest
 from ablate.plan.diff import diff_variants, diffs_against, flatten_config
 from ablate.plan.runs import plan
 from ablate.report.changes import changes_csv, changes_markdown, changes_table
+from ablate.rules import ReportError
 from ablate.spec.loading import load_spec
-from ablate.types import ReportError
 from core_policy.config import PolicyConfig
 from tests.ablate.conftest import fake_study
 

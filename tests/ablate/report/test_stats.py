@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from rliable import metrics as rl
-from scipy.stats import binomtest
 
 from ablate.report import stats
 
@@ -45,18 +44,6 @@ def test_ragged_columns_and_missing_values():
     columns = [np.array([0.2, 0.4, np.nan]), np.array([1.0]), np.array([])]
     assert stats.mean_score(columns) == pytest.approx((0.3 + 1.0) / 2)
     assert np.isnan(stats.mean_score([np.array([])]))
-
-
-@pytest.mark.parametrize(("k", "n"), [(0, 5), (4, 5), (5, 5), (7, 20), (50, 100)])
-def test_wilson_matches_scipy_closed_form(k, n):
-    ours = stats.wilson_interval(k, n)
-    ref = binomtest(k, n).proportion_ci(0.95, method="wilson")
-    assert (ours.low, ours.high) == pytest.approx((ref.low, ref.high), abs=1e-9)
-
-
-def test_wilson_for_four_of_five_is_the_issue_figure():
-    ci = stats.wilson_interval(4, 5)
-    assert round(100 * ci.low) == 38 and round(100 * ci.high) == 96
 
 
 @pytest.mark.parametrize(("k", "n"), [(0, 5), (4, 5), (5, 5), (13, 20)])

@@ -1,5 +1,5 @@
 """Typer command `ablate gc` (registered in ablate/cli/__init__.py): argument parsing and the
-table only; what is removed, and why that is safe, is ablate.execution.gc's."""
+table only; what is removed, and why that is safe, is ablate.execution.collect's."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def gc(
     from rich.console import Console
     from rich.table import Table
 
-    from ablate.execution.gc import collect
+    from ablate.execution.collect import collect
     from ablate.workdir import Workdir
 
     with user_errors():

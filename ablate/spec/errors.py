@@ -17,12 +17,12 @@ from typing import Any, Union, get_args, get_origin
 
 from pydantic import BaseModel, ValidationError
 
-Path_ = tuple[str | int, ...]
-_MISSING: Any = object()
-_SEGMENT = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+KeyPath = tuple[str | int, ...]
+MISSING: Any = object()
+KEY_SEGMENT = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 # A --set key: names separated by dots, list indices as [N] or a number between dots.
 _NAME = r"[^.\[\]\s]+"
-_KEY_PATH = re.compile(rf"{_NAME}(?:\[\d+\])*(?:\.{_NAME}(?:\[\d+\])*)*")
+KEY_PATH_PATTERN = re.compile(rf"{_NAME}(?:\[\d+\])*(?:\.{_NAME}(?:\[\d+\])*)*")
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}")
 
@@ -39,21 +39,21 @@ def check_name(name: str, what: str = "study") -> str:
     return name
 
 
-def parse_path(text: str | Path_) -> Path_:
+def parse_path(text: str | KeyPath) -> KeyPath:
     """'variants[1].diff.policy' -> ('variants', 1, 'diff', 'policy')."""
     if isinstance(text, tuple):
         return text
-    return tuple(int(i) if i else n for n, i in _SEGMENT.findall(text))
+    return tuple(int(i) if i else n for n, i in KEY_SEGMENT.findall(text))
 
 
-def format_path(path: Path_) -> str:
+def format_path(path: KeyPath) -> str:
     out = ""
     for part in path:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out or "<root>"
 
 
-def _display(path: Path) -> str:
+def display_path(path: Path) -> str:
     """Relative to the working directory when below it, else absolute."""
     try:
         rel = os.path.relpath(path)
@@ -69,11 +69,11 @@ class SpecIssue:
     file: str | None
     path: str
     message: str
-    value: Any = _MISSING
+    value: Any = MISSING
 
     def __str__(self) -> str:
         where = f"{self.file}: {self.path}" if self.file else self.path
-        got = "" if self.value is _MISSING else f" (got {_short(self.value)})"
+        got = "" if self.value is MISSING else f" (got {_short(self.value)})"
         return f"{where}: {self.message}{got}"
 
 
@@ -87,7 +87,9 @@ class SpecError(Exception):
 
     def __init__(self, issues: Sequence[SpecIssue] | str, file: str | Path | None = None) -> None:
         if isinstance(issues, str):
-            issues = [SpecIssue(None if file is None else _display(Path(file)), "<root>", issues)]
+            issues = [
+                SpecIssue(None if file is None else display_path(Path(file)), "<root>", issues)
+            ]
         # The same problem (e.g. in the base) is seen once per variant; report it once.
         self.issues = list({str(i): i for i in issues}.values())
         super().__init__(str(self))
@@ -116,17 +118,17 @@ class SpecError(Exception):
         """
         issues = []
         for err in error.errors():
-            loc: Path_ = tuple(err["loc"])
+            loc: KeyPath = tuple(err["loc"])
             if root is not None and variant is not None and has_key(diff or {}, loc):
-                path: Path_ = ("variants", variant[0], "diff", root, *loc)
+                path: KeyPath = ("variants", variant[0], "diff", root, *loc)
             else:
                 path = ((root,) if root else ()) + loc
             msg = str(err["msg"]).removeprefix("Value error, ")
-            value = err.get("input", _MISSING)
+            value = err.get("input", MISSING)
             if err["type"] == "value_error" and _fields_at(model, loc):
                 # A model-level check names no field: blame the key it mentions that was set
                 # last (the child spec or --set that broke a base which was valid on its own).
-                below: Path_ | None = None
+                below: KeyPath | None = None
                 if variant is not None and diff and root is not None:
                     key = _culprit([(*loc, *p) for p in _paths(_dig(diff, loc), ())[1:]], msg, loc)
                     if key is not None:
@@ -137,7 +139,7 @@ class SpecError(Exception):
                         path, below = key, key[len(path) :]
                 if below is not None:
                     for part in below:
-                        value = _step(value, part)
+                        value = step_into(value, part)
             if err["type"] == "extra_forbidden":
                 allowed = _fields_at(model, loc[:-1])
                 msg = "unknown key" + (
@@ -148,27 +150,27 @@ class SpecError(Exception):
             if err["type"] == "missing" or (
                 isinstance(value, dict) and err["type"] != "extra_forbidden"
             ):
-                value = _MISSING
+                value = MISSING
             issues.append(prov.issue(path, msg, value))
         return cls(issues)
 
 
-def _step(node: Any, part: str | int) -> Any:
-    """node[part] for a mapping key or an in-range list index, else _MISSING."""
+def step_into(node: Any, part: str | int) -> Any:
+    """node[part] for a mapping key or an in-range list index, else MISSING."""
     if isinstance(node, dict):
-        return node.get(part, _MISSING)
+        return node.get(part, MISSING)
     if isinstance(node, list) and isinstance(part, int) and part < len(node):
         return node[part]
-    return _MISSING
+    return MISSING
 
 
-def _dig(d: Any, loc: Path_) -> Any:
+def _dig(d: Any, loc: KeyPath) -> Any:
     for part in loc:
-        d = _step(d, part)
+        d = step_into(d, part)
     return d if isinstance(d, dict) else {}
 
 
-def _culprit(candidates: Sequence[Path_], message: str, prefix: Path_) -> Path_ | None:
+def _culprit(candidates: Sequence[KeyPath], message: str, prefix: KeyPath) -> KeyPath | None:
     """The last candidate key whose name (or dotted path below ``prefix``) the message uses."""
     hits = []
     for p in candidates:
@@ -179,7 +181,7 @@ def _culprit(candidates: Sequence[Path_], message: str, prefix: Path_) -> Path_ 
     return hits[-1] if hits else None
 
 
-def _paths(tree: Any, prefix: Path_) -> list[Path_]:
+def _paths(tree: Any, prefix: KeyPath) -> list[KeyPath]:
     out = [prefix]
     if isinstance(tree, dict):
         for k, v in tree.items():
@@ -187,16 +189,16 @@ def _paths(tree: Any, prefix: Path_) -> list[Path_]:
     return out
 
 
-def has_key(d: Any, loc: Path_) -> bool:
+def has_key(d: Any, loc: KeyPath) -> bool:
     """Whether the nested mapping/list ``d`` holds a value at key path ``loc``."""
     for part in loc:
-        d = _step(d, part)
-        if d is _MISSING:
+        d = step_into(d, part)
+        if d is MISSING:
             return False
     return True
 
 
-def _fields_at(model: type[BaseModel], loc: Path_) -> list[str]:
+def _fields_at(model: type[BaseModel], loc: KeyPath) -> list[str]:
     """The keys a model accepts at ``loc`` (for 'expected one of ...' hints)."""
     tp: Any = model
     for part in loc:
@@ -224,14 +226,14 @@ def _unwrap(tp: Any) -> Any:
 class Provenance:
     """Which file (or ``--set``) supplied each key path of the merged spec."""
 
-    origins: dict[Path_, str] = field(default_factory=dict)
+    origins: dict[KeyPath, str] = field(default_factory=dict)
     default: str | None = None
 
     @classmethod
     def unknown(cls) -> Provenance:
         return cls()
 
-    def record(self, tree: Any, source: Any, prefix: Path_ = ()) -> None:
+    def record(self, tree: Any, source: Any, prefix: KeyPath = ()) -> None:
         """Attribute ``tree`` (which replaced whatever was at ``prefix``) to ``source``.
 
         ``source`` is a name, or a callable giving the name of each sub-path (used when a
@@ -242,19 +244,19 @@ class Provenance:
         for p in _paths(tree, prefix):
             self.origins[p] = source(p) if callable(source) else source
 
-    def file_of(self, path: Path_) -> str | None:
+    def file_of(self, path: KeyPath) -> str | None:
         for n in range(len(path), -1, -1):
             if path[:n] in self.origins:
                 return self.origins[path[:n]]
         return self.default
 
-    def culprit(self, prefix: Path_, message: str) -> Path_ | None:
+    def culprit(self, prefix: KeyPath, message: str) -> KeyPath | None:
         """For a check over the whole subtree at ``prefix``: the key below it that the message
         names and that was set last (origins are kept in the order they were recorded)."""
         below = [p for p in self.origins if len(p) > len(prefix) and p[: len(prefix)] == prefix]
         return _culprit(below, message, prefix)
 
-    def issue(self, path: str | Path_, message: str, value: Any = _MISSING) -> SpecIssue:
+    def issue(self, path: str | KeyPath, message: str, value: Any = MISSING) -> SpecIssue:
         p = parse_path(path)
         return SpecIssue(self.file_of(p), format_path(p), message, value)
 
