@@ -51,20 +51,15 @@ from core_policy.train import (  # noqa: E402
     make_train_step,
 )
 from core_policy.variants import GUIDANCE_VARIANTS, deep_merge, preset  # noqa: E402
+from tests.tiny import tiny_policy  # noqa: E402
 
 MODES = ("plain", "thread", "workers")
 PREFETCH = 2  # batches ahead, thread and workers alike
 WORKERS = 2
 # A policy small enough for CPU smoke runs (tests, --tiny): the paper preset's modules.
-TINY_POLICY: dict[str, Any] = {
-    "unet": {"down_dims": [16, 32], "step_embed_dim": 16, "n_groups": 4},
-    "encoder": {"point_hidden": [16, 32], "point_out_dim": 16},
-    "trend": {"hidden_dim": 32, "latent_dim": 32, "psi_dim": 16},
-    "n_points": 32,
-    "state_dim": 9,
-    "action_dim": 4,
-    "task_embedding": {"n_tasks": 2, "dim": 8},
-}
+TINY_POLICY: dict[str, Any] = tiny_policy(
+    {"n_points": 32, "state_dim": 9, "action_dim": 4, "task_embedding": {"n_tasks": 2, "dim": 8}}
+)
 
 
 def policy_config(variant: str, tiny: bool) -> PolicyConfig:

@@ -45,13 +45,9 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-POLICY = {
-    "unet": {"down_dims": [16, 32], "step_embed_dim": 16, "n_groups": 4},
-    "encoder": {"point_hidden": [16, 32], "point_out_dim": 16, "state_hidden": 16,
-                "state_out_dim": 16},
-    "trend": {"hidden_dim": 32, "latent_dim": 32, "psi_dim": 16, "attn_heads": 4,
-              "offsets": [2, 4]},
-}  # fmt: skip
+from tests.tiny import tiny_policy  # noqa: E402 - after the path
+
+POLICY = tiny_policy({"trend": {"offsets": [2, 4]}})  # the tests' tiny study policy
 
 
 def study(seeds: int, epochs: int) -> dict[str, Any]:

@@ -9,6 +9,8 @@ from typing import Any
 import pytest
 import yaml
 
+from tests.tiny import PLANNING_POLICY, tiny_policy
+
 FAKE_TASKS = ("reach-v3", "push-v3", "drawer-open-v3")
 
 # A real MetaWorld study small enough for tests: 2 demos of 64-point clouds from a 48x48 ray
@@ -25,22 +27,7 @@ TINY_STUDY: dict[str, Any] = {
     },
     "tasks": ["drawer-open-v3"],
     "seeds": [0, 1],
-    "policy": {
-        "unet": {"down_dims": [16, 32], "step_embed_dim": 16, "n_groups": 4},
-        "encoder": {
-            "point_hidden": [16, 32],
-            "point_out_dim": 16,
-            "state_hidden": 16,
-            "state_out_dim": 16,
-        },
-        "trend": {
-            "hidden_dim": 32,
-            "latent_dim": 32,
-            "psi_dim": 16,
-            "attn_heads": 4,
-            "offsets": [2, 4],
-        },
-    },
+    "policy": tiny_policy({"trend": {"offsets": [2, 4]}}),
     "train": {"epochs": 4, "batch_size": 32, "warmup_steps": 2},
     "data": {"demos": 2},
     # Recording rollouts (on by default) is left to the tests about it: the others stay lean.
@@ -64,7 +51,7 @@ FAKE_STUDY: dict[str, Any] = {
     "benchmark": {"name": "fake"},
     "tasks": ["reach-v3", "push-v3"],
     "seeds": [0, 1],
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "policy": copy.deepcopy(PLANNING_POLICY),
     "train": {"epochs": 4, "batch_size": 8},
     "data": {"demos": 2},
     "eval": {"every_epochs": 2, "episodes": 1},

@@ -9,21 +9,12 @@ import torch
 from core_policy.config import PolicyConfig
 from core_policy.synthetic import make_synthetic_dataset
 from core_policy.variants import preset
+from tests.tiny import tiny_policy
 
 torch.set_num_threads(1)
 
-# Smaller than cpu_small so every variant trains in a blink; same modules.
-TINY: dict[str, Any] = {
-    "unet": {"down_dims": [16, 32], "step_embed_dim": 16, "n_groups": 4},
-    "encoder": {
-        "point_hidden": [16, 32],
-        "point_out_dim": 16,
-        "state_hidden": 16,
-        "state_out_dim": 16,
-    },
-    "trend": {"hidden_dim": 32, "latent_dim": 32, "psi_dim": 16, "attn_heads": 4},
-    "n_points": 32,
-}
+# Smaller than cpu_small so every variant trains in a blink; same modules (tests/tiny.py).
+TINY: dict[str, Any] = tiny_policy({"n_points": 32})
 
 
 def tiny_config(diff: dict[str, Any] | None = None) -> PolicyConfig:

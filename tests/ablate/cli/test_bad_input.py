@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from ablate.cli import app
 from core_policy.variants import deep_merge
+from tests.tiny import PLANNING_POLICY
 
 pytestmark = [pytest.mark.sim]
 
@@ -28,7 +29,7 @@ FAKE: dict[str, Any] = {
     "benchmark": {"name": "fake"},
     "tasks": ["reach-v3"],
     "seeds": [0],
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}, "trend": {"offsets": [2, 4]}},
+    "policy": {**PLANNING_POLICY, "trend": {"offsets": [2, 4]}},
     "train": {"epochs": 2},
     "eval": {"every_epochs": 1, "episodes": 2},
     "variants": [

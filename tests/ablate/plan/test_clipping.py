@@ -12,6 +12,7 @@ from ablate.cli import app
 from core_policy.data import clipped_fraction
 from core_policy.envs import get_benchmark
 from tests.ablate.conftest import fake_study
+from tests.tiny import PLANNING_POLICY
 
 runner = CliRunner()
 
@@ -23,7 +24,7 @@ METAWORLD = {
     "data": {"demos": 10, "seed": 0},
     # Clipping depends on the horizon, offsets and stride only; a small UNet and batch keep the
     # cost estimate's one-time calibration (--design times a training step per shape) short.
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "policy": PLANNING_POLICY,
     "train": {"batch_size": 8},
     "variants": [
         {"name": "dp3", "axis": "offsets", "diff": {"policy": {"trend": {"enabled": False}}}},

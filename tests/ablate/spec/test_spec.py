@@ -11,12 +11,11 @@ import pytest
 from ablate.spec.loading import load_spec, resolve_variants
 from ablate.spec.models import SpecError
 from tests.ablate.conftest import fake_study
+from tests.tiny import PLANNING_POLICY
 
 pytestmark = pytest.mark.fast
 
-BASE: dict[str, Any] = fake_study(
-    policy={"unet": {"down_dims": [16, 32], "n_groups": 4}, "trend": {"offsets": [2, 4]}}
-)
+BASE: dict[str, Any] = fake_study(policy={**PLANNING_POLICY, "trend": {"offsets": [2, 4]}})
 
 
 def study(**changes: Any) -> dict[str, Any]:

@@ -10,13 +10,14 @@ from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
+from tests.tiny import PLANNING_POLICY
 
 SPEC = {
     "name": "study-a",
     "benchmark": {"name": "fake"},
     "tasks": ["reach-v3"],
     "seeds": [0],
-    "policy": {"unet": {"down_dims": [16, 32], "n_groups": 4}},
+    "policy": PLANNING_POLICY,
     "train": {"epochs": 2},
     "eval": {"every_epochs": 1, "episodes": 2},
     "variants": [
