@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=spec.schema.json
 # First study: DP3 vs DP3 + Movement Trend Guidance on two easy MetaWorld tasks, one seed.
 # Sized to finish in about 10 minutes on 2 CPU cores (2 runs in parallel, 1 core each) and
 # still show learning: the loss falls within the first epochs and success is evaluated 3 times.

@@ -30,6 +30,7 @@ from ablate.cli.options import (
 )
 from ablate.cli.records import export, import_records
 from ablate.cli.report import import_results, report
+from ablate.cli.schema_command import schema
 from ablate.cli.status import status
 from ablate.redact import redact
 from ablate.workdir import Workdir
@@ -53,6 +54,7 @@ app.command("gc")(gc)
 app.command("status")(status)
 app.command("eval")(eval_command)
 app.command("diff")(diff)
+app.command("schema")(schema)
 
 SpecArg = SpecOrStudyArg  # a spec file, or a study's name (ablate.tracking.named)
 WorkdirOpt = Annotated[
