@@ -88,3 +88,24 @@ def announce_study(arg: str | None, workdir: Workdir) -> None:
     uri = workdir.tracking_uri if workdir.store_exists else None
     if arg and uri is not None and names_study(arg, uri):
         err.print(escape(recorded_note(arg, uri)), highlight=False)
+
+
+WorkdirOpt = Annotated[
+    Path | None, typer.Option("--workdir", help="work directory (default ./.ablate)")
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON instead of a table")]
+AddressOpt = Annotated[
+    str | None, typer.Option("--address", help="Ray cluster address (default: $RAY_ADDRESS)")
+]
+MaxParallelOpt = Annotated[
+    int | None, typer.Option("--max-parallel", min=1, help="at most N runs at once")
+]
+ProgressOpt = Annotated[bool, typer.Option(help="live progress lines")]
+StorageOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--storage",
+        help="where workers keep checkpoints and journals: a path or s3://bucket/dir "
+        "(default: $ABLATE_STORAGE, else the work directory)",
+    ),
+]

@@ -68,7 +68,7 @@ def test_status_without_a_store_and_ui_command(tmp_path: Path, monkeypatch) -> N
     result = runner.invoke(app, ["status", "--workdir", str(tmp_path / "wd"), "--json"])
     assert result.exit_code == 0 and json.loads(result.stdout) == []
     seen: list[tuple[list[str], dict[str, str]]] = []
-    monkeypatch.setattr("ablate.cli._exec", lambda cmd, env: seen.append((cmd, env)))
+    monkeypatch.setattr("ablate.cli.ui_command._exec", lambda cmd, env: seen.append((cmd, env)))
     result = runner.invoke(app, ["ui", "--workdir", str(tmp_path / "wd"), "--port", "5123"])
     assert result.exit_code == 0
     ((cmd, env),) = seen

@@ -96,7 +96,7 @@ def test_ui_passes_the_store_in_the_environment_and_prints_it_redacted(
     tmp_path: Path, monkeypatch
 ) -> None:
     seen: list[tuple[list[str], dict[str, str]]] = []
-    monkeypatch.setattr("ablate.cli._exec", lambda cmd, env: seen.append((cmd, env)))
+    monkeypatch.setattr("ablate.cli.ui_command._exec", lambda cmd, env: seen.append((cmd, env)))
     args = ["ui", "--workdir", str(tmp_path / "wd"), "--tracking-uri", DB_URI]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, _text(result)
