@@ -66,10 +66,10 @@ def load_study_spec(
     overrides: Sequence[str] | None,
     allow_extends_outside: bool,
 ) -> StudySpec:
-    """The spec a STUDY|SPEC argument stands for (ablate.tracking.named.load_named_spec), read
+    """The spec a STUDY|SPEC argument stands for (ablate.tracking.studies.load_named_spec), read
     with the command's --workdir/--tracking-uri and writing nothing; a study's recorded spec is
     announced first, on stderr (stdout stays what --json promises)."""
-    from ablate.tracking.named import load_named_spec
+    from ablate.tracking.studies import load_named_spec
     from ablate.workdir import Workdir
 
     wd = Workdir.resolve(workdir, tracking_uri, create=False)
@@ -83,7 +83,7 @@ def load_study_spec(
 def announce_study(arg: str | None, workdir: Workdir) -> None:
     """For a command that resolves STUDY|SPEC itself (`ablate report`): the first line, on
     stderr, when ``arg`` names a study (a name that is also a file is refused here)."""
-    from ablate.tracking.named import names_study, recorded_note
+    from ablate.tracking.studies import names_study, recorded_note
 
     uri = workdir.tracking_uri if workdir.store_exists else None
     if arg and uri is not None and names_study(arg, uri):

@@ -1,4 +1,4 @@
-"""A study's name in place of its spec file (ablate/tracking/named.py), `ablate diff`, the
+"""A study's name in place of its spec file (ablate/tracking/studies.py), `ablate diff`, the
 report's changes table and `search.sampler: grid` through `ablate tune`, on real MLflow (sqlite)
 and real Optuna storage. The studies are written by the Tracker from their real plans
 (tests/ablate/_study_store.py) on the in-process fake benchmark: nothing trains."""
