@@ -1,1 +1,1 @@
-"""Planning, pure: a validated spec -> runs with content-hash run keys, and the power of its design."""
+"""Planning, pure: a validated spec -> runs with content-hash run keys (the design: ablate.design)."""

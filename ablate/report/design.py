@@ -2,8 +2,8 @@
 what earlier studies in the store measured (success, seed-to-seed SD, throughput).
 
 Here, above the planner, because it reads the tracking store and applies the report's own
-checkpoint rules and seed-variance estimate; the planner's models (:mod:`ablate.plan.power`,
-:mod:`ablate.plan.throughput`) stay pure functions of the spec and these measurements.
+checkpoint rules and seed-variance estimate; the planner's models (:mod:`ablate.design.power`,
+:mod:`ablate.design.throughput`) stay pure functions of the spec and these measurements.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import dataclasses
 import math
 from collections.abc import Callable
 
-from ablate.plan.cost import CostReport
-from ablate.plan.power import Assumptions, DesignReport, design_report
-from ablate.plan.throughput import study_cost
+from ablate.design.cost import CostReport
+from ablate.design.power import Assumptions, DesignReport, design_report
+from ablate.design.throughput import study_cost
 from ablate.records import MIXED
 from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
 from ablate.report.evidence import best_k, build_evidence
@@ -86,7 +86,7 @@ def design_report_in(
     studies when there are any (``seed_corr``, the correlation of two variants' seed effects at
     one seed, given overrides the measured one), clipped-target fractions from its demo cache or
     the benchmark's expert-length table."""
-    from ablate.plan.clipping import clipped_fractions
+    from ablate.design.clipping import clipped_fractions
     from ablate.spec.loading import resolve_variants
     from ablate.tracking.tracker import Tracker
 

@@ -1,6 +1,6 @@
 """Finished runs' logged times, for the cost estimate of ``ablate plan SPEC --design``.
 
-The estimator (:mod:`ablate.plan.throughput`) lives below tracking and never reads MLflow;
+The estimator (:mod:`ablate.design.throughput`) lives below tracking and never reads MLflow;
 this module reads the store and hands it plain data: the run keys FINISHED anywhere in the
 work directory (they cost nothing), and for each trained original (not a copy made for a
 same-key run elsewhere) its ``time/train_s`` and ``time/eval_s`` with the identity it trained,
@@ -14,7 +14,7 @@ import json
 from typing import Any
 
 from ablate import records as R
-from ablate.plan.throughput import MeasuredRun
+from ablate.design.throughput import MeasuredRun
 from ablate.workdir import Workdir
 
 TRAIN_S = f"{R.METRIC_PHASE_PREFIX}train_s"

@@ -9,7 +9,7 @@ mean success, elapsed time and an estimate of the time left; for the study, who 
 Estimates: a run's seconds per epoch come from the timestamps of its last few ``loss`` points
 (evaluations between them included); a run not started yet takes the mean of the others'; the
 study's finish lays the remaining runs over as many slots as runs are running now
-(:func:`ablate.plan.cost.makespan`). No driver holding the study: no finish to estimate.
+(:func:`ablate.design.cost.makespan`). No driver holding the study: no finish to estimate.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from mlflow.tracking import MlflowClient
 from rich.table import Table
 
 from ablate import records as R
-from ablate.plan.cost import makespan
+from ablate.design.cost import makespan
 from ablate.plan.runs import RunSpec
 from ablate.tracking import store
 from ablate.tracking.study_lease import Holder, is_claim, study_holder

@@ -2,7 +2,7 @@
 
     leaf modules (rules, records, workdir, storage, code_identity, tracking_server, redact,
     machine_cache)
-      -> spec -> plan -> tracking -> {execution, report} -> {tune, cli}
+      -> spec -> plan -> design -> tracking -> {execution, report} -> {tune, cli}
 
 execution and report do not import each other, and core_policy imports nothing of ablate.
 Imports inside functions count too (a lazy import is still a dependency).
@@ -28,7 +28,16 @@ LEAVES = {
     "redact",
     "machine_cache",
 }
-RANK = {"spec": 1, "plan": 2, "tracking": 3, "execution": 4, "report": 4, "tune": 5, "cli": 5}
+RANK = {
+    "spec": 1,
+    "plan": 2,
+    "design": 2.5,
+    "tracking": 3,
+    "execution": 4,
+    "report": 4,
+    "tune": 5,
+    "cli": 5,
+}
 
 
 def _part(module: str) -> str | None:

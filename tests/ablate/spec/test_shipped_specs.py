@@ -71,7 +71,7 @@ def test_ablation_studies_run_on_the_probed_suite_not_on_easy_tasks() -> None:
 def test_mixed_specs_use_stride_four_anchors_and_real_future_targets(tmp_path: Path) -> None:
     """The paper's stride-4 anchors in mixed training; the default offsets are < 25% clipped and
     the long set {20,30,40,50} < 50% on the suite (expert-length table, no demos generated)."""
-    from ablate.plan.clipping import clipped_fractions
+    from ablate.design.clipping import clipped_fractions
     from ablate.spec.loading import resolve_variants
 
     for name in ("guidance.yaml", "offsets.yaml", "injection.yaml"):

@@ -6,11 +6,11 @@
 - Throughput: from finished runs of the same shape in the work directory first (the seconds
   they logged as ``time/train_s`` and ``time/eval_s`` over the steps and cycles their own config
   implies; the tracking layer reads them, :mod:`ablate.tracking.timings`, and hands them here as
-  :class:`MeasuredRun`), else a short calibration on this machine (:mod:`ablate.plan.calibrate`).
+  :class:`MeasuredRun`), else a short calibration on this machine (:mod:`ablate.design.calibrate`).
   Measured evaluation rates include episodes that stopped at success; calibrated ones assume
   every episode runs to max_steps, an upper bound, and the output says which it used.
 
-The arithmetic is :mod:`ablate.plan.cost`; this module only gathers its inputs.
+The arithmetic is :mod:`ablate.design.cost`; this module only gathers its inputs.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ablate.plan.cost import (
+from ablate.design.cost import (
     Cluster,
     CostReport,
     DesignCost,
@@ -35,7 +35,7 @@ from ablate.plan.cost import (
     with_episodes,
     with_seeds,
 )
-from ablate.plan.power import Assumptions, Design
+from ablate.design.power import Assumptions, Design
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import (
     MAX_EPISODES,
@@ -218,7 +218,7 @@ def measured_rates(measured: list[MeasuredRun], data_dir: Path, memo: Lengths) -
 
 
 class _Calibration:
-    """Calibrated rates for the shapes no finished run measured (see ablate.plan.calibrate)."""
+    """Calibrated rates for the shapes no finished run measured (see ablate.design.calibrate)."""
 
     def __init__(self, cache: Any) -> None:
         self.cache = cache
@@ -240,7 +240,7 @@ class _Calibration:
         return not all(self.cache.has(kind, what) for kind, what in keys)
 
     def train(self, s: Shaped) -> float:
-        from ablate.plan.calibrate import train_step_seconds
+        from ablate.design.calibrate import train_step_seconds
 
         what = self._what(s)[0]
         return self.cache.get_or_measure(
@@ -249,7 +249,7 @@ class _Calibration:
 
     def eval(self, s: Shaped) -> float:
         """Seconds per env-slot cycle: (one batched call + batch x n_action env steps) / batch."""
-        from ablate.plan.calibrate import env_step_seconds, predict_seconds
+        from ablate.design.calibrate import env_step_seconds, predict_seconds
 
         w, h = s.work, s.policy.horizon
         _, call, envs = self._what(s)
@@ -274,7 +274,7 @@ def rates_for(
 ) -> tuple[Rates, str]:  # fmt: skip
     """Rates for every shape of the plan (measured first, else calibrated here; GPU runs only
     from measurements: calibration times the CPU), and where they came from, in words."""
-    from ablate.plan.calibrate import CalibrationCache
+    from ablate.design.calibrate import CalibrationCache
 
     train_m, eval_m, used, unrecorded = measured_rates(measured, data_dir, memo)
     rates = Rates()

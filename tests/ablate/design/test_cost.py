@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ablate.cli import app
-from ablate.plan.cost import (
+from ablate.design.cost import (
     Cluster,
     Rates,
     RunWork,
@@ -25,7 +25,7 @@ from ablate.plan.cost import (
     with_episodes,
     with_seeds,
 )
-from ablate.plan.power import Assumptions, Design
+from ablate.design.power import Assumptions, Design
 from tests.ablate.conftest import tiny_study
 
 runner = CliRunner()
@@ -138,10 +138,10 @@ def calibration_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 def test_tiny_spec_calibrates_once_and_estimates(
     write_yaml, tmp_path: Path, calibration_cache: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from ablate.plan import calibrate
-    from ablate.plan.power import design_report
+    from ablate.design import calibrate
+    from ablate.design.power import design_report
+    from ablate.design.throughput import study_cost
     from ablate.plan.runs import plan
-    from ablate.plan.throughput import study_cost
     from ablate.spec.loading import load_spec
 
     spec = load_spec(write_yaml("t.yaml", tiny_study()))
@@ -184,9 +184,9 @@ def test_tiny_spec_calibrates_once_and_estimates(
 def test_finished_runs_measure_their_shape(write_yaml, tmp_path: Path) -> None:
     """A finished run's logged seconds over the steps its own config implies; its params (the
     flattened identity) rebuild that config."""
-    from ablate.plan.power import design_report
+    from ablate.design.power import design_report
+    from ablate.design.throughput import MeasuredRun, measured_work, planned_work, study_cost
     from ablate.plan.runs import plan
-    from ablate.plan.throughput import MeasuredRun, measured_work, planned_work, study_cost
     from ablate.spec.loading import load_spec
     from ablate.tracking.timings import unflatten
     from ablate.tracking.tracker import flatten

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ablate.cli import app
-from ablate.plan.power import Assumptions, Design, delta_sd
+from ablate.design.power import Assumptions, Design, delta_sd
 from tests.ablate._study_store import StudyWriter, store_uri
 from tests.ablate.conftest import tiny_study
 from tests.ablate.report.test_uncertainty import posterior

@@ -3,7 +3,7 @@
 Pure arithmetic over a workload (:class:`RunWork` per planned run) and measured throughput
 (:class:`Rates`), so that it can be tested without timing anything. Where the workload and the
 rates come from (the plan, episode lengths, finished runs' logged times, a short calibration)
-is :mod:`ablate.plan.throughput`. The model, part by part:
+is :mod:`ablate.design.throughput`. The model, part by part:
 
 - training: a run's optimizer steps (epochs x batches of its windows) x the seconds per step of
   its model shape. Rates are kept in thread-seconds and divided by the run's threads (torch
@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from ablate.plan.power import Z_80, Z_95, Assumptions, Design, delta_sd
+from ablate.design.power import Z_80, Z_95, Assumptions, Design, delta_sd
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from ablate.plan.clipping import Clipping
+from ablate.design.clipping import Clipping
 from ablate.rules import DEFAULT_SEED_SD
 from ablate.spec.models import StudySpec
 
