@@ -209,7 +209,18 @@ def _structural_issues(spec: StudySpec, prov: Provenance) -> list[SpecIssue]:
             issues.append(prov.issue(f"variants[{i}].name", "duplicate variant name", n))
     for key in ("baseline", "method"):
         value = getattr(spec, key)
-        if value not in names:
+        if value in names:
+            continue
+        set_in, variants_in = prov.file_of((key,)), prov.file_of(("variants",))
+        if set_in is not None and variants_in is not None and set_in != variants_in:
+            # The name came from one file (a shipped base's dp3/ours) and the variants from
+            # another: the fix belongs where the variants were written.
+            message = (
+                f"{key} {value!r} (set in {set_in}) is not one of these variants {names}: "
+                f"add a variant named {value!r}, or set {key}: to one of them here"
+            )
+            issues.append(SpecIssue(variants_in, "variants", message))
+        else:
             issues.append(prov.issue(key, f"must be one of the variants {names}", value))
     for key in ("tasks", "seeds"):
         values = list(getattr(spec, key))

@@ -230,7 +230,9 @@ def read_yaml(path: Path, budget: _Budget | None = None) -> dict[str, Any]:
         raise SpecError(f"extends reads more than {MAX_SPEC_FILES} files in all", path)
     tree = load_yaml_text(text, shown, budget=budget)
     if tree is None:
-        tree = {}
+        raise SpecError(
+            [SpecIssue(shown, "<root>", "the file is empty (a spec is a YAML mapping of keys)")]
+        )
     if not isinstance(tree, dict):
         raise SpecError([SpecIssue(shown, "<root>", "a spec must be a mapping", tree)])
     return tree
@@ -349,6 +351,7 @@ def apply_overrides(
             child = step_into(node, part)
             if child is MISSING and isinstance(node, dict):
                 child = node[part] = [] if isinstance(path[i + 1], int) else {}
+                prov.origins[path[: i + 1]] = "--set"  # a key only --set wrote: blame --set
             if child is MISSING:
                 raise SpecError([SpecIssue("--set", format_path(path[: i + 1]), "no such key")])
             node = child

@@ -93,7 +93,8 @@ CASES: list[Case] = [
     spec_case("invalid YAML", "name: [unclosed\n", "<root>", "invalid YAML at line"),
     spec_case("not a mapping", "- a\n- b\n", "<root>", "must be a mapping"),
     spec_case("duplicate key", "name: a\nname: b\n", "<root>", "duplicate key 'name'"),
-    spec_case("empty file", "", "tasks", "Field required"),
+    spec_case("empty file", "", "<root>", "the file is empty"),
+    spec_case("only comments", "# a spec to come\n", "<root>", "the file is empty"),
     spec_case("extends a missing file", fake(extends="gone.yaml"), "extends", "no such file"),
     spec_case("extends is a number", fake(extends=3), "extends", "expected a path"),
     Case(
@@ -286,6 +287,21 @@ CASES: list[Case] = [
         {"bad.yaml": FAKE},
         plan("bad.yaml", "--set", "train.epochs=1e30"),
         ["--set: train.epochs"],
+    ),
+    Case(
+        "--set a misspelt key",
+        {"bad.yaml": FAKE},
+        plan("bad.yaml", "--set", "trian.epochs=3"),
+        ["--set: trian", "unknown key"],  # the typo is in --set, not in the file
+    ),
+    Case(
+        "a base's baseline, a child's variants",
+        {
+            "base.yaml": fake(name=None, variants=None, baseline="dp3", method="ours"),
+            "bad.yaml": {"extends": "base.yaml", "name": "c", "variants": [{"name": "a"}]},
+        },
+        plan("bad.yaml"),
+        ["bad.yaml: variants", "baseline 'dp3' (set in", "add a variant named 'dp3'"],
     ),
     # ---------------------------------------------------------------- other commands
     Case(
