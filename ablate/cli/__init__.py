@@ -19,6 +19,7 @@ from ablate.cli.records import export, import_records
 from ablate.cli.report import import_results, report
 from ablate.cli.run_command import run
 from ablate.cli.schema_command import schema
+from ablate.cli.slurm_command import slurm
 from ablate.cli.status import status
 from ablate.cli.tune_command import tune
 from ablate.cli.ui_command import ui
@@ -35,6 +36,7 @@ app.command("plan")(plan)
 app.command("run")(run)
 app.command("tune")(tune)
 app.command("ui")(ui)
+app.command("slurm")(slurm)
 app.command("report")(report)
 app.command("import-results")(import_results)
 app.command("export")(export)

@@ -52,6 +52,7 @@ USER_ERRORS = (  # exit 2
     ("ablate.storage", "StorageError"),
     ("ablate.execution.scheduler", "StudyBusyError"),
     ("ablate.execution.ray_init", "RayUnavailableError"),
+    ("ablate.execution.slurm", "SlurmError"),
     ("ablate.rules", "ReportError"),
     ("ablate.rules", "CheckpointRuleError"),
     ("ablate.tracking.results", "UnknownStudyError"),

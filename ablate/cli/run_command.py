@@ -41,9 +41,11 @@ def run(
 ) -> None:
     """Train and evaluate every pending run; finished run keys are skipped (cached)."""
     from ablate.execution.progress import StudyProgress
+    from ablate.execution.ray_init import stop_on_sigterm
     from ablate.execution.scheduler import run_study
     from ablate.plan.runs import plan as make_plan
 
+    stop_on_sigterm()  # a scheduler's SIGTERM before Ray starts stops cleanly too
     with user_errors(resume_hint="run `ablate run` again to resume"):
         study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         runs = make_plan(study)

@@ -55,7 +55,23 @@ def init_ray(address: str | None, runtime_env: dict[str, Any] | None = None) -> 
             ray.init(address=address or "local", **kwargs)
     except ConnectionError as e:
         raise RayUnavailableError(f"cannot connect to the Ray cluster at {address}: {e}") from None
+    stop_on_sigterm()
     return True
+
+
+def stop_on_sigterm() -> None:
+    """SIGTERM stops the driver as Ctrl-C does: running runs are cancelled and recorded KILLED,
+    the study's lease released, the process exits 130; the next `ablate run` resumes them
+    from their checkpoints. A scheduler's time limit (SLURM's --signal, `scancel`, Kubernetes)
+    sends SIGTERM. Installed after ray.init, whose own handler would otherwise only log it."""
+    import signal
+    import threading
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, interrupt)
 
 
 # Informational lines Ray's C++ core writes to fd 2 during ray.init, before any log level
