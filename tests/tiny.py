@@ -8,8 +8,9 @@ under old checkouts, where this file may not exist or may differ.
 
 from __future__ import annotations
 
-import copy
 from typing import Any
+
+from core_policy.variants import deep_merge
 
 TINY_POLICY: dict[str, Any] = {
     "unet": {"down_dims": [16, 32], "step_embed_dim": 16, "n_groups": 4},
@@ -29,15 +30,5 @@ PLANNING_POLICY: dict[str, Any] = {"unet": {"down_dims": [16, 32], "n_groups": 4
 
 def tiny_policy(diff: dict[str, Any] | None = None) -> dict[str, Any]:
     """A fresh copy of TINY_POLICY with ``diff`` merged in (nested dicts merge, the rest
-    replaces)."""
-
-    def merge(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
-        out = copy.deepcopy(base)
-        for key, value in change.items():
-            if isinstance(value, dict) and isinstance(out.get(key), dict):
-                out[key] = merge(out[key], value)
-            else:
-                out[key] = copy.deepcopy(value)
-        return out
-
-    return merge(TINY_POLICY, diff or {})
+    replaces: core_policy.variants.deep_merge)."""
+    return deep_merge(TINY_POLICY, diff or {})

@@ -164,11 +164,7 @@ def checkpoint_figure(
     axes[0].set_ylabel("Success rate (%)")
     for ax in axes:
         _style(ax)
-    if handles:
-        fig.legend(
-            list(handles.values()), list(handles), loc="outside lower center",
-            ncols=min(len(handles), 6), frameon=False, fontsize=SMALL,
-        )  # fmt: skip
+    shared_legend(fig, handles)
     if title:
         fig.suptitle(title, fontsize=FONT)
     if note:
@@ -177,6 +173,15 @@ def checkpoint_figure(
             textcoords="offset points", va="top", fontsize=SMALL, color="tab:red",
         )  # fmt: skip
     return fig
+
+
+def shared_legend(fig: Figure, handles: dict[str, object]) -> None:
+    """One legend for every panel, below them (a variant keeps its colour in each panel)."""
+    if handles:
+        fig.legend(
+            list(handles.values()), list(handles), loc="outside lower center",
+            ncols=min(len(handles), 6), frameon=False, fontsize=SMALL,
+        )  # fmt: skip
 
 
 def save(

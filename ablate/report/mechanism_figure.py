@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from ablate.report.figures import HEIGHT_IN, SMALL, WIDTH_IN, _style, save
+from ablate.report.figures import HEIGHT_IN, SMALL, WIDTH_IN, _style, save, shared_legend
 from ablate.report.mechanism import COLUMNS, CURVES
 
 if TYPE_CHECKING:
@@ -71,11 +71,7 @@ def mechanism_figure(reader: StudyReader, report: StudyReport, path: Path) -> Pa
         ax.set_xlabel("epoch")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         _style(ax)
-    if handles:
-        fig.legend(
-            list(handles.values()), list(handles), loc="outside lower center",
-            ncols=min(len(handles), 6), frameon=False, fontsize=SMALL,
-        )  # fmt: skip
+    shared_legend(fig, handles)
     fig.suptitle(
         f"{report.study}: what each part does, mean over seeds (band: ±1 sample std)",
         fontsize=SMALL + 1,
