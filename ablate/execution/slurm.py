@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 _TIME = re.compile(r"^(\d+-)?\d{1,2}(:\d{2}){0,2}$")  # sbatch's forms: MM, HH:MM:SS, D-HH:MM...
-RAY_PORT = 6379
+FREE_PORT = "import socket; s = socket.socket(); s.bind(('', 0)); print(s.getsockname()[1])"
 
 
 class SlurmError(ValueError):
@@ -121,7 +121,8 @@ def batch_script(job: SlurmJob) -> str:
         'mapfile -t nodes < <(scontrol show hostnames "$SLURM_JOB_NODELIST")',
         "head_node=${nodes[0]}",
         "head_ip=$(srun --nodes=1 --ntasks=1 -w \"$head_node\" hostname --ip-address | awk '{print $1}')",
-        f"port=$(( {RAY_PORT} + SLURM_JOB_ID % 1000 ))  # two jobs on one node never share one",
+        "# a port free on the head node now (two jobs on one node never share one)",
+        f'port=$(srun --nodes=1 --ntasks=1 -w "$head_node" {q(job.python)} -c "{FREE_PORT}")',
         f'srun --nodes=1 --ntasks=1 -w "$head_node" {ray} start --head --block \\',
         f'  --node-ip-address="$head_ip" --port="$port" --include-dashboard=false {resources} &',
         "ray_head=$!",

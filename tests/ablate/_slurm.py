@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import shutil
 import socket
 import subprocess
@@ -99,6 +100,7 @@ def _conf(root: Path, host: str, ports: tuple[int, int]) -> str:
         "MpiDefault=none",
         "KillWait=15",
         "MinJobAge=3600",
+        f"FirstJobId={random.randint(1000, 900_000)}",  # two test SLURMs: other job ids
         f"NodeName={host} NodeAddr=127.0.0.1 CPUs={os.cpu_count() or 1} State=UNKNOWN",
         f"PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP",
     ]) + "\n"  # fmt: skip

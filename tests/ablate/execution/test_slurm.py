@@ -23,6 +23,9 @@ from tests.ablate.conftest import tiny_study
 pytestmark = [pytest.mark.slurm, pytest.mark.subprocess, pytest.mark.ray, pytest.mark.sim]
 
 STUDY = "slurm-tiny"
+# Long enough (~40 s of training here) that a cancel or a time limit lands mid-training; a
+# checkpoint every 20 epochs to resume from.
+LONG = ("--set", "train.epochs=200", "--set", "eval.every_epochs=20")
 
 
 @pytest.fixture(scope="module")
@@ -65,44 +68,35 @@ def log_of(workdir: Path, job_id: str) -> str:
     return (workdir / "slurm" / f"ablate-{STUDY}-{job_id}.log").read_text()
 
 
-@pytest.fixture(scope="module")
-def completed(slurm: Slurm, spec_path: Path, tmp_path_factory: pytest.TempPathFactory):
-    """The study run to completion in one job: the reference for the resumed ones."""
-    workdir = tmp_path_factory.mktemp("complete") / "wd"
-    job = submit(slurm, spec_path, workdir, "--time", "00:10:00")
-    state = slurm.wait(job)
-    assert state == "COMPLETED", log_of(workdir, job)
-    return job, workdir
-
-
-def test_a_study_completes_on_slurm(slurm: Slurm, completed) -> None:
-    job, workdir = completed
-    runs = runs_of(workdir)
-    assert len(runs) == 2 and {s for s, _ in runs.values()} == {"FINISHED"}
-    assert slurm.accounted(job) == "COMPLETED"
-    log = log_of(workdir, job)
-    assert f"ablate slurm: job {job}" in log and "2 trained" in log
-    print(f"SLURM up in {slurm.started_s:.1f}s")
-
-
-def test_a_cancelled_job_resumes_to_the_same_final_losses(
-    slurm: Slurm, spec_path: Path, completed, tmp_path: Path
+def test_a_study_completes_and_a_cancelled_job_resumes_to_the_same_final_losses(
+    slurm: Slurm, spec_path: Path, tmp_path: Path
 ) -> None:
-    workdir = tmp_path / "wd"
-    job = submit(slurm, spec_path, workdir, "--time", "00:10:00")
+    """One test, so that the reference and the resumed study share a worker (and a SLURM)."""
+    reference = tmp_path / "complete"
+    job = submit(slurm, spec_path, reference, "--time", "00:10:00", *LONG)
+    assert slurm.wait(job) == "COMPLETED", log_of(reference, job)
+    runs = runs_of(reference)
+    assert len(runs) == 2 and {s for s, _ in runs.values()} == {"FINISHED"}
+    assert slurm.accounted(job) == "COMPLETED"  # sacct, from the job-completion log
+    log = log_of(reference, job)
+    assert f"ablate slurm: job {job}" in log and "2 trained" in log and "resumed" not in log
+    print(f"SLURM up in {slurm.started_s:.2f}s")
+
+    workdir = tmp_path / "cancelled"
+    job = submit(slurm, spec_path, workdir, "--time", "00:10:00", *LONG)
     deadline = time.monotonic() + 240
-    while not any(_trained_epochs(j) >= 2 for j in workdir.glob("runs/*/events.jsonl")):
+    while not any(_trained_epochs(j) >= 30 for j in workdir.glob("runs/*/events.jsonl")):
         assert slurm.state(job) in ("PENDING", "RUNNING"), log_of(workdir, job)
-        assert time.monotonic() < deadline, "no run reached epoch 2"
+        assert time.monotonic() < deadline, "no run reached epoch 30"
         time.sleep(0.5)
     slurm.run("scancel", job)
     assert slurm.wait(job) == "CANCELLED"
-    again = submit(slurm, spec_path, workdir, "--time", "00:10:00")
+    again = submit(slurm, spec_path, workdir, "--time", "00:10:00", *LONG)
     assert slurm.wait(again) == "COMPLETED", log_of(workdir, again)
-    resumed, reference = runs_of(workdir), runs_of(completed[1])
-    assert resumed.keys() == reference.keys()
+    resumed = runs_of(workdir)
+    assert resumed.keys() == runs.keys()
     assert {s for s, _ in resumed.values()} == {"FINISHED"}
-    for key, (_, loss) in reference.items():
+    for key, (_, loss) in runs.items():
         assert resumed[key][1] == loss, key  # resumed exactly: the same final loss
     assert "resumed from epoch" in log_of(workdir, again)
 
@@ -110,16 +104,16 @@ def test_a_cancelled_job_resumes_to_the_same_final_losses(
 def test_a_time_limit_stops_the_study_cleanly_and_it_resumes(
     slurm: Slurm, spec_path: Path, tmp_path: Path
 ) -> None:
-    """A 1-minute limit and SIGTERM 55 s before it (SLURM may send it up to a minute early):
+    """A 1-minute limit and SIGTERM 55 s before it (slurmctld checks limits every 30 s or so):
     the driver stops at once, records its runs KILLED and exits; nothing is left RUNNING, and
     the next submission finishes the study from the checkpoints."""
-    workdir, longer = tmp_path / "wd", ("--set", "train.epochs=16")
-    job = submit(slurm, spec_path, workdir, "--time", "00:01:00", "--signal-lead", "55", *longer)
+    workdir = tmp_path / "wd"
+    job = submit(slurm, spec_path, workdir, "--time", "00:01:00", "--signal-lead", "55", *LONG)
     slurm.wait(job, timeout_s=180)
     log = log_of(workdir, job)
     assert "stopped; submit again to resume" in log, log
     assert "RUNNING" not in {s for s, _ in runs_of(workdir).values()}
-    again = submit(slurm, spec_path, workdir, "--time", "00:10:00", *longer)
+    again = submit(slurm, spec_path, workdir, "--time", "00:10:00", *LONG)
     assert slurm.wait(again) == "COMPLETED", log_of(workdir, again)
     assert {s for s, _ in runs_of(workdir).values()} == {"FINISHED"}
 
