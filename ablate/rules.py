@@ -24,6 +24,15 @@ from dataclasses import dataclass
 from typing import Literal
 
 
+class UnknownStudyError(LookupError):
+    """No run carries the requested study tag; ``found`` lists the studies that do exist."""
+
+    def __init__(self, study: str, found: list[str]):
+        self.study, self.found = study, found
+        listing = ", ".join(found) if found else "none"
+        super().__init__(f"unknown study {study!r}; studies in this tracking store: {listing}")
+
+
 class ReportError(Exception):
     """A report that cannot be made (or a study that cannot be named); the message says why
     and what exists instead."""

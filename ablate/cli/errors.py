@@ -55,7 +55,7 @@ USER_ERRORS = (  # exit 2
     ("ablate.execution.slurm", "SlurmError"),
     ("ablate.rules", "ReportError"),
     ("ablate.rules", "CheckpointRuleError"),
-    ("ablate.tracking.results", "UnknownStudyError"),
+    ("ablate.rules", "UnknownStudyError"),
     ("ablate.tracking.reference", "ReferenceImportError"),
     ("ablate.tracking_server", "TrackingServerError"),
     ("ablate.tune", "TuneError"),

@@ -103,25 +103,24 @@ def report(
     latest `ablate run` recorded, else the plan its records keep); runs of another
     configuration are left out and counted.
     """
-    from ablate.report.preflight import check_rule, check_store
+    from ablate.report.preflight import check_rule, check_store, parse_formats
 
     with user_errors():
         wd = None
         check_rule(checkpoint)  # what can be refused at once, before the report code loads
+        formats = parse_formats(format)
         if from_records is None:
             wd = Workdir.resolve(workdir, tracking_uri, create=False)  # a report only reads
             check_store(wd)
+            from ablate.tracking.studies import check_study_named
+
+            check_study_named(study_or_spec, wd.tracking_uri)  # before the report code loads
             announce_study(study_or_spec, wd)
-        from ablate.report.build import (
-            ReportOptions,
-            make_report_from,
-            make_report_in,
-            parse_formats,
-        )
+        from ablate.report.build import ReportOptions, make_report_from, make_report_in
         from ablate.spec.reading import extends_anywhere
 
         options = ReportOptions(
-            formats=parse_formats(format),
+            formats=formats,
             figure=figure,
             digits=digits,
             checkpoint=checkpoint,

@@ -36,8 +36,8 @@ from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.mechanism import MECHANISM_STEM, write_mechanism
 from ablate.report.mechanism_figure import mechanism_figure
-from ablate.report.model import FORMATS, Evidence, ReportOptions, StudyReport
-from ablate.report.preflight import check_rule, check_store
+from ablate.report.model import Evidence, ReportOptions, StudyReport
+from ablate.report.preflight import check_rule, check_store, parse_formats
 from ablate.report.provenance import write_provenance
 from ablate.report.seed_variance import without_blocks
 from ablate.report.summary import (
@@ -75,14 +75,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 ARTIFACT_DIR = "report"
-
-
-def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
-    items = [f.strip().lower() for f in (text.split(",") if isinstance(text, str) else text)]
-    bad = [f for f in items if f not in FORMATS]
-    if bad or not items:
-        raise ReportError(f"unknown format(s) {bad}; choose from {','.join(FORMATS)}")
-    return tuple(dict.fromkeys(items))
 
 
 def _columns(

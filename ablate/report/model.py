@@ -12,14 +12,13 @@ from pathlib import Path
 import pandas as pd
 
 from ablate import records as R
+from ablate.report.preflight import FORMATS
 from ablate.report.summary import ColumnInfo, Summary
 from ablate.report.tables import PerTaskTable
 from ablate.report.uncertainty import Posterior
 from ablate.rules import DEFAULT_SEED_SD, CheckpointRule
 from ablate.tracking.results import StudyInfo
 from ablate.tracking.scope import Scope
-
-FORMATS = ("md", "csv", "tex")
 
 
 @dataclass

@@ -4,8 +4,12 @@ the command says so at once; ablate.report.build checks the same through these f
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from ablate.rules import CheckpointRule, CheckpointRuleError, ReportError
 from ablate.workdir import Workdir
+
+FORMATS = ("md", "csv", "tex")
 
 
 def check_rule(checkpoint: str | None) -> None:
@@ -21,3 +25,12 @@ def check_store(workdir: Workdir) -> None:
     """A report over a work directory needs its tracking store."""
     if not workdir.store_exists:
         raise ReportError(f"no tracking store in {workdir.root}: run `ablate run SPEC` first")
+
+
+def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
+    """``--format md,csv`` -> ("md", "csv"); an unknown one is a ReportError naming them."""
+    items = [f.strip().lower() for f in (text.split(",") if isinstance(text, str) else text)]
+    bad = [f for f in items if f not in FORMATS]
+    if bad or not items:
+        raise ReportError(f"unknown format(s) {bad}; choose from {','.join(FORMATS)}")
+    return tuple(dict.fromkeys(items))

@@ -20,20 +20,12 @@ from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
 from ablate import records as R
+from ablate.rules import UnknownStudyError
 from ablate.tracking import store as store
 
 TASK_PREFIX = R.METRIC_TASK_SUCCESS.format(task="")
 TIDY_COLUMNS = R.TIDY_COLUMNS
 PUBLISHED_SUFFIX = " (published)"
-
-
-class UnknownStudyError(LookupError):
-    """No run carries the requested study tag; ``found`` lists the studies that do exist."""
-
-    def __init__(self, study: str, found: list[str]):
-        self.study, self.found = study, found
-        listing = ", ".join(found) if found else "none"
-        super().__init__(f"unknown study {study!r}; studies in this tracking store: {listing}")
 
 
 @dataclass

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ablate.redact import redact
-from ablate.rules import ReportError
+from ablate.rules import ReportError, UnknownStudyError
 from ablate.spec.errors import NAME_PATTERN
 
 if TYPE_CHECKING:
@@ -35,6 +35,10 @@ SPEC_SUFFIXES = (".yaml", ".yml")  # an argument ending so is a spec file, never
 
 def _is_study(name: str, tracking_uri: str) -> bool:
     """Whether some run of the store carries this study tag (one query, not every run)."""
+    from ablate.tracking.sqlite_peek import study_names
+
+    if (names := study_names(tracking_uri)) is not None:  # the local store: no MLflow
+        return name in names
     from mlflow.tracking import MlflowClient
 
     from ablate import records as R
@@ -45,6 +49,27 @@ def _is_study(name: str, tracking_uri: str) -> bool:
     ids = all_experiment_ids(client)
     found = ids and client.search_runs(ids, f"tags.`{R.TAG_STUDY}` = {quote(name)}", max_results=1)
     return bool(found)
+
+
+def known_studies(tracking_uri: str) -> list[str]:
+    """The studies of the store: from the sqlite file directly when it is one, else MLflow."""
+    from ablate.tracking.sqlite_peek import study_names
+
+    names = study_names(tracking_uri)
+    if names is None:
+        from ablate.tracking.results import list_studies
+
+        names = list_studies(tracking_uri)
+    return names
+
+
+def check_study_named(arg: str | None, tracking_uri: str) -> None:
+    """UnknownStudyError at once for an argument that can only be a study's name (no file of
+    that name here, no spec suffix) and names none of the store's studies."""
+    if arg and _name_like(arg) and not Path(arg).exists():
+        names = known_studies(tracking_uri)
+        if arg not in names:
+            raise UnknownStudyError(arg, names)
 
 
 def _name_like(arg: str) -> bool:
@@ -98,9 +123,7 @@ def load_named_spec(
 def _neither(arg: str, tracking_uri: str | None) -> str:
     if tracking_uri is None:  # said before MLflow is imported: at once
         return f"{arg!r} is no spec file, and there is no tracking store yet to hold a study"
-    from ablate.tracking.results import list_studies
-
-    studies = ", ".join(list_studies(tracking_uri)) or "none"
+    studies = ", ".join(known_studies(tracking_uri)) or "none"
     return (
         f"{arg!r} is no spec file and no study in the tracking store {redact(tracking_uri)} "
         f"(studies: {studies})"
