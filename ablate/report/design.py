@@ -42,9 +42,12 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
     wanted = set(tasks)
     rates, between, episode, df, names = [], 0.0, 0.0, 0, []
     corr_sum, corr_df = 0.0, 0  # the studies' seed-block correlations, weighted by their df
-    for study in list_studies(tracking_uri):
+    counted: set[str] = set()  # run keys already read: a run copied into another study
+    for study in list_studies(tracking_uri):  # (cached there) is one run, counted once
         rule = CheckpointRule.parse(load_study_info(tracking_uri, study).checkpoint_rule)
-        records = [r for r in load_study_runs(tracking_uri, study) if not r.imported]
+        runs = load_study_runs(tracking_uri, study)
+        records = [r for r in runs if not r.imported and r.run_key not in counted]
+        counted |= {r.run_key for r in records}
         tidy = tidy_table(records)
         tidy = tidy[tidy["task"].isin(wanted)]
         candidates = candidate_evaluations(tidy, rule)

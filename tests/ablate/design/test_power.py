@@ -126,3 +126,30 @@ def test_design_uses_an_earlier_study_on_the_same_tasks(write_yaml, tmp_path: Pa
     resid = table - table.mean(1, keepdims=True) - table.mean(0, keepdims=True) + table.mean()
     own_luck = (resid**2).sum() / (2 * 99) / 100
     assert a["seed_sd"] == pytest.approx(np.sqrt(table.mean(1).var(ddof=1) - own_luck))
+
+
+@pytest.mark.sim
+@pytest.mark.subprocess
+def test_a_run_cached_into_another_study_is_counted_once(write_yaml, tmp_path: Path) -> None:
+    """Runs copied into a second study (same run keys, as `ablate run` caches them) add no
+    degrees of freedom to the measured seed variance."""
+    from ablate import records as R
+
+    raw = tiny_study()
+    spec = write_yaml("s.yaml", raw)
+    root = tmp_path / "wd"
+    root.mkdir()
+    task = raw["tasks"][0]
+    keys = []
+    for name in ("earlier", "later"):
+        w = StudyWriter(store_uri(root), root, name)
+        w.parent(rule="last")
+        for seed, rate in enumerate((0.2, 0.5, 0.8)):
+            run_id = w.run("dp3", "guidance", task, seed, {task: {5: rate}}, episodes=100)
+            if name == "earlier":
+                keys.append(w.tracker.client.get_run(run_id).data.tags[R.TAG_RUN_KEY])
+            else:  # the same run, cached into the later study under its key
+                w.tracker.set_tags(run_id, {R.TAG_RUN_KEY: keys[seed]})
+    result = runner.invoke(app, ["plan", str(spec), "--design", "--json", "--workdir", str(root)])
+    assert result.exit_code == 0, result.output
+    assert "(2 seed df)" in json.loads(result.stdout)["assumptions"]["source"]
