@@ -31,8 +31,15 @@ from ablate.tracking.results import (
 from ablate.workdir import Workdir
 
 
-def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | None:
+def measured_assumptions(
+    tracking_uri: str, tasks: list[str], mixed: bool = False
+) -> Assumptions | None:
     """Success rate and seed SD measured by the studies in this store on the same tasks.
+
+    ``mixed``: the study being planned trains one policy per seed over all its tasks, so its
+    Δ meets the seed variance of a policy's mean over tasks, which mixed studies measure
+    directly (a per-task run's seed effects are not shared across tasks that way: its per-task
+    SD stands in, an overstatement); per-task planning uses the per-task SD.
 
     Every study's runs on these tasks are read under its own checkpoint rule as recorded on
     its parent run, with their per-episode records, so the seed variance is estimated as the
@@ -40,7 +47,7 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
     None when the store holds no evaluation on any of the tasks.
     """
     wanted = set(tasks)
-    rates, between, episode, df, names = [], 0.0, 0.0, 0, []
+    rates, between, episode, df, names, level = [], 0.0, 0.0, 0, [], ""
     corr_sum, corr_df = 0.0, 0  # the studies' seed-block correlations, weighted by their df
     counted: set[str] = set()  # run keys already read: a run copied into another study
     for study in list_studies(tracking_uri):  # (cached there) is one run, counted once
@@ -63,17 +70,19 @@ def measured_assumptions(tracking_uri: str, tasks: list[str]) -> Assumptions | N
             corr_sum += rho * level.df
             corr_df += level.df
         rates += [r.point(best_k(rule)) for t in evidence.values() for rs in t.values() for r in rs]
-        if sv.cell is not None:
-            between += sv.cell.between * sv.df
-            episode += sv.cell.episode_part * sv.df
-            df += sv.df
+        est = sv.policy if mixed and sv.policy is not None else sv.cell
+        if est is not None:
+            between += est.between * est.df
+            episode += est.episode_part * est.df
+            df += est.df
+            level = "a policy's mean over tasks, " if est is sv.policy else ""
         names.append(study)
     if not rates:
         return None
     rate = min(max(sum(rates) / len(rates), 0.05), 0.95)
     if df:
         sd = math.sqrt(max(between / df - episode / df, 0.0))
-        source = f"measured in {', '.join(names)} ({df} seed df)"
+        source = f"measured in {', '.join(names)} ({level}{df} seed df)"
     else:
         sd = DEFAULT_SEED_SD
         source = f"success measured in {', '.join(names)}; seed SD 10 pp default (one seed)"
@@ -94,7 +103,7 @@ def design_report_in(
     from ablate.tracking.tracker import Tracker
 
     measured = (
-        measured_assumptions(wd.tracking_uri, list(spec.tasks))
+        measured_assumptions(wd.tracking_uri, list(spec.tasks), spec.training == "mixed")
         if Tracker.store_exists(wd)
         else None
     )
