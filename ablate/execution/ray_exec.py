@@ -21,7 +21,7 @@ from ablate import records as R
 from ablate.execution.failures import INFRA_RETRIES, is_infrastructure, stored_events
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
-from ablate.execution.ray_init import init_ray
+from ablate.execution.ray_init import init_ray, raise_if_terminated
 from ablate.execution.remote import Sink, execute_remote, prepare_remote
 from ablate.execution.worker import RunResult
 from ablate.plan.runs import RunSpec
@@ -119,6 +119,7 @@ class RayExecutor:
         outcomes: list[Outcome] = []
         try:
             while pending or active:
+                raise_if_terminated()  # SIGTERM: stop here, between two tracking writes
                 capacity = _resources(ray.cluster_resources())
                 for item in list(pending):
                     if max_parallel and len(active) >= max_parallel:

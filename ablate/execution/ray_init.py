@@ -12,6 +12,7 @@ import os
 import socket
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -59,19 +60,31 @@ def init_ray(address: str | None, runtime_env: dict[str, Any] | None = None) -> 
     return True
 
 
+# Set by SIGTERM; the executor's loop raises KeyboardInterrupt at its next poll, between two
+# tracking writes, never inside one (a write cut by an exception can leave sqlite locked).
+TERMINATED = threading.Event()
+
+
 def stop_on_sigterm() -> None:
     """SIGTERM stops the driver as Ctrl-C does: running runs are cancelled and recorded KILLED,
     the study's lease released, the process exits 130; the next `ablate run` resumes them
     from their checkpoints. A scheduler's time limit (SLURM's --signal, `scancel`, Kubernetes)
-    sends SIGTERM. Installed after ray.init, whose own handler would otherwise only log it."""
+    sends SIGTERM, often twice (`scancel` signals every process, and the batch script forwards
+    its own): the handler only sets TERMINATED, which the executor polls. Installed again after
+    ray.init, whose own handler only logs it."""
     import signal
-    import threading
 
-    def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+    def terminate(signum: int, frame: Any) -> None:
+        TERMINATED.set()
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, interrupt)
+        signal.signal(signal.SIGTERM, terminate)
+
+
+def raise_if_terminated() -> None:
+    """At a safe point of a long loop: KeyboardInterrupt once SIGTERM has arrived."""
+    if TERMINATED.is_set():
+        raise KeyboardInterrupt("SIGTERM")
 
 
 # Informational lines Ray's C++ core writes to fd 2 during ray.init, before any log level
