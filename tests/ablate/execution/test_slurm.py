@@ -23,9 +23,12 @@ from tests.ablate.conftest import tiny_study
 pytestmark = [pytest.mark.slurm, pytest.mark.subprocess, pytest.mark.ray, pytest.mark.sim]
 
 STUDY = "slurm-tiny"
-# Long enough (~40 s of training here) that a cancel or a time limit lands mid-training; a
+# Long enough (~25 s of training here) that a cancel after epoch 30 lands mid-training; a
 # checkpoint every 20 epochs to resume from.
-LONG = ("--set", "train.epochs=200", "--set", "eval.every_epochs=20")
+LONG = ("--set", "train.epochs=120", "--set", "eval.every_epochs=20")
+# The time-limit case: slurmctld checks limits every ~30 s, so the warning signal lands up to
+# ~30 s after the start; the study must outlast that on a fast machine too.
+LONGER = ("--set", "train.epochs=300", "--set", "eval.every_epochs=30")
 
 
 @pytest.fixture(scope="module")
@@ -108,12 +111,12 @@ def test_a_time_limit_stops_the_study_cleanly_and_it_resumes(
     the driver stops at once, records its runs KILLED and exits; nothing is left RUNNING, and
     the next submission finishes the study from the checkpoints."""
     workdir = tmp_path / "wd"
-    job = submit(slurm, spec_path, workdir, "--time", "00:01:00", "--signal-lead", "55", *LONG)
+    job = submit(slurm, spec_path, workdir, "--time", "00:01:00", "--signal-lead", "55", *LONGER)
     slurm.wait(job, timeout_s=180)
     log = log_of(workdir, job)
     assert "stopped; submit again to resume" in log, log
     assert "RUNNING" not in {s for s, _ in runs_of(workdir).values()}
-    again = submit(slurm, spec_path, workdir, "--time", "00:10:00", *LONG)
+    again = submit(slurm, spec_path, workdir, "--time", "00:10:00", *LONGER)
     assert slurm.wait(again) == "COMPLETED", log_of(workdir, again)
     assert {s for s, _ in runs_of(workdir).values()} == {"FINISHED"}
 
