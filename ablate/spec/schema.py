@@ -10,6 +10,7 @@ required, since a file that extends a base may leave every field to it.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from typing import Any
 
 from ablate.spec.field_docs import FIELD_DOCS
@@ -37,13 +38,12 @@ def spec_json_schema() -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) of a spec file, every field described."""
     schema = StudySpec.model_json_schema()
     defs: dict[str, Any] = schema.setdefault("$defs", {})
-    seen: dict[int, str] = {}  # id of a properties object -> the path that described it
-    _describe(schema, "", defs, seen)
+    _describe(schema, defs)
     sweeps = _Sweeps.model_json_schema()
     defs.update(sweeps.pop("$defs", {}))
     props = schema["properties"]
     props["sweeps"] = sweeps["properties"]["sweeps"] | {"description": _doc("sweeps")}
-    _describe({"properties": {"sweeps": props["sweeps"]}}, "", defs, seen)
+    _describe({"properties": {"sweeps": props["sweeps"]}}, defs)
     props["extends"] = {
         "anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}}],
         "description": _doc("extends") + " " + UNKEYED,
@@ -79,22 +79,34 @@ def _resolve(node: dict[str, Any], defs: dict[str, Any]) -> dict[str, Any] | Non
     return None
 
 
-def _describe(node: dict[str, Any], prefix: str, defs: dict[str, Any], seen: dict[int, str]):
+def _fields(
+    node: dict[str, Any], prefix: str, defs: dict[str, Any], above: frozenset[int] = frozenset()
+) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(path, field schema) of every field below ``node``, depth first in the schema's order;
+    a field is yielded before its own fields. ``above``: the models on the way (a cycle guard)."""
     props = node.get("properties", {})
-    if id(props) in seen and seen[id(props)] != prefix:
-        return  # a model used at two paths (search ranges): described at the first
-    seen[id(props)] = prefix
+    if id(props) in above:
+        return
+    above = above | {id(props)}
     for name, field in props.items():
         path = f"{prefix}{name}"
-        if "description" not in field:
-            field["description"] = _doc(path)
-        keyed = KEYED if in_run_key(path) else UNKEYED
-        if not field["description"].endswith((KEYED, UNKEYED)):
-            field["description"] += " " + keyed
+        yield path, field
         item = _array_item(field)
         target = _resolve(item, defs) if item is not None else _resolve(field, defs)
         if target is not None and path != "search.space":
-            _describe(target, f"{path}[]." if item is not None else f"{path}.", defs, seen)
+            yield from _fields(
+                target, f"{path}[]." if item is not None else f"{path}.", defs, above
+            )
+
+
+def _describe(node: dict[str, Any], defs: dict[str, Any]) -> None:
+    """Every field's description (its model's, else field_docs'), ending with its run-key
+    membership. A model reused at two paths is one object: described where first met."""
+    for path, field in _fields(node, "", defs):
+        if "description" not in field:
+            field["description"] = _doc(path)
+        if not field["description"].endswith((KEYED, UNKEYED)):
+            field["description"] += " " + (KEYED if in_run_key(path) else UNKEYED)
 
 
 def _array_item(field: dict[str, Any]) -> dict[str, Any] | None:
@@ -121,24 +133,11 @@ def field_rows() -> list[tuple[str, str, str, str]]:
     schema = spec_json_schema()
     defs = schema.get("$defs", {})
     rows: list[tuple[str, str, str, str]] = []
-
-    def walk(node: dict[str, Any], prefix: str, seen: set[int]) -> None:
-        props = node.get("properties", {})
-        if id(props) in seen:
-            return
-        seen = seen | {id(props)}
-        for name, field in props.items():
-            path = f"{prefix}{name}"
-            kind = _type_of(field, defs)
-            shown = "default" in field and kind != "mapping"  # a model's default: its fields'
-            default = json.dumps(field["default"]) if shown else ""
-            rows.append((path, kind, default, field.get("description", "")))
-            item = _array_item(field)
-            target = _resolve(item, defs) if item is not None else _resolve(field, defs)
-            if target is not None and path != "search.space":
-                walk(target, f"{path}[]." if item is not None else f"{path}.", seen)
-
-    walk(schema, "", set())
+    for path, field in _fields(schema, "", defs):
+        kind = _type_of(field, defs)
+        shown = "default" in field and kind != "mapping"  # a model's default: its fields'
+        default = json.dumps(field["default"]) if shown else ""
+        rows.append((path, kind, default, field.get("description", "")))
     return rows
 
 
