@@ -37,7 +37,6 @@ COLUMNS: tuple[tuple[str, str, int], ...] = (
     (R.METRIC_PHASE_PREFIX + "eval_s", "eval s", 0),
 )
 CURVES = (_PREFIX + "gate", _PREFIX + "trend_effect", _PREFIX + "future_probe_r2")
-_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
 @dataclass
@@ -50,7 +49,10 @@ class MechanismRow:
 
 
 def _t95(df: int) -> float:
-    return _T95.get(df, 1.96 + 2.5 / df)  # 2.228 at 10, tending to 1.96
+    """The two-sided 95% quantile of Student's t with ``df`` degrees of freedom."""
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, df))
 
 
 def cell(values: list[float], digits: int) -> str:
