@@ -109,3 +109,7 @@ StorageOpt = Annotated[
         "(default: $ABLATE_STORAGE, else the work directory)",
     ),
 ]
+RetriesOpt = Annotated[
+    int,
+    typer.Option("--retries", min=0, max=100, help="relaunches of a failed run (each resumes)"),
+]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-from typing import Annotated
 
 import typer
 
@@ -13,6 +12,7 @@ from ablate.cli.options import (
     AllowExtendsOutsideOption,
     MaxParallelOpt,
     ProgressOpt,
+    RetriesOpt,
     SetOption,
     SpecOrStudyArg,
     StorageOpt,
@@ -32,10 +32,7 @@ def run(
     allow_extends_outside: AllowExtendsOutsideOption = False,
     address: AddressOpt = None,
     max_parallel: MaxParallelOpt = None,
-    retries: Annotated[
-        int,
-        typer.Option("--retries", min=0, max=100, help="relaunches of a failed run (each resumes)"),
-    ] = 0,
+    retries: RetriesOpt = 0,
     progress: ProgressOpt = True,
     storage: StorageOpt = None,
 ) -> None:

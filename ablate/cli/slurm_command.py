@@ -10,6 +10,7 @@ from ablate.cli.errors import user_errors
 from ablate.cli.options import (
     AllowExtendsOutsideOption,
     MaxParallelOpt,
+    RetriesOpt,
     SetOption,
     SpecOrStudyArg,
     StorageOpt,
@@ -55,7 +56,7 @@ def slurm(
     set_: SetOption = None,
     allow_extends_outside: AllowExtendsOutsideOption = False,
     max_parallel: MaxParallelOpt = None,
-    retries: Annotated[int, typer.Option("--retries", min=0, max=100)] = 0,
+    retries: RetriesOpt = 0,
 ) -> None:
     """Run a study on SLURM: Ray on the allocation's nodes, `ablate run` as the driver;
     resumable (submit again) after a time limit or `scancel`."""
