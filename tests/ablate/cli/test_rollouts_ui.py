@@ -7,16 +7,15 @@ test_ui.py (Debian's chromium, skipped where missing unless ABLATE_REQUIRE_BROWS
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
 
 from ablate import records as R
+from tests.ablate._ui_server import served_ui
 from tests.ablate.cli.conftest import RECORDED_TASK
-from tests.ablate.tracking.test_ui import CHROMIUM, CHROMIUM_ARGS, _free_port, _wait_for
+from tests.ablate.tracking.test_ui import CHROMIUM, CHROMIUM_ARGS
 
 pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess, pytest.mark.browser]
 
@@ -31,19 +30,14 @@ def test_artifacts_view_shows_the_rollout_video(recorded_study) -> None:
     exp = client.get_experiment_by_name("recstudy")
     (run,) = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
     video = f"rollouts/{RECORDED_TASK}/epoch2-seed100000.mp4"
-    port = _free_port()
-    cmd = [sys.executable, "-m", "ablate.cli", "ui", "recstudy", "--workdir", str(wd.root)]
-    proc = subprocess.Popen(
-        [*cmd, "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
     shots = Path(
         os.environ.get("ABLATE_SCREENSHOT_DIR") or Path(__file__).parents[3] / "bench/results"
     )
     shots.mkdir(parents=True, exist_ok=True)
-    try:
-        _wait_for(port, proc)
+    with served_ui(["recstudy", "--workdir", str(wd.root)], wd.root.parent / "ui.log") as ui:
+        ui.wait_until_serving()
         url = (
-            f"http://127.0.0.1:{port}/#/experiments/{exp.experiment_id}/runs/"
+            f"http://127.0.0.1:{ui.port}/#/experiments/{exp.experiment_id}/runs/"
             f"{run.info.run_id}/artifacts/{video}"
         )
         with sync_playwright() as p:
@@ -56,8 +50,5 @@ def test_artifacts_view_shows_the_rollout_video(recorded_study) -> None:
             page.get_by_text(Path(video).name[:20]).first.wait_for(timeout=30_000)
             page.screenshot(path=str(shots / SCREENSHOT))
             browser.close()
-        assert src.startswith("blob:")  # the UI fetched the artifact and handed it to <video>
-        assert (shots / SCREENSHOT).stat().st_size > 10_000
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+    assert src.startswith("blob:")  # the UI fetched the artifact and handed it to <video>
+    assert (shots / SCREENSHOT).stat().st_size > 10_000

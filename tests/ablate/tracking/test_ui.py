@@ -11,10 +11,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -25,6 +21,7 @@ from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.store import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, MODEL_TRAINING_VIEW
+from tests.ablate._ui_server import served_ui
 from tests.ablate.conftest import tiny_study
 
 pytestmark = [pytest.mark.ray, pytest.mark.sim, pytest.mark.subprocess, pytest.mark.browser]
@@ -59,24 +56,6 @@ def finished_study(tmp_path_factory, fault_armory):
     return wd
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_for(port: int, proc: subprocess.Popen, seconds: float = 90) -> None:
-    deadline = time.time() + seconds
-    while time.time() < deadline:
-        if proc.poll() is not None:
-            raise AssertionError(f"ablate ui exited early: {proc.stdout.read()}")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.5)
-    raise AssertionError("MLflow UI did not start")
-
-
 def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp_path) -> None:
     """The pages `ablate ui STUDY` prints open in MLflow 3's Model training view (its default
     is the GenAI view, "Send your first trace to MLflow"), and show the study's runs; each is
@@ -91,13 +70,9 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp
     expected = {r.info.run_name: r.data.metrics[R.METRIC_SUCCESS] for r in runs}
     assert len(expected) == 2
 
-    port = _free_port()
-    cmd = [sys.executable, "-m", "ablate.cli", "ui", "uistudy", "--workdir", str(wd.root)]
-    proc = subprocess.Popen(
-        [*cmd, "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    try:
-        first = "".join(proc.stdout.readline() for _ in range(4))
+    with served_ui(["uistudy", "--workdir", str(wd.root)], tmp_path / "ui.log") as ui:
+        port = ui.port
+        first = ui.lines(4)
         compare = re.search(r"compare the runs of uistudy: (\S+)", first).group(1)
         table = re.search(r"^the runs of uistudy: (\S+)", first, re.MULTILINE).group(1)
         assert compare.startswith(f"http://127.0.0.1:{port}/#/compare-runs?runs=")
@@ -106,7 +81,7 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp
             == f"http://127.0.0.1:{port}/#/experiments/{exp.experiment_id}/runs?{MODEL_TRAINING_VIEW}"
         )
         assert compare.endswith(MODEL_TRAINING_VIEW) and "Model training view" in first
-        _wait_for(port, proc)
+        ui.wait_until_serving()
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 900})
@@ -131,9 +106,6 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp
         for shot in ("compare.png", "runs.png"):
             png = (tmp_path / shot).read_bytes()
             assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000, shot
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
 
 
 def test_ui_unknown_study_is_a_clean_error(finished_study) -> None:
