@@ -23,7 +23,7 @@ import optuna
 import yaml
 from optuna.trial import TrialState
 
-from ablate import records as R
+from ablate import vocab
 from ablate.execution.progress import StudyProgress
 from ablate.execution.scheduler import run_study, study_lock
 from ablate.plan.runs import RunSpec, plan
@@ -231,7 +231,7 @@ def _run_batch(
     for name, (trial, _v) in variants.items():
         for o in by_variant[name]:
             if o.mlflow_run_id:
-                tracker.set_tags(o.mlflow_run_id, {R.TAG_TRIAL: str(trial.number)})
+                tracker.set_tags(o.mlflow_run_id, {vocab.TAG_TRIAL: str(trial.number)})
         statuses = {o.status for o in by_variant[name]}
         if name in monitor.pruned:
             study.tell(trial, state=TrialState.PRUNED)
@@ -249,7 +249,7 @@ def _all_failed(spec: StudySpec, workdir: Workdir, batch: list[optuna.Trial]) ->
     """The message of a batch whose every trial failed: which trials, and the first error."""
     names = [trial_name(t.number) for t in batch]
     runs = load_study_runs(workdir.tracking_uri, spec.name)
-    errors = [r.tags.get(R.TAG_ERROR, "") for r in runs
+    errors = [r.tags.get(vocab.TAG_ERROR, "") for r in runs
               if r.status == "FAILED" and r.variant in names]  # fmt: skip
     first = next((e.strip().splitlines()[-1] for e in errors if e.strip()), "no error recorded")
     return (

@@ -124,22 +124,22 @@ def _runs(workdir: Path) -> list[dict[str, Any]]:
     status, tags, loss history."""
     from mlflow.tracking import MlflowClient
 
-    from ablate import records as R
+    from ablate import vocab
 
     client = MlflowClient(f"sqlite:///{workdir / 'mlflow.db'}")
     exp = client.get_experiment_by_name("soak")
     out = []
     for run in client.search_runs([exp.experiment_id], max_results=1000):
         tags = run.data.tags
-        if tags.get(R.TAG_KIND) != R.KIND_RUN:
+        if tags.get(vocab.TAG_KIND) != vocab.KIND_RUN:
             out.append({"slot": "study", "status": run.info.status})
             continue
         history = client.get_metric_history(run.info.run_id, "loss")
         out.append({
-            "slot": f"{tags[R.TAG_VARIANT]}/seed{tags[R.TAG_SEED]}",
+            "slot": f"{tags[vocab.TAG_VARIANT]}/seed{tags[vocab.TAG_SEED]}",
             "status": run.info.status,
-            "attempts": int(tags.get(R.TAG_ATTEMPTS, 1)),
-            "resumed_from": int(tags.get(R.TAG_RESUMED_FROM, 0)),
+            "attempts": int(tags.get(vocab.TAG_ATTEMPTS, 1)),
+            "resumed_from": int(tags.get(vocab.TAG_RESUMED_FROM, 0)),
             "loss": {m.step: m.value for m in history},
             "steps": sorted(m.step for m in history),
         })  # fmt: skip

@@ -47,18 +47,18 @@ def _phases(workdir: Path) -> dict[str, float]:
     """Seconds per phase summed over the study's runs, from their time/* metrics."""
     from mlflow.tracking import MlflowClient
 
-    from ablate import records as R
+    from ablate import vocab
     from ablate.workdir import Workdir
 
     client = MlflowClient(Workdir.resolve(workdir).tracking_uri)
     exp_ids = [e.experiment_id for e in client.search_experiments()]
-    runs = client.search_runs(exp_ids, f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    runs = client.search_runs(exp_ids, f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'")
     total = {"demos": 0.0, "train": 0.0, "eval": 0.0, "run_s": 0.0}
     for run in runs:
         m = run.data.metrics
         for name in ("demos", "train", "eval"):
-            total[name] += m.get(f"{R.METRIC_PHASE_PREFIX}{name}_s", 0.0)
-        total["run_s"] += m.get(R.METRIC_RUN_SECONDS, 0.0)
+            total[name] += m.get(f"{vocab.METRIC_PHASE_PREFIX}{name}_s", 0.0)
+        total["run_s"] += m.get(vocab.METRIC_RUN_SECONDS, 0.0)
     return total
 
 

@@ -28,7 +28,7 @@ TRAIN_METRICS = ("loss", "loss_diff", "loss_future", "lr")
 
 def write_study(spec_path: Path, root: Path, seed: int) -> tuple[int, int]:
     """The study's planned runs in a store under ``root``; (runs, episode rows)."""
-    from ablate import records as R
+    from ablate import vocab
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
     from ablate.tracking.tracker import Tracker
@@ -42,7 +42,7 @@ def write_study(spec_path: Path, root: Path, seed: int) -> tuple[int, int]:
     rows_written = 0
     for run in runs:
         run_id = tracker.start_run(exp_id, parent_id, run, None, attempt=1)
-        tracker.set_tags(run_id, {R.TAG_ENV_PREFIX + "numerics_digest": "bench"})
+        tracker.set_tags(run_id, {vocab.TAG_ENV_PREFIX + "numerics_digest": "bench"})
         epochs = run.train.epochs
         for epoch in range(1, epochs + 1):
             loss = 1.0 / epoch + rng.random() * 0.01
@@ -63,8 +63,8 @@ def write_study(spec_path: Path, root: Path, seed: int) -> tuple[int, int]:
             episodes = dict.fromkeys(run.tasks, run.eval.episodes * len(run.eval.seeds))
             tracker.log_eval(run_id, epoch, success, episodes, rows)
         tracker.log_metrics(run_id, {"time/train_s": 1200.0, "time/eval_s": 300.0,
-                                     "time/demos_s": 5.0, R.METRIC_RUN_SECONDS: 1505.0}, 0)  # fmt: skip
-        tracker.log_metrics(run_id, {R.METRIC_ATTEMPT_SECONDS: 1505.0}, 1)
+                                     "time/demos_s": 5.0, vocab.METRIC_RUN_SECONDS: 1505.0}, 0)  # fmt: skip
+        tracker.log_metrics(run_id, {vocab.METRIC_ATTEMPT_SECONDS: 1505.0}, 1)
         tracker.finish_run(run_id, None, 0, host="bench")
     tracker.end_study(parent_id, "FINISHED", 3600.0)
     return len(runs), rows_written

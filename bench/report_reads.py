@@ -26,12 +26,12 @@ sys.path.insert(0, str(ROOT))
 
 
 def _old_rows(client, run_id: str, dest: str) -> list[dict]:
-    from ablate import records as R
+    from ablate import vocab
 
     listed = {a.path: a for a in client.list_artifacts(run_id)}
-    names = [R.ARTIFACT_EPISODES] if R.ARTIFACT_EPISODES in listed else []
-    if R.ARTIFACT_EPISODES_DIR in listed:
-        names += sorted(a.path for a in client.list_artifacts(run_id, R.ARTIFACT_EPISODES_DIR))
+    names = [vocab.ARTIFACT_EPISODES] if vocab.ARTIFACT_EPISODES in listed else []
+    if vocab.ARTIFACT_EPISODES_DIR in listed:
+        names += sorted(a.path for a in client.list_artifacts(run_id, vocab.ARTIFACT_EPISODES_DIR))
     rows = []
     for name in names:
         table = json.loads(Path(client.download_artifacts(run_id, name, dest)).read_text())

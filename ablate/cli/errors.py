@@ -61,7 +61,7 @@ USER_ERRORS = (  # exit 2
     ("ablate.tune", "TuneError"),
     ("ablate.tracking.bundle.schema", "BundleError"),
 )
-STORE_ERRORS = (("ablate.tracking.tracker", "TrackingError"),)  # exit 1
+STORE_ERRORS = (("ablate.tracking.run_log", "TrackingError"),)  # exit 1
 
 
 def _matches(error: BaseException, names: tuple[tuple[str, str], ...]) -> bool:

@@ -19,8 +19,8 @@ from ablate.cli.options import (
     WorkdirOption,
     announce_study,
 )
-from ablate.records import DEFAULT_REFERENCE_AXIS
 from ablate.rules import DEFAULT_SEED_SD
+from ablate.vocab import DEFAULT_REFERENCE_AXIS
 from ablate.workdir import Workdir
 
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from ablate import records as R
+from ablate import vocab
 from ablate.execution.failures import INFRA_RETRIES, is_infrastructure, stored_events
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
@@ -228,7 +228,9 @@ class RayExecutor:
         if kind == "started":
             run_id = self._ensure_run(item)
             env = event.get("environment") or {}
-            self.tracker.set_tags(run_id, {R.TAG_ENV_PREFIX + k: str(v) for k, v in env.items()})
+            self.tracker.set_tags(
+                run_id, {vocab.TAG_ENV_PREFIX + k: str(v) for k, v in env.items()}
+            )
             self.progress.started(item.run)
             return
         run_id = item.mlflow_run_id
@@ -237,12 +239,12 @@ class RayExecutor:
         if kind == "train":
             self.tracker.log_metrics(run_id, event["metrics"], event["step"])
             if event.get("resumed_from") and not item.resumed_tagged:
-                self.tracker.set_tags(run_id, {R.TAG_RESUMED_FROM: str(event["resumed_from"])})
+                self.tracker.set_tags(run_id, {vocab.TAG_RESUMED_FROM: str(event["resumed_from"])})
                 item.resumed_tagged = True
             loss = event["metrics"].get("loss")
             self.progress.update(item.run.run_key, epoch=event["step"], loss=loss)
         elif kind == "recovered":  # a damaged checkpoint was set aside (worker's run state)
-            self.tracker.set_tags(run_id, {R.TAG_CHECKPOINT_RECOVERY: event["note"]})
+            self.tracker.set_tags(run_id, {vocab.TAG_CHECKPOINT_RECOVERY: event["note"]})
             self.progress.note(item.run, "recovered", event["note"])
         elif kind == "eval":
             self.tracker.log_eval(
@@ -272,7 +274,7 @@ class RayExecutor:
             ray.cancel(ref, force=True)
             del active[ref]
             run_id = self._ensure_run(item) if item.mlflow_run_id is None else item.mlflow_run_id
-            self.tracker.set_tags(run_id, {R.TAG_PRUNED: "true"})
+            self.tracker.set_tags(run_id, {vocab.TAG_PRUNED: "true"})
             self.tracker.fail_run(run_id, "stopped early (pruned)", status="KILLED")
             self.progress.note(item.run, "pruned")
             out += [
@@ -284,11 +286,11 @@ class RayExecutor:
         run_id = self._ensure_run(item) if item.mlflow_run_id is None else item.mlflow_run_id
         for event in stored_events(self.workdir.run_location(item.run.run_key)):
             self._handle(item, {**event, "media": None})  # idempotent: only what was lost
-        phases = {f"{R.METRIC_PHASE_PREFIX}{k}_s": v for k, v in result.phase_s.items()}
+        phases = {f"{vocab.METRIC_PHASE_PREFIX}{k}_s": v for k, v in result.phase_s.items()}
         attempts = result.attempt_s or [result.duration_s]  # every attempt's, this one last
-        self.tracker.log_metrics(run_id, {**phases, R.METRIC_RUN_SECONDS: sum(attempts)}, 0)
+        self.tracker.log_metrics(run_id, {**phases, vocab.METRIC_RUN_SECONDS: sum(attempts)}, 0)
         for n, seconds in enumerate(attempts, start=1):
-            self.tracker.log_metrics(run_id, {R.METRIC_ATTEMPT_SECONDS: seconds}, n)
+            self.tracker.log_metrics(run_id, {vocab.METRIC_ATTEMPT_SECONDS: seconds}, n)
         try:
             self.tracker.finish_run(
                 run_id, result.checkpoint, result.resumed_from_epoch, result.host

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ablate import records as R
+from ablate import vocab
 from ablate.execution.worker import _row as episode_row  # the training evaluation's row
 from ablate.tracking.extra_evals import ExtraEval
 from ablate.tracking.tracker import Tracker
@@ -59,7 +59,7 @@ def reevaluate(
     tracker = Tracker(workdir)
     run, given = find_run(tracker, target)
     # the threads the run trained and evaluated with: more oversubscribes a busy machine
-    torch.set_num_threads(max(1, int(float(run.tags.get(R.TAG_CPUS, "1")))))
+    torch.set_num_threads(max(1, int(float(run.tags.get(vocab.TAG_CPUS, "1")))))
     with tempfile.TemporaryDirectory() as scratch:
         tmp = Path(scratch)
         ident = download_identity(tracker, run, tmp)

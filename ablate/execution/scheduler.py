@@ -28,7 +28,7 @@ from contextlib import ExitStack
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from ablate import records as R
+from ablate import vocab
 from ablate.execution.outcome import Outcome, slot_of
 from ablate.execution.progress import StudyProgress
 from ablate.plan.runs import RunSpec
@@ -94,7 +94,7 @@ def run_study(
     progress = progress or StudyProgress(len(runs), enabled=False)
     with study_lock(workdir, spec.name), ExitStack() as held:
         done = completed_study(
-            workdir.tracking_uri, spec.name, [slot_of(r) for r in runs], R.spec_digest(spec)
+            workdir.tracking_uri, spec.name, [slot_of(r) for r in runs], vocab.spec_digest(spec)
         )
         if done is not None:
             for run in runs:
@@ -124,7 +124,7 @@ def run_study(
                 src = finished[run.run_key]
                 run_id = tracker.copy_run(exp_id, parent_id, run, src, slot)
                 outcome.outcomes.append(Outcome(run, "cached", run_id))
-                progress.note(run, "cached", f"from study {src.data.tags.get(R.TAG_STUDY)}")
+                progress.note(run, "cached", f"from study {src.data.tags.get(vocab.TAG_STUDY)}")
             else:
                 todo.setdefault(run.run_key, []).append(run)
         status = "FINISHED"

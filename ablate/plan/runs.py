@@ -18,7 +18,6 @@ from pydantic import BaseModel, ConfigDict
 
 from ablate.code_identity import CODE_VERSION
 from ablate.plan.param_cache import cached_param_count
-from ablate.records import MIXED
 from ablate.spec.loading import resolve_variants
 from ablate.spec.models import (
     BenchmarkInfo,
@@ -28,6 +27,7 @@ from ablate.spec.models import (
     Resources,
     StudySpec,
 )
+from ablate.vocab import MIXED
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.digest import sha256_of
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report.best import ResolvedBest
 from ablate.report.captions import interim_notes, missing_lines, write_captions
 from ablate.report.categories import resolve_categories
@@ -70,7 +70,7 @@ from ablate.tracking.studies import SpecHints, presented, resolve_study
 from ablate.workdir import Workdir
 
 if TYPE_CHECKING:
-    from ablate.records import PlannedRun
+    from ablate.vocab import PlannedRun
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ ARTIFACT_DIR = "report"
 
 
 def _columns(
-    records: list[R.RunRecord],
+    records: list[vocab.RunRecord],
     order: Sequence[str],
     base: str | None,
     meth: str | None,
@@ -88,7 +88,7 @@ def _columns(
     published columns after all measured ones, in import order. A planned variant with no run
     in the store yet (``never_run``) is an empty column on its planned axis, so an interim
     report shows every variant of its spec, not only those that have started."""
-    info: dict[str, list[R.RunRecord]] = {}
+    info: dict[str, list[vocab.RunRecord]] = {}
     for rec in records:
         info.setdefault(label_of(rec.variant, rec.imported), []).append(rec)
     axis_of = {p.variant: p.axis for p in never_run if p.variant not in info}
@@ -163,7 +163,7 @@ def build_report(
     method_label = _resolve_label(method, columns)
     candidates = candidate_evaluations(tidy, rule)
     evidence = build_evidence(candidates, reader.episode_outcomes(records))
-    mixed = any(r.task == R.MIXED for r in records if not r.imported)
+    mixed = any(r.task == vocab.MIXED for r in records if not r.imported)
     seed_variance = estimate_seed_variance(evidence, best_k(rule), options.seed_sd, mixed=mixed)
     if options.independent_seeds:
         seed_variance = without_blocks(seed_variance)

@@ -14,15 +14,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report.best import RULE as BOLD_RULE
 from ablate.report.checkpoints import CheckpointRule
 from ablate.report.formatting import span
 from ablate.tracking.results import label_of
 
 if TYPE_CHECKING:
-    from ablate.records import PlannedRun
     from ablate.report.model import StudyReport
+    from ablate.vocab import PlannedRun
 
 
 def _span(values: Sequence[int]) -> str:
@@ -32,7 +32,7 @@ def _span(values: Sequence[int]) -> str:
 def _statuses(records, label: str, tasks) -> str:
     counts = Counter(
         r.status for r in records if label_of(r.variant, r.imported) == label
-        and (r.task == R.MIXED or r.task in tasks)
+        and (r.task == vocab.MIXED or r.task in tasks)
     )  # fmt: skip
     return ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "no runs"
 
@@ -182,14 +182,14 @@ def conclusion_note(summary) -> str:
     return "What this design can conclude: " + "; ".join(parts) + "."
 
 
-def numerics_note(records: Sequence[R.RunRecord]) -> str:
+def numerics_note(records: Sequence[vocab.RunRecord]) -> str:
     """A caption sentence when the compared runs were trained by code of different numerics
     (their ``numerics_digest`` tags differ): a Δ between such runs spans a code change."""
     by_variant: dict[str, set[str]] = {}
     for rec in records:
         if rec.imported:
             continue
-        digest = rec.tags.get(R.TAG_ENV_PREFIX + "numerics_digest", "unrecorded")
+        digest = rec.tags.get(vocab.TAG_ENV_PREFIX + "numerics_digest", "unrecorded")
         by_variant.setdefault(rec.variant, set()).add(digest)
     digests = sorted({d for ds in by_variant.values() for d in ds})
     if len(digests) < 2:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ablate import records as R
+from ablate import vocab
 from ablate.rules import DEFAULT_RULE, CheckpointRule, CheckpointRuleError, RuleKind
 
 if TYPE_CHECKING:  # pandas is imported by the selections below, not by spec validation
@@ -29,7 +29,7 @@ __all__ = ["DEFAULT_RULE", "CheckpointRule", "CheckpointRuleError", "RuleKind",
 
 # The tidy columns, reduced to one row per run and task, plus how many evaluations it had and
 # whether the run behind it is still unfinished (its latest evaluations, labelled interim).
-SELECTED_COLUMNS = [*R.TIDY_COLUMNS, "n_evals", "interim"]
+SELECTED_COLUMNS = [*vocab.TIDY_COLUMNS, "n_evals", "interim"]
 
 
 def candidate_evaluations(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.DataFrame:
@@ -46,7 +46,7 @@ def candidate_evaluations(tidy: pd.DataFrame, rule: CheckpointRule | str) -> pd.
 
     rule = CheckpointRule.parse(rule)
     if tidy.empty:
-        return pd.DataFrame(columns=[*R.TIDY_COLUMNS, "interim"])
+        return pd.DataFrame(columns=[*vocab.TIDY_COLUMNS, "interim"])
     keys = ["run_id", "task"]
     frame = tidy.sort_values([*keys, "epoch"], kind="stable").copy()
     imported = frame["imported"].astype(bool)

@@ -15,7 +15,6 @@ from collections.abc import Callable
 from ablate.design.cost import CostReport
 from ablate.design.power import Assumptions, DesignReport, design_report
 from ablate.design.throughput import study_cost
-from ablate.records import MIXED
 from ablate.report.checkpoints import CheckpointRule, candidate_evaluations
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.seed_variance import estimate_seed_variance
@@ -28,6 +27,7 @@ from ablate.tracking.results import (
     load_study_runs,
     tidy_table,
 )
+from ablate.vocab import MIXED
 from ablate.workdir import Workdir
 
 

@@ -16,14 +16,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ablate import records as R
+from ablate import vocab
 
 if TYPE_CHECKING:
     from ablate.report.model import StudyReport
     from ablate.tracking.reader import StudyReader
 
 MECHANISM_STEM = "mechanism"
-_PREFIX = R.METRIC_MECHANISM_PREFIX
+_PREFIX = vocab.METRIC_MECHANISM_PREFIX
 
 # (metric, column title, digits): the table's columns, in order.
 COLUMNS: tuple[tuple[str, str, int], ...] = (
@@ -33,8 +33,8 @@ COLUMNS: tuple[tuple[str, str, int], ...] = (
     (_PREFIX + "future_mse", "future MSE (head)", 4),
     (_PREFIX + "future_probe_r2", "future R² (ridge on z_t)", 3),
     (_PREFIX + "latency_ms", "predict_action ms", 1),
-    (R.METRIC_PHASE_PREFIX + "train_s", "train s", 0),
-    (R.METRIC_PHASE_PREFIX + "eval_s", "eval s", 0),
+    (vocab.METRIC_PHASE_PREFIX + "train_s", "train s", 0),
+    (vocab.METRIC_PHASE_PREFIX + "eval_s", "eval s", 0),
 )
 CURVES = (_PREFIX + "gate", _PREFIX + "trend_effect", _PREFIX + "future_probe_r2")
 
@@ -69,7 +69,7 @@ def cell(values: list[float], digits: int) -> str:
 def mechanism_rows(reader: StudyReader, report: StudyReport) -> list[MechanismRow]:
     """One row per measured variant (the report's column order), values at chosen checkpoints."""
     chosen = _chosen_epochs(report)
-    by_label: dict[str, list[R.RunRecord]] = {}
+    by_label: dict[str, list[vocab.RunRecord]] = {}
     for rec in report.records:
         if not rec.imported and (rec.mlflow_run_id or rec.run_key) in chosen:
             by_label.setdefault(rec.variant, []).append(rec)
@@ -105,7 +105,7 @@ def _chosen_epochs(report: StudyReport) -> dict[str, int]:
     return out
 
 
-def _values_at(reader: StudyReader, rec: R.RunRecord, epoch: int | None) -> dict[str, float]:
+def _values_at(reader: StudyReader, rec: vocab.RunRecord, epoch: int | None) -> dict[str, float]:
     """The run's mech/* values logged at ``epoch`` (its chosen checkpoint)."""
     if epoch is None:
         return {}

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report.preflight import FORMATS
 from ablate.report.summary import ColumnInfo, Summary
 from ablate.report.tables import PerTaskTable
@@ -35,7 +35,7 @@ class StudyReport:
     posterior: Posterior
     missing: list[str] = field(default_factory=list)
     scope: Scope | None = None  # the plan the runs were restricted to (ablate.tracking.scope)
-    records: list[R.RunRecord] = field(default_factory=list)  # the runs the report stands on
+    records: list[vocab.RunRecord] = field(default_factory=list)  # the runs the report stands on
 
 
 @dataclass

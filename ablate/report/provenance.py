@@ -24,7 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ablate import records as R
+from ablate import vocab
 from ablate.code_identity import CODE_VERSION, LIBRARIES, git_state, numerics_digest
 from ablate.redact import redact_all
 
@@ -51,7 +51,7 @@ def code_info() -> dict[str, Any]:
     }
 
 
-def runs_code(runs: list[R.RunRecord]) -> dict[str, Any]:
+def runs_code(runs: list[vocab.RunRecord]) -> dict[str, Any]:
     """The distinct code the reported runs trained with, from their ``ablate.env.*`` tags.
 
     Runs trained before those tags existed count as "unrecorded"; their code version is still
@@ -61,7 +61,7 @@ def runs_code(runs: list[R.RunRecord]) -> dict[str, Any]:
     def distinct(field: str) -> dict[str, int]:
         counts: dict[str, int] = {}
         for run in runs:
-            value = run.tags.get(R.TAG_ENV_PREFIX + field, "unrecorded")
+            value = run.tags.get(vocab.TAG_ENV_PREFIX + field, "unrecorded")
             counts[value] = counts.get(value, 0) + 1
         return dict(sorted(counts.items()))
 
@@ -69,23 +69,23 @@ def runs_code(runs: list[R.RunRecord]) -> dict[str, Any]:
     return {f: distinct(f) for f in fields}
 
 
-def attempts(reader: StudyReader, runs: list[R.RunRecord]) -> dict[str, Any]:
+def attempts(reader: StudyReader, runs: list[vocab.RunRecord]) -> dict[str, Any]:
     """How many times the runs were launched, and the seconds of each attempt of a run that
     took more than one (a resumed run's time is every attempt's, not the last one's)."""
     counts: dict[str, int] = {}
     retried = []
     for run in runs:
-        n = int(run.tags.get(R.TAG_ATTEMPTS) or 1)
+        n = int(run.tags.get(vocab.TAG_ATTEMPTS) or 1)
         counts[str(n)] = counts.get(str(n), 0) + 1
         if n > 1:
             per = sorted(
                 (p.step, p.value) for p in reader.metric_history(run)
-                if p.key == R.METRIC_ATTEMPT_SECONDS
+                if p.key == vocab.METRIC_ATTEMPT_SECONDS
             )  # fmt: skip
             retried.append({
                 "run": run.name or run.run_key, "run_key": run.run_key, "attempts": n,
                 "attempt_s": [round(v, 1) for _, v in per],
-                "run_s": _round(run.metrics.get(R.METRIC_RUN_SECONDS)),
+                "run_s": _round(run.metrics.get(vocab.METRIC_RUN_SECONDS)),
             })  # fmt: skip
     return {"count": dict(sorted(counts.items(), key=lambda kv: int(kv[0]))), "retried": retried}
 
@@ -141,16 +141,16 @@ def provenance(
     ]
     parent_tags = report.info.tags
     invocations = reader.study_wall(report.info)
-    run_seconds = [r.metrics.get(R.METRIC_RUN_SECONDS) for r in runs]
-    digest_at_run = parent_tags.get(R.TAG_SPEC_DIGEST)
+    run_seconds = [r.metrics.get(vocab.METRIC_RUN_SECONDS) for r in runs]
+    digest_at_run = parent_tags.get(vocab.TAG_SPEC_DIGEST)
     scope = report.scope
     digest_now = (hints.digest if hints else None) or (scope.digest if scope else None)
     run_keys = sorted(set(measured["run_key"]))
     source = reader.source()
     imported: dict[str, int] = {}
     for run in runs:
-        if run.tags.get(R.TAG_RECORDS_MANIFEST):
-            digest = run.tags[R.TAG_RECORDS_MANIFEST]
+        if run.tags.get(vocab.TAG_RECORDS_MANIFEST):
+            digest = run.tags[vocab.TAG_RECORDS_MANIFEST]
             imported[digest] = imported.get(digest, 0) + 1
     record = {
         "study": report.study,
@@ -165,7 +165,7 @@ def provenance(
             "planned_runs": len(scope.planned) if scope and scope.planned is not None else None,
         },
         "code": code_info(),
-        "commands": {"run": parent_tags.get(R.TAG_COMMAND), "report": command_line()},
+        "commands": {"run": parent_tags.get(vocab.TAG_COMMAND), "report": command_line()},
         "environment": {k: os.environ[k] for k in ENV_KEYS if k in os.environ},
         "tracking_uri": source.location if source.kind == "mlflow" else None,
         "read_from": {"kind": source.kind, "location": source.location, **source.details},
@@ -188,7 +188,7 @@ def provenance(
         "runs": {
             "count": len(runs),
             "status": dict(sorted(Counter(r.status for r in runs).items())),
-            "hosts": sorted({r.tags.get(R.TAG_HOST, "?") for r in runs}),
+            "hosts": sorted({r.tags.get(vocab.TAG_HOST, "?") for r in runs}),
             "code": runs_code(runs),
             "code_by_variant": code_by_variant(runs),
             "imported_from_records": imported,
@@ -217,11 +217,11 @@ def provenance(
     return redact_all(record)
 
 
-def code_by_variant(runs: list[R.RunRecord]) -> dict[str, dict[str, int]]:
+def code_by_variant(runs: list[vocab.RunRecord]) -> dict[str, dict[str, int]]:
     """variant -> numerics digest -> runs: which variants' runs trained on other numerics."""
     out: dict[str, dict[str, int]] = {}
     for run in runs:
-        digest = run.tags.get(R.TAG_ENV_PREFIX + "numerics_digest", "unrecorded")
+        digest = run.tags.get(vocab.TAG_ENV_PREFIX + "numerics_digest", "unrecorded")
         by = out.setdefault(run.variant, {})
         by[digest] = by.get(digest, 0) + 1
     return out

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report import stats
 from ablate.report.formatting import (
     fmt_number,
@@ -312,7 +312,7 @@ CSV_COLUMNS = [
     "compared_tasks", "delta_paired", "delta_vs_method", "delta_method_ci_low",
     "delta_method_ci_high", "verdict_vs_method", "tasks_better_vs_method", "tasks_worse_vs_method",
     "tasks_not_resolved_vs_method", "prob_improvement", "poi_ci_low", "poi_ci_high", "params",
-    "param_overhead", "param_overhead_pct", "ci_method", R.STUDY_STATUS_COLUMN,
+    "param_overhead", "param_overhead_pct", "ci_method", vocab.STUDY_STATUS_COLUMN,
 ]  # fmt: skip
 
 

@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report.formatting import (
     fmt_number,
     machine_number,
@@ -27,7 +27,7 @@ from ablate.report.formatting import (
     tex_table_end,
 )
 
-CATEGORY_AVG, OVERALL = R.CATEGORY_AVG, R.OVERALL
+CATEGORY_AVG, OVERALL = vocab.CATEGORY_AVG, vocab.OVERALL
 OVERALL_AVG = "Overall Average"
 MISSING_MD, MISSING_TEX = "–", "--"
 RowKind = Literal["task", "category", "overall"]
@@ -213,8 +213,8 @@ def per_task_csv(table: PerTaskTable) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     cols = table.columns
-    extra = [f"{c} {detail}" for c in cols for detail in R.PER_TASK_DETAILS]
-    writer.writerow(["category", "task", *cols, *extra, R.STUDY_STATUS_COLUMN])
+    extra = [f"{c} {detail}" for c in cols for detail in vocab.PER_TASK_DETAILS]
+    writer.writerow(["category", "task", *cols, *extra, vocab.STUDY_STATUS_COLUMN])
     for row in table.rows:
         cells = [row.cells[c] for c in cols]
         details = [

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.tracking import store
 from ablate.tracking.results import read_episode_rows
 from ablate.tracking.rollouts import rollout_artifacts
@@ -40,16 +40,16 @@ def load_extra_evals(tracking_uri: str, study: str) -> list[ExtraEval]:
     exp = client.get_experiment_by_name(study)
     if exp is None:
         return []
-    flt = f"tags.`{R.TAG_KIND}` = '{R.KIND_EXTRA_EVAL}' and attributes.status = 'FINISHED'"
+    flt = f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_EXTRA_EVAL}' and attributes.status = 'FINISHED'"
     out = []
     for run in sorted(
         store.search_runs(client, [exp.experiment_id], flt), key=lambda r: r.info.start_time
     ):
         tags = run.data.tags
-        name = f"{tags[R.TAG_VARIANT]}/{tags[R.TAG_TASK]}/s{tags[R.TAG_SEED]}"  # RunSpec.name
+        name = f"{tags[vocab.TAG_VARIANT]}/{tags[vocab.TAG_TASK]}/s{tags[vocab.TAG_SEED]}"  # RunSpec.name
         extra = ExtraEval(
-            run.info.run_id, tags[R.TAG_EVAL_OF], name, tags[R.TAG_RUN_KEY],
-            int(tags[R.TAG_EVAL_EPOCH]), int(tags[R.TAG_EVAL_SEED]),
+            run.info.run_id, tags[vocab.TAG_EVAL_OF], name, tags[vocab.TAG_RUN_KEY],
+            int(tags[vocab.TAG_EVAL_EPOCH]), int(tags[vocab.TAG_EVAL_SEED]),
         )  # fmt: skip
         with tempfile.TemporaryDirectory() as tmp:
             for row in read_episode_rows(client, run.info.run_id, tmp, run.info.artifact_uri):

@@ -13,7 +13,7 @@ from typing import Any
 
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.tracking.extra_evals import ExtraEval, load_extra_evals
 from ablate.tracking.reader import MetricPoint, Source
 from ablate.tracking.results import (
@@ -52,13 +52,13 @@ class MlflowReader:
     def recorded_plan(self, info: StudyInfo) -> None:
         return None  # the store keeps the spec; the plan is made from it by this code
 
-    def runs(self, study: str) -> list[R.RunRecord]:
+    def runs(self, study: str) -> list[vocab.RunRecord]:
         return load_study_runs(self.tracking_uri, study, all_attempts=True)
 
-    def episode_outcomes(self, records: Iterable[R.RunRecord]) -> EpisodeOutcomes:
+    def episode_outcomes(self, records: Iterable[vocab.RunRecord]) -> EpisodeOutcomes:
         return load_episode_outcomes(self.tracking_uri, records)
 
-    def episode_rows(self, record: R.RunRecord) -> Iterator[dict[str, Any]]:
+    def episode_rows(self, record: vocab.RunRecord) -> Iterator[dict[str, Any]]:
         if record.mlflow_run_id is None:
             return
         with tempfile.TemporaryDirectory() as tmp:
@@ -66,7 +66,7 @@ class MlflowReader:
                 self.client, record.mlflow_run_id, tmp, record.artifact_uri
             )
 
-    def metric_history(self, record: R.RunRecord) -> list[MetricPoint]:
+    def metric_history(self, record: vocab.RunRecord) -> list[MetricPoint]:
         run_id = record.mlflow_run_id
         if run_id is None:
             return []
@@ -79,24 +79,24 @@ class MlflowReader:
     def study_wall(self, info: StudyInfo) -> list[float]:
         if info.parent_run_id is None:
             return []
-        history = self.client.get_metric_history(info.parent_run_id, R.METRIC_STUDY_WALL)
+        history = self.client.get_metric_history(info.parent_run_id, vocab.METRIC_STUDY_WALL)
         return [m.value for m in sorted(history, key=lambda m: (m.timestamp, m.step))]
 
-    def config(self, record: R.RunRecord) -> dict[str, Any] | None:
+    def config(self, record: vocab.RunRecord) -> dict[str, Any] | None:
         import yaml
 
         if record.mlflow_run_id is None:
             return None
         repo = RunArtifacts(self.client, record.mlflow_run_id, record.artifact_uri)
-        if R.ARTIFACT_CONFIG not in {a.path for a in repo.repo.list_artifacts()}:
+        if vocab.ARTIFACT_CONFIG not in {a.path for a in repo.repo.list_artifacts()}:
             return None
         with tempfile.TemporaryDirectory() as tmp:
-            text = repo.download(R.ARTIFACT_CONFIG, tmp).read_text(encoding="utf-8")
+            text = repo.download(vocab.ARTIFACT_CONFIG, tmp).read_text(encoding="utf-8")
         config = yaml.safe_load(text)
         config.pop("name", None)  # the run's name is logged beside its identity, not in it
         return config
 
-    def rollouts(self, record: R.RunRecord) -> list[str]:
+    def rollouts(self, record: vocab.RunRecord) -> list[str]:
         if record.mlflow_run_id is None:
             return []
         return rollout_artifacts(self.client, record.mlflow_run_id)
@@ -104,14 +104,14 @@ class MlflowReader:
     def extra_evals(self, study: str) -> list[ExtraEval]:
         return load_extra_evals(self.tracking_uri, study)
 
-    def checkpoint(self, record: R.RunRecord, dest: Path) -> Path | None:
+    def checkpoint(self, record: vocab.RunRecord, dest: Path) -> Path | None:
         if record.mlflow_run_id is None:
             return None
         repo = RunArtifacts(self.client, record.mlflow_run_id, record.artifact_uri)
-        folder = {a.path: a for a in repo.repo.list_artifacts()}.get(R.ARTIFACT_CHECKPOINT_DIR)
+        folder = {a.path: a for a in repo.repo.list_artifacts()}.get(vocab.ARTIFACT_CHECKPOINT_DIR)
         if folder is None or not folder.is_dir:
             return None
-        files = [a.path for a in repo.repo.list_artifacts(R.ARTIFACT_CHECKPOINT_DIR)]
+        files = [a.path for a in repo.repo.list_artifacts(vocab.ARTIFACT_CHECKPOINT_DIR)]
         return repo.download(files[0], dest) if files else None
 
     def attach_report(self, info: StudyInfo, paths: Sequence[Path]) -> str | None:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-from ablate import records as R
+from ablate import vocab
 from ablate.spec.errors import flatten_keys
 
 if TYPE_CHECKING:
@@ -41,7 +41,7 @@ class MetricPoint:
 class RecordedPlan:
     """The plan a bundle was exported under: the runs it planned, at that code version."""
 
-    planned: list[R.PlannedRun]
+    planned: list[vocab.PlannedRun]
     tasks: list[str]
     description: str  # for captions: where the plan comes from
 
@@ -73,31 +73,31 @@ class StudyReader(Protocol):
         None: plan the recorded spec with this code."""
         ...
 
-    def runs(self, study: str) -> list[R.RunRecord]:
+    def runs(self, study: str) -> list[vocab.RunRecord]:
         """Every trained and imported run of the study (all attempts), oldest first."""
         ...
 
-    def episode_outcomes(self, records: Iterable[R.RunRecord]) -> EpisodeOutcomes: ...
+    def episode_outcomes(self, records: Iterable[vocab.RunRecord]) -> EpisodeOutcomes: ...
 
-    def episode_rows(self, record: R.RunRecord) -> Iterator[dict[str, Any]]: ...
+    def episode_rows(self, record: vocab.RunRecord) -> Iterator[dict[str, Any]]: ...
 
-    def metric_history(self, record: R.RunRecord) -> list[MetricPoint]: ...
+    def metric_history(self, record: vocab.RunRecord) -> list[MetricPoint]: ...
 
     def study_wall(self, info: StudyInfo) -> list[float]:
         """Wall seconds of each `ablate run` invocation of the study, oldest first."""
         ...
 
-    def config(self, record: R.RunRecord) -> dict[str, Any] | None:
+    def config(self, record: vocab.RunRecord) -> dict[str, Any] | None:
         """The run's resolved identity (what its run key hashes), None if not recorded."""
         ...
 
-    def rollouts(self, record: R.RunRecord) -> list[str]:
+    def rollouts(self, record: vocab.RunRecord) -> list[str]:
         """Artifact paths of the run's recorded rollouts (``rollouts/<task>/...``)."""
         ...
 
     def extra_evals(self, study: str) -> list[ExtraEval]: ...
 
-    def checkpoint(self, record: R.RunRecord, dest: Path) -> Path | None:
+    def checkpoint(self, record: vocab.RunRecord, dest: Path) -> Path | None:
         """The run's final checkpoint copied under ``dest``; None when there is none."""
         ...
 
@@ -116,7 +116,7 @@ def flatten(config: dict[str, Any]) -> dict[str, str]:
     }
 
 
-def config_key(record: R.RunRecord) -> str | None:
+def config_key(record: vocab.RunRecord) -> str | None:
     """A digest of the run's configuration without its slot (seed, tasks): equal for the runs
     of one configuration of a variant, different for an edited spec's. None when the run
     recorded no configuration (published numbers)."""

@@ -34,13 +34,13 @@ from pathlib import Path
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.tracking import store as store
 from ablate.tracking.results import PUBLISHED_SUFFIX, quote
 from core_policy.digest import sha256_of
 
 REFERENCE_EPOCH = 0
-DEFAULT_AXIS = R.DEFAULT_REFERENCE_AXIS
+DEFAULT_AXIS = vocab.DEFAULT_REFERENCE_AXIS
 _TASK_NAME = re.compile(r"[\w\-. :/]+")
 
 
@@ -96,8 +96,8 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
             raise ReferenceImportError(f"{path}: header needs a 'task' column, got {header}")
         ti = lower.index("task")
         ci = lower.index("category") if "category" in lower else None
-        details = {f"{h} {d}" for h in header for d in R.PER_TASK_DETAILS}
-        details.add(R.STUDY_STATUS_COLUMN)
+        details = {f"{h} {d}" for h in header for d in vocab.PER_TASK_DETAILS}
+        details.add(vocab.STUDY_STATUS_COLUMN)
         sys_cols = [i for i in range(len(header)) if i not in (ti, ci) and header[i] not in details]
         if not sys_cols:
             raise ReferenceImportError(f"{path}: no system columns after category/task")
@@ -111,7 +111,7 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
             row = row + [""] * (len(header) - len(row))
             task = row[ti].strip()
             category = row[ci].strip() if ci is not None else ""
-            if task == R.CATEGORY_AVG or category == R.OVERALL or not task:
+            if task == vocab.CATEGORY_AVG or category == vocab.OVERALL or not task:
                 continue
             if not _TASK_NAME.fullmatch(task):
                 raise ReferenceImportError(
@@ -133,7 +133,7 @@ def _read_reference_csv(path: Path) -> ReferenceTable:
 
 def _experiment_id(client: MlflowClient, study: str, artifact_location: str | None) -> str:
     """The experiment of the study's existing runs, else one named after the study."""
-    runs = store.search_all_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
+    runs = store.search_all_runs(client, f"tags.`{vocab.TAG_STUDY}` = {quote(study)}")
     if runs:
         return runs[0].info.experiment_id
     exp_id = store.get_or_create_experiment(client, study, artifact_location)
@@ -162,22 +162,22 @@ def import_reference(
         values = table.values[system]
         digest = sha256_of([system, values])
         tags = {
-            R.TAG_KIND: R.KIND_REFERENCE,
-            R.TAG_STUDY: study,
-            R.TAG_VARIANT: system,
-            R.TAG_AXIS: axis,
-            R.TAG_TASK: R.MIXED,
-            R.TAG_SEED: "0",
-            R.TAG_IMPORTED: "true",
-            R.TAG_RUN_KEY: f"reference-{digest[:16]}",
-            R.TAG_SOURCE: Path(path).name,
-            R.TAG_CATEGORIES: json.dumps({t: table.categories[t] for t in values}),
+            vocab.TAG_KIND: vocab.KIND_REFERENCE,
+            vocab.TAG_STUDY: study,
+            vocab.TAG_VARIANT: system,
+            vocab.TAG_AXIS: axis,
+            vocab.TAG_TASK: vocab.MIXED,
+            vocab.TAG_SEED: "0",
+            vocab.TAG_IMPORTED: "true",
+            vocab.TAG_RUN_KEY: f"reference-{digest[:16]}",
+            vocab.TAG_SOURCE: Path(path).name,
+            vocab.TAG_CATEGORIES: json.dumps({t: table.categories[t] for t in values}),
         }
         run = client.create_run(
             exp_id, start_time=start + i, tags=tags, run_name=f"{system} (published)"
         )
         metrics = [
-            Metric(R.METRIC_TASK_SUCCESS.format(task=t), v / 100.0, start + i, REFERENCE_EPOCH)
+            Metric(vocab.METRIC_TASK_SUCCESS.format(task=t), v / 100.0, start + i, REFERENCE_EPOCH)
             for t, v in values.items()
         ]
         for j in range(0, len(metrics), 500):
@@ -189,7 +189,7 @@ def import_reference(
 
 def _delete_previous(client: MlflowClient, study: str, systems: list[str]) -> None:
     """Soft-delete earlier imports of the same systems, so a re-import replaces them."""
-    query = f"tags.`{R.TAG_STUDY}` = {quote(study)} and tags.`{R.TAG_KIND}` = 'reference'"
+    query = f"tags.`{vocab.TAG_STUDY}` = {quote(study)} and tags.`{vocab.TAG_KIND}` = 'reference'"
     for run in store.search_all_runs(client, query):
-        if run.data.tags.get(R.TAG_VARIANT) in systems:
+        if run.data.tags.get(vocab.TAG_VARIANT) in systems:
             client.delete_run(run.info.run_id)

@@ -1,6 +1,6 @@
 """Tracked runs of a study -> one tidy table: the only place that reads results from MLflow.
 
-Runs are found by the ``ablate.*`` tags of ``ablate.records`` (never by experiment or run
+Runs are found by the ``ablate.*`` tags of ``ablate.vocab`` (never by experiment or run
 names), so a study is readable wherever the tracker put it. Evaluations come from the per-task
 metrics ``eval/success/{task}`` (step = epoch) with their episode counts; a mixed-training run
 (task tag ``mixed``) carries one such metric per task it was evaluated on.
@@ -19,12 +19,12 @@ import pandas as pd
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.rules import UnknownStudyError
 from ablate.tracking import store as store
 
-TASK_PREFIX = R.METRIC_TASK_SUCCESS.format(task="")
-TIDY_COLUMNS = R.TIDY_COLUMNS
+TASK_PREFIX = vocab.METRIC_TASK_SUCCESS.format(task="")
+TIDY_COLUMNS = vocab.TIDY_COLUMNS
 PUBLISHED_SUFFIX = " (published)"
 
 
@@ -56,12 +56,12 @@ def quote(value: str) -> str:
 
 def list_studies(tracking_uri: str) -> list[str]:
     """Names of every study that has at least one ablate-tagged run."""
-    runs = store.search_all_runs(MlflowClient(tracking_uri), f"tags.`{R.TAG_STUDY}` LIKE '%'")
-    return sorted({r.data.tags[R.TAG_STUDY] for r in runs})
+    runs = store.search_all_runs(MlflowClient(tracking_uri), f"tags.`{vocab.TAG_STUDY}` LIKE '%'")
+    return sorted({r.data.tags[vocab.TAG_STUDY] for r in runs})
 
 
 def _study_runs(client: MlflowClient, study: str) -> list[Run]:
-    return store.search_all_runs(client, f"tags.`{R.TAG_STUDY}` = {quote(study)}")
+    return store.search_all_runs(client, f"tags.`{vocab.TAG_STUDY}` = {quote(study)}")
 
 
 def load_study_info(tracking_uri: str, study: str) -> StudyInfo:
@@ -75,20 +75,20 @@ def load_study_info(tracking_uri: str, study: str) -> StudyInfo:
     info = StudyInfo(study)
     for run in runs:
         tags = run.data.tags
-        if tags.get(R.TAG_KIND) == R.KIND_REFERENCE and tags.get(R.TAG_CATEGORIES):
-            cats = json.loads(tags[R.TAG_CATEGORIES])
+        if tags.get(vocab.TAG_KIND) == vocab.KIND_REFERENCE and tags.get(vocab.TAG_CATEGORIES):
+            cats = json.loads(tags[vocab.TAG_CATEGORIES])
             info.reference_categories |= {t: c for t, c in cats.items() if c}
-    parents = [r for r in runs if r.data.tags.get(R.TAG_KIND) == R.KIND_STUDY]
+    parents = [r for r in runs if r.data.tags.get(vocab.TAG_KIND) == vocab.KIND_STUDY]
     if parents:
         tags = parents[-1].data.tags
         info.parent_run_id = parents[-1].info.run_id
         info.tags = dict(tags)
-        info.baseline = tags.get(R.TAG_BASELINE) or None
-        info.method = tags.get(R.TAG_METHOD) or None
-        info.benchmark = tags.get(R.TAG_BENCHMARK) or None
-        info.checkpoint_rule = tags.get(R.TAG_CHECKPOINT_RULE) or None
-        if tags.get(R.TAG_VARIANTS):
-            info.variant_order = list(json.loads(tags[R.TAG_VARIANTS]))
+        info.baseline = tags.get(vocab.TAG_BASELINE) or None
+        info.method = tags.get(vocab.TAG_METHOD) or None
+        info.benchmark = tags.get(vocab.TAG_BENCHMARK) or None
+        info.checkpoint_rule = tags.get(vocab.TAG_CHECKPOINT_RULE) or None
+        if tags.get(vocab.TAG_VARIANTS):
+            info.variant_order = list(json.loads(tags[vocab.TAG_VARIANTS]))
     return info
 
 
@@ -98,10 +98,10 @@ def load_recorded_spec_text(tracking_uri: str, parent_run_id: str | None) -> str
     if parent_run_id is None:
         return None
     client = MlflowClient(tracking_uri)
-    if R.ARTIFACT_SPEC not in {a.path for a in client.list_artifacts(parent_run_id)}:
+    if vocab.ARTIFACT_SPEC not in {a.path for a in client.list_artifacts(parent_run_id)}:
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        local = client.download_artifacts(parent_run_id, R.ARTIFACT_SPEC, tmp)
+        local = client.download_artifacts(parent_run_id, vocab.ARTIFACT_SPEC, tmp)
         return Path(local).read_text(encoding="utf-8")
 
 
@@ -113,48 +113,49 @@ def _history(client: MlflowClient, run_id: str, key: str) -> dict[int, float]:
 
 def eval_points(
     task_tag: str, metric_keys: Iterable[str], history: Callable[[str], dict[int, float]]
-) -> list[R.EvalPoint]:
+) -> list[vocab.EvalPoint]:
     """A run's evaluations from its metrics: ``eval/success/<task>`` per task (step = epoch) with
     ``eval/episodes/<task>``; a single-task run that logged only ``eval/success`` counts for
     its task. ``history(key)`` gives step -> value (the latest value of a step)."""
     keys = [k for k in metric_keys if k.startswith(TASK_PREFIX)]
     tasks = [k[len(TASK_PREFIX) :] for k in keys]
-    if not keys and task_tag != R.MIXED and R.METRIC_SUCCESS in metric_keys:
+    if not keys and task_tag != vocab.MIXED and vocab.METRIC_SUCCESS in metric_keys:
         # A single-task run that logged only the overall success metric.
-        keys, tasks = [R.METRIC_SUCCESS], [task_tag]
+        keys, tasks = [vocab.METRIC_SUCCESS], [task_tag]
     points = []
     for key, task in zip(keys, tasks, strict=True):
         success = history(key)
-        episodes = history(R.METRIC_TASK_EPISODES.format(task=task))
+        episodes = history(vocab.METRIC_TASK_EPISODES.format(task=task))
         points += [
-            R.EvalPoint(epoch=e, task=task, success=v, episodes=int(episodes.get(e, 0)))
+            vocab.EvalPoint(epoch=e, task=task, success=v, episodes=int(episodes.get(e, 0)))
             for e, v in sorted(success.items())
         ]
     return points
 
 
-def _evals(client: MlflowClient, run: Run) -> list[R.EvalPoint]:
+def _evals(client: MlflowClient, run: Run) -> list[vocab.EvalPoint]:
     return eval_points(
-        run.data.tags.get(R.TAG_TASK, R.MIXED),
+        run.data.tags.get(vocab.TAG_TASK, vocab.MIXED),
         list(run.data.metrics),
         lambda key: _history(client, run.info.run_id, key),
     )
 
 
-def _record(client: MlflowClient, run: Run) -> R.RunRecord:
+def _record(client: MlflowClient, run: Run) -> vocab.RunRecord:
     tags = run.data.tags
-    params = tags.get(R.TAG_PARAMS)
-    return R.RunRecord(
-        study=tags[R.TAG_STUDY],
-        variant=tags.get(R.TAG_VARIANT, run.info.run_name or run.info.run_id),
-        axis=tags.get(R.TAG_AXIS, ""),
-        task=tags.get(R.TAG_TASK, R.MIXED),
-        seed=int(tags.get(R.TAG_SEED, 0)),
-        run_key=tags.get(R.TAG_RUN_KEY, run.info.run_id),
+    params = tags.get(vocab.TAG_PARAMS)
+    return vocab.RunRecord(
+        study=tags[vocab.TAG_STUDY],
+        variant=tags.get(vocab.TAG_VARIANT, run.info.run_name or run.info.run_id),
+        axis=tags.get(vocab.TAG_AXIS, ""),
+        task=tags.get(vocab.TAG_TASK, vocab.MIXED),
+        seed=int(tags.get(vocab.TAG_SEED, 0)),
+        run_key=tags.get(vocab.TAG_RUN_KEY, run.info.run_id),
         status=run.info.status,
         params=int(float(params)) if params else None,
         evals=_evals(client, run),
-        imported=tags.get(R.TAG_IMPORTED) == "true" or tags.get(R.TAG_KIND) == R.KIND_REFERENCE,
+        imported=tags.get(vocab.TAG_IMPORTED) == "true"
+        or tags.get(vocab.TAG_KIND) == vocab.KIND_REFERENCE,
         mlflow_run_id=run.info.run_id,
         artifact_uri=run.info.artifact_uri,
         tags=dict(tags),
@@ -166,7 +167,9 @@ def _record(client: MlflowClient, run: Run) -> R.RunRecord:
     )
 
 
-def load_study_runs(tracking_uri: str, study: str, all_attempts: bool = False) -> list[R.RunRecord]:
+def load_study_runs(
+    tracking_uri: str, study: str, all_attempts: bool = False
+) -> list[vocab.RunRecord]:
     """Every trained ('run') and imported ('reference') run of a study, oldest first.
 
     By default only one attempt per (variant, axis, task, seed, imported) is kept: the latest
@@ -177,20 +180,20 @@ def load_study_runs(tracking_uri: str, study: str, all_attempts: bool = False) -
     runs = [
         r
         for r in _study_runs(client, study)
-        if r.data.tags.get(R.TAG_KIND) in (R.KIND_RUN, R.KIND_REFERENCE)
+        if r.data.tags.get(vocab.TAG_KIND) in (vocab.KIND_RUN, vocab.KIND_REFERENCE)
     ]
     records = [_record(client, r) for r in runs]
     return records if all_attempts else latest_attempts(records)
 
 
-def latest_attempts(records: Iterable[R.RunRecord]) -> list[R.RunRecord]:
+def latest_attempts(records: Iterable[vocab.RunRecord]) -> list[vocab.RunRecord]:
     """Keep one run per identity (see load_study_runs); input order is taken as age order.
 
     The identity leaves the run key out on purpose, so that a retried seed never counts twice;
     which configuration the kept run has is the caller's business: `ablate report` first keeps
     only the run keys its spec plans (ablate.report.scope), so this never picks between configs.
     """
-    chosen: dict[tuple, R.RunRecord] = {}
+    chosen: dict[tuple, vocab.RunRecord] = {}
     for rec in records:
         key = (rec.variant, rec.axis, rec.task, rec.seed, rec.imported)
         old = chosen.get(key)
@@ -201,7 +204,7 @@ def latest_attempts(records: Iterable[R.RunRecord]) -> list[R.RunRecord]:
 
 
 def tidy_table(
-    records: Iterable[R.RunRecord], categories: Mapping[str, str] | None = None
+    records: Iterable[vocab.RunRecord], categories: Mapping[str, str] | None = None
 ) -> pd.DataFrame:
     """One row per run x task x evaluated epoch; success is a fraction in [0, 1].
 
@@ -233,11 +236,11 @@ def tidy_table(
     return pd.DataFrame(rows, columns=TIDY_COLUMNS)
 
 
-def study_tasks(records: Iterable[R.RunRecord]) -> list[str]:
+def study_tasks(records: Iterable[vocab.RunRecord]) -> list[str]:
     """Every task the study evaluated or scheduled a single-task run for, in first-seen order."""
     tasks: list[str] = []
     for rec in records:
-        if rec.task != R.MIXED:
+        if rec.task != vocab.MIXED:
             tasks.append(rec.task)
         tasks += [ev.task for ev in rec.evals]
     return list(dict.fromkeys(tasks))
@@ -268,12 +271,12 @@ class RunArtifacts:
         logged before per-evaluation tables, then ``episodes/<epoch>.json`` by epoch; [] if
         none."""
         listed = {a.path: a for a in self.repo.list_artifacts()}
-        names = [R.ARTIFACT_EPISODES] if R.ARTIFACT_EPISODES in listed else []
-        folder = listed.get(R.ARTIFACT_EPISODES_DIR)
+        names = [vocab.ARTIFACT_EPISODES] if vocab.ARTIFACT_EPISODES in listed else []
+        folder = listed.get(vocab.ARTIFACT_EPISODES_DIR)
         if folder is not None and folder.is_dir:
             tables = [
                 a.path
-                for a in self.repo.list_artifacts(R.ARTIFACT_EPISODES_DIR)
+                for a in self.repo.list_artifacts(vocab.ARTIFACT_EPISODES_DIR)
                 if not a.is_dir and a.path.endswith(".json")
             ]
             names += sorted(tables, key=_epoch_of)
@@ -305,7 +308,7 @@ def read_episode_rows(
             yield dict(zip(cols, values, strict=True))
 
 
-def load_episode_outcomes(tracking_uri: str, records: Iterable[R.RunRecord]) -> EpisodeOutcomes:
+def load_episode_outcomes(tracking_uri: str, records: Iterable[vocab.RunRecord]) -> EpisodeOutcomes:
     """Per-episode successes from each run's episode tables (``episodes/<epoch>.json``, or the
     ``episodes.json`` of older runs), the evidence that pairs two variants episode by episode.
     A run without them (imported, or not evaluated yet) is skipped; a table that exists but

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ablate import records as R
+from ablate import vocab
 
 
 @dataclass(frozen=True)
@@ -31,10 +31,10 @@ def runs_by_key(tracking_uri: str) -> dict[str, list[IndexedRun]]:
 
     client = MlflowClient(tracking_uri=tracking_uri)
     out: dict[str, list[IndexedRun]] = {}
-    for run in store.search_all_runs(client, f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'"):
+    for run in store.search_all_runs(client, f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"):
         tags = run.data.tags
-        key = tags.get(R.TAG_RUN_KEY, "")
-        indexed = IndexedRun(run.info.run_id, key, run.info.status, tags.get(R.TAG_STUDY))
+        key = tags.get(vocab.TAG_RUN_KEY, "")
+        indexed = IndexedRun(run.info.run_id, key, run.info.status, tags.get(vocab.TAG_STUDY))
         out.setdefault(key, []).append(indexed)
     return out
 
@@ -49,7 +49,7 @@ def stored_copy_of(
     size, digest = local.stat().st_size, None
     client = MlflowClient(tracking_uri=tracking_uri)
     for run in (r for r in runs if r.status == "FINISHED"):
-        for art in client.list_artifacts(run.run_id, R.ARTIFACT_CHECKPOINT_DIR):
+        for art in client.list_artifacts(run.run_id, vocab.ARTIFACT_CHECKPOINT_DIR):
             if art.is_dir or art.file_size != size:
                 continue
             digest = digest or sha256(local)

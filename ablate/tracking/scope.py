@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
-from ablate import records as R
+from ablate import vocab
 from ablate.spec.errors import SpecError
 from ablate.tracking.reader import StudyReader, config_difference, config_key
 from ablate.tracking.results import StudyInfo, latest_attempts
@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 RECORDED = "the spec recorded at the study's latest `ablate run`"
 
 
-PlannedRun = R.PlannedRun
+PlannedRun = vocab.PlannedRun
 
 
 @dataclass
@@ -55,7 +55,7 @@ class Scope:
     tasks: list[str] = field(default_factory=list)  # the planned tasks, in spec order
     digest: str | None = None  # of the spec the plan comes from
     all_configs: bool = False
-    left_out: list[R.RunRecord] = field(default_factory=list)  # one per (variant, run key)
+    left_out: list[vocab.RunRecord] = field(default_factory=list)  # one per (variant, run key)
     absent: list[PlannedRun] = field(default_factory=list)  # planned, no run in the store
     unfinished: list[tuple[PlannedRun, str]] = field(default_factory=list)  # with its status
     outside: list[str] = field(default_factory=list)  # --all-configs: shown keys not planned
@@ -67,7 +67,7 @@ class Scope:
     def restricts(self) -> bool:
         return self.planned is not None and not self.all_configs
 
-    def apply(self, records: Sequence[R.RunRecord]) -> list[R.RunRecord]:
+    def apply(self, records: Sequence[vocab.RunRecord]) -> list[vocab.RunRecord]:
         """Every attempt of the study -> the runs to report (one per identity), oldest first.
 
         Imported (published) runs are never part of a plan and always kept. A planned run
@@ -108,13 +108,13 @@ class Scope:
         ]
         return kept
 
-    def _every_configuration(self, records: Sequence[R.RunRecord]) -> list[R.RunRecord]:
+    def _every_configuration(self, records: Sequence[vocab.RunRecord]) -> list[vocab.RunRecord]:
         """--all-configs (or no plan): the latest attempt per variant, configuration, task and
         seed. A variant with runs of several configurations gets one column per configuration:
         the planned one (else the newest) keeps the variant's name, each other is named
         ``variant @<configuration key>`` and said in the caption, so that no mean ever pools
         two configurations."""
-        by_config: dict[tuple[str, str | None], list[R.RunRecord]] = {}
+        by_config: dict[tuple[str, str | None], list[vocab.RunRecord]] = {}
         for rec in records:
             key = None if rec.imported else config_key(rec)
             by_config.setdefault((rec.variant, key), []).append(rec)
@@ -149,10 +149,10 @@ class Scope:
         return latest_attempts(out)
 
     @staticmethod
-    def original(record: R.RunRecord) -> R.RunRecord:
+    def original(record: vocab.RunRecord) -> vocab.RunRecord:
         """A reported record with its own variant name (a --all-configs column renames it;
         the run's variant tag keeps the name it was trained under)."""
-        variant = record.tags.get(R.TAG_VARIANT)
+        variant = record.tags.get(vocab.TAG_VARIANT)
         if variant is None or variant == record.variant or record.imported:
             return record
         return dataclasses.replace(record, variant=variant)
@@ -233,7 +233,7 @@ def _is_tuning_of(recorded: StudySpec, spec: StudySpec) -> bool:
         derived = tuning_spec(spec, list(recorded.variants))
     except (ValueError, SpecError):
         return False
-    return R.spec_digest(derived) == R.spec_digest(recorded)
+    return vocab.spec_digest(derived) == vocab.spec_digest(recorded)
 
 
 def resolve_scope(
@@ -257,7 +257,7 @@ def resolve_scope(
     recorded, why = _recorded(reader, info)
     kept = reader.recorded_plan(info)
     if kept is not None:  # records: the plan they were exported under, at its code version
-        digest = R.spec_digest(recorded) if recorded is not None else None
+        digest = vocab.spec_digest(recorded) if recorded is not None else None
         return Scope(
             study, "records", kept.description, list(kept.planned), list(kept.tasks), digest,
             all_configs, spec=recorded,
@@ -269,7 +269,7 @@ def resolve_scope(
             log.warning("warning: study %r: its recorded spec does not plan: %s", study, e)
             why = "the spec recorded at its latest `ablate run` does not plan here"
         else:
-            digest = R.spec_digest(recorded)
+            digest = vocab.spec_digest(recorded)
             return Scope(
                 study, "recorded", RECORDED, planned, tasks, digest, all_configs, spec=recorded
             )

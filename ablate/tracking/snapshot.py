@@ -20,10 +20,17 @@ from collections.abc import Iterable
 from pathlib import Path
 from urllib.parse import quote, unquote, urlparse
 
-from ablate import records as R
+from ablate import vocab
 
 Slot = tuple[str, str, int, str]  # (variant, task, seed, run_key), ray_exec.slot_of
-_SLOT_TAGS = (R.TAG_KIND, R.TAG_VARIANT, R.TAG_TASK, R.TAG_SEED, R.TAG_RUN_KEY, R.TAG_SPEC_DIGEST)
+_SLOT_TAGS = (
+    vocab.TAG_KIND,
+    vocab.TAG_VARIANT,
+    vocab.TAG_TASK,
+    vocab.TAG_SEED,
+    vocab.TAG_RUN_KEY,
+    vocab.TAG_SPEC_DIGEST,
+)
 
 
 def sqlite_path(tracking_uri: str) -> Path | None:
@@ -55,16 +62,16 @@ def completed_study(
     statuses, tags = rows
     if any(status != "FINISHED" for status in statuses.values()):
         return None  # RUNNING (live or stale), FAILED or KILLED runs: the full path decides
-    parents = [run for run, t in tags.items() if t.get(R.TAG_KIND) == R.KIND_STUDY]
-    if len(parents) != 1 or tags[parents[0]].get(R.TAG_SPEC_DIGEST) != digest:
+    parents = [run for run, t in tags.items() if t.get(vocab.TAG_KIND) == vocab.KIND_STUDY]
+    if len(parents) != 1 or tags[parents[0]].get(vocab.TAG_SPEC_DIGEST) != digest:
         return None
     finished: dict[Slot, str] = {}
     for run, t in tags.items():
-        if t.get(R.TAG_KIND) != R.KIND_RUN:
+        if t.get(vocab.TAG_KIND) != vocab.KIND_RUN:
             continue
         try:
-            seed = int(t[R.TAG_SEED])
-            finished[(t[R.TAG_VARIANT], t[R.TAG_TASK], seed, t[R.TAG_RUN_KEY])] = run
+            seed = int(t[vocab.TAG_SEED])
+            finished[(t[vocab.TAG_VARIANT], t[vocab.TAG_TASK], seed, t[vocab.TAG_RUN_KEY])] = run
         except (KeyError, ValueError):
             return None
     wanted = list(slots)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sqlite3
 from contextlib import closing
 
-from ablate import records as R
+from ablate import vocab
 
 _PREFIX = "sqlite:///"
 _STUDIES = """
@@ -29,7 +29,7 @@ def study_names(tracking_uri: str) -> list[str] | None:
     path = tracking_uri[len(_PREFIX) :]
     try:
         with closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5)) as con:
-            rows = con.execute(_STUDIES, (R.TAG_STUDY,)).fetchall()
+            rows = con.execute(_STUDIES, (vocab.TAG_STUDY,)).fetchall()
     except sqlite3.Error:
         return None
     return sorted({value for (value,) in rows if value})

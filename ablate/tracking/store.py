@@ -25,7 +25,7 @@ from mlflow.entities import Run
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.machine_cache import cache_dir
 
 # Artifact downloads (episode records, resume) would otherwise draw tqdm bars on the terminal.
@@ -115,8 +115,8 @@ def experiment_url(base_url: str, experiment_id: str) -> str:
 def comparison_url(client: MlflowClient, base_url: str, study: str) -> str:
     """The UI's run-comparison page for every trained run of the study (its experiment page
     when it has none yet), in the model-training view."""
-    runs = search_runs(client, all_experiment_ids(client), f"tags.`{R.TAG_STUDY}` = '{study}'")
-    trained = [r for r in runs if r.data.tags.get(R.TAG_KIND) == R.KIND_RUN]
+    runs = search_runs(client, all_experiment_ids(client), f"tags.`{vocab.TAG_STUDY}` = '{study}'")
+    trained = [r for r in runs if r.data.tags.get(vocab.TAG_KIND) == vocab.KIND_RUN]
     if not trained:
         exp = client.get_experiment_by_name(study)
         return experiment_url(base_url, exp.experiment_id) if exp else home_url(base_url)

@@ -41,13 +41,15 @@ def _is_study(name: str, tracking_uri: str) -> bool:
         return name in names
     from mlflow.tracking import MlflowClient
 
-    from ablate import records as R
+    from ablate import vocab
     from ablate.tracking.results import quote
     from ablate.tracking.store import all_experiment_ids
 
     client = MlflowClient(tracking_uri)
     ids = all_experiment_ids(client)
-    found = ids and client.search_runs(ids, f"tags.`{R.TAG_STUDY}` = {quote(name)}", max_results=1)
+    found = ids and client.search_runs(
+        ids, f"tags.`{vocab.TAG_STUDY}` = {quote(name)}", max_results=1
+    )
     return bool(found)
 
 
@@ -151,14 +153,14 @@ def recorded_note(study: str, tracking_uri: str, parent_run_id: str | None = Non
     line of a command that was given a study's name instead of a spec file."""
     from mlflow.tracking import MlflowClient
 
-    from ablate import records as R
+    from ablate import vocab
     from ablate.tracking.results import load_study_info
 
     parent = parent_run_id or load_study_info(tracking_uri, study).parent_run_id
     client = MlflowClient(tracking_uri)
-    if parent is None or R.ARTIFACT_SPEC not in {a.path for a in client.list_artifacts(parent)}:
+    if parent is None or vocab.ARTIFACT_SPEC not in {a.path for a in client.list_artifacts(parent)}:
         return f"study {study}: no spec recorded (imported results or an old store): every run"
-    command = client.get_run(parent).data.tags.get(R.TAG_COMMAND)
+    command = client.get_run(parent).data.tags.get(vocab.TAG_COMMAND)
     by = f" (`{redact(command)}`)" if command else ""
     return f"study {study}: the spec recorded at its latest invocation{by}"
 
@@ -212,7 +214,7 @@ def read_spec_hints(path: Path) -> SpecHints:
             name,
         )
         return SpecHints(str(name), path=str(path))
-    from ablate.records import spec_digest
+    from ablate.vocab import spec_digest
 
     return SpecHints(
         name or spec.name,

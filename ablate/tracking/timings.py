@@ -13,12 +13,12 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from ablate import records as R
+from ablate import vocab
 from ablate.design.throughput import MeasuredRun
 from ablate.workdir import Workdir
 
-TRAIN_S = f"{R.METRIC_PHASE_PREFIX}train_s"
-EVAL_S = f"{R.METRIC_PHASE_PREFIX}eval_s"
+TRAIN_S = f"{vocab.METRIC_PHASE_PREFIX}train_s"
+EVAL_S = f"{vocab.METRIC_PHASE_PREFIX}eval_s"
 
 
 def param_value(text: str) -> Any:
@@ -59,16 +59,16 @@ def finished_runs(wd: Workdir) -> tuple[set[str], list[MeasuredRun]]:
     measured = []
     for key, run in finished.items():
         tags, metrics = run.data.tags, run.data.metrics
-        if R.TAG_SOURCE_RUN in tags or TRAIN_S not in metrics:
+        if vocab.TAG_SOURCE_RUN in tags or TRAIN_S not in metrics:
             continue
-        cpus = tags.get(R.TAG_CPUS)
+        cpus = tags.get(vocab.TAG_CPUS)
         measured.append(
             MeasuredRun(
                 run_key=key,
                 identity=unflatten(dict(run.data.params)),
                 train_s=float(metrics[TRAIN_S]),
                 eval_s=float(metrics.get(EVAL_S, 0.0)),
-                resumed_from_epoch=int(tags.get(R.TAG_RESUMED_FROM, 0) or 0),
+                resumed_from_epoch=int(tags.get(vocab.TAG_RESUMED_FROM, 0) or 0),
                 cpus=float(cpus) if cpus else None,
             )
         )

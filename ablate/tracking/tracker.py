@@ -2,13 +2,12 @@
 
 Only the driver process touches MLflow (workers stream their metrics back), so any number of
 parallel runs never contend for the sqlite file and remote workers need no database access.
-Every tag and metric name comes from :mod:`ablate.records`, the contract with the readers.
+Every tag and metric name comes from :mod:`ablate.vocab`, the contract with the readers.
 
-Logging is idempotent per (metric, step): a resumed run replays its journal and re-sends
-epochs that were logged before the interruption; the first value logged for a step is kept.
-Episode rows likewise, one table per evaluation (``episodes/<epoch>.json``): an evaluation
-writes its own rows, never the run's whole history again. Every tag passes through
-:func:`ablate.redact.redact`: a tracking URI's password in a command line is never recorded.
+Logging is idempotent per (metric, step) and per episode row (:mod:`ablate.tracking.run_log`
+remembers what each open run holds): a resumed run replays its journal without duplicates.
+Every tag passes through :func:`ablate.redact.redact`: a tracking URI's password in a command
+line is never recorded.
 
 A driver writes only while it holds its study's lease in the store (:meth:`Tracker.hold`,
 :mod:`ablate.tracking.study_lease`): every write checks it first, so a driver that was paused
@@ -33,7 +32,7 @@ import yaml
 from mlflow.entities import Metric, Param, Run, RunTag
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.plan.runs import RunSpec
 from ablate.redact import redact
 from ablate.spec.loading import dump_spec
@@ -41,7 +40,8 @@ from ablate.spec.models import StudySpec
 from ablate.storage import fetch
 from ablate.tracking import store as store
 from ablate.tracking.reader import flatten
-from ablate.tracking.results import RunArtifacts, read_episode_rows
+from ablate.tracking.results import RunArtifacts
+from ablate.tracking.run_log import RunLog, episodes_artifact
 from ablate.tracking.study_lease import StudyLease, study_holder
 from ablate.workdir import Workdir
 
@@ -55,20 +55,16 @@ def _now() -> int:
 
 def run_tags(run: RunSpec) -> dict[str, str]:
     return {
-        R.TAG_KIND: R.KIND_RUN,
-        R.TAG_STUDY: run.study,
-        R.TAG_VARIANT: run.variant,
-        R.TAG_AXIS: run.axis,
-        R.TAG_RUN_KEY: run.run_key,
-        R.TAG_SEED: str(run.seed),
-        R.TAG_TASK: run.task,
-        R.TAG_PARAMS: str(run.params),
-        R.TAG_CPUS: str(run.resources.cpus),
+        vocab.TAG_KIND: vocab.KIND_RUN,
+        vocab.TAG_STUDY: run.study,
+        vocab.TAG_VARIANT: run.variant,
+        vocab.TAG_AXIS: run.axis,
+        vocab.TAG_RUN_KEY: run.run_key,
+        vocab.TAG_SEED: str(run.seed),
+        vocab.TAG_TASK: run.task,
+        vocab.TAG_PARAMS: str(run.params),
+        vocab.TAG_CPUS: str(run.resources.cpus),
     }
-
-
-class TrackingError(RuntimeError):
-    """The store holds something the tracker cannot read; continuing would lose records."""
 
 
 class CheckpointMissingError(RuntimeError):
@@ -82,9 +78,7 @@ class Tracker:
         self.workdir = workdir
         store.create_sqlite_store_atomically(workdir.tracking_uri)
         self.client = MlflowClient(tracking_uri=workdir.tracking_uri)
-        self._logged: dict[str, set[tuple[str, int]]] = {}
-        # run id -> epoch -> (epoch, task, eval seed, env seed) -> row: what each table holds
-        self._episodes: dict[str, dict[int, dict[tuple, list[Any]]]] = {}
+        self._log = RunLog(self.client)
         self._lease: StudyLease | None = None
         self._prior_attempts: dict[str, int] = {}  # run id -> launches by earlier drivers
 
@@ -124,27 +118,27 @@ class Tracker:
         exp_id = self.experiment_id(spec.name, create=True)
         assert exp_id is not None
         tags = {
-            R.TAG_KIND: R.KIND_STUDY,
-            R.TAG_STUDY: spec.name,
-            R.TAG_BASELINE: spec.baseline,
-            R.TAG_METHOD: spec.method,
-            R.TAG_CHECKPOINT_RULE: spec.eval.checkpoint,
-            R.TAG_BENCHMARK: spec.benchmark.name,
-            R.TAG_TRAINING: spec.training,
-            R.TAG_VARIANTS: json.dumps([v.name for v in spec.variants]),
-            R.TAG_SPEC_DIGEST: R.spec_digest(spec),
-            R.TAG_COMMAND: command_line(),
+            vocab.TAG_KIND: vocab.KIND_STUDY,
+            vocab.TAG_STUDY: spec.name,
+            vocab.TAG_BASELINE: spec.baseline,
+            vocab.TAG_METHOD: spec.method,
+            vocab.TAG_CHECKPOINT_RULE: spec.eval.checkpoint,
+            vocab.TAG_BENCHMARK: spec.benchmark.name,
+            vocab.TAG_TRAINING: spec.training,
+            vocab.TAG_VARIANTS: json.dumps([v.name for v in spec.variants]),
+            vocab.TAG_SPEC_DIGEST: vocab.spec_digest(spec),
+            vocab.TAG_COMMAND: command_line(),
         }
         if spec.description:
             tags["mlflow.note.content"] = spec.description
-        parents = self._search([exp_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+        parents = self._search([exp_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_STUDY}'")
         if parents:
             parent_id = parents[-1].info.run_id
             self.client.update_run(parent_id, status="RUNNING")
         else:
             parent_id = self.client.create_run(exp_id, run_name=spec.name).info.run_id
         self._tags(parent_id, tags)
-        self.client.log_text(parent_id, dump_spec(spec), R.ARTIFACT_SPEC)
+        self.client.log_text(parent_id, dump_spec(spec), vocab.ARTIFACT_SPEC)
         return exp_id, parent_id
 
     def end_study(self, parent_id: str, status: str, wall_s: float | None = None) -> None:
@@ -152,7 +146,7 @@ class Tracker:
         study/wall_s history, so a resumed study's provenance sums every invocation."""
         self._guard()
         if wall_s is not None:
-            self.client.log_metric(parent_id, R.METRIC_STUDY_WALL, wall_s, step=0)
+            self.client.log_metric(parent_id, vocab.METRIC_STUDY_WALL, wall_s, step=0)
         self.client.set_terminated(parent_id, status=status)
 
     def mark_stale(self, exp_id: str) -> list[str]:
@@ -160,8 +154,8 @@ class Tracker:
         self._guard()
         stale = self._search([exp_id], "attributes.status = 'RUNNING'")
         for run in stale:
-            if run.data.tags.get(R.TAG_KIND) == R.KIND_RUN:
-                self._tags(run.info.run_id, {R.TAG_ERROR: "driver stopped while running"})
+            if run.data.tags.get(vocab.TAG_KIND) == vocab.KIND_RUN:
+                self._tags(run.info.run_id, {vocab.TAG_ERROR: "driver stopped while running"})
             self.client.set_terminated(run.info.run_id, status="KILLED")
         return [r.info.run_name or r.info.run_id for r in stale]
 
@@ -169,19 +163,26 @@ class Tracker:
     def study_runs(self, exp_id: str) -> dict[tuple[str, str, int, str], Run]:
         """(variant, task, seed, run_key) -> the child run (the latest if several)."""
         out: dict[tuple[str, str, int, str], Run] = {}
-        for run in self._search([exp_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'"):
+        for run in self._search([exp_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"):
             t = run.data.tags
-            out[(t[R.TAG_VARIANT], t[R.TAG_TASK], int(t[R.TAG_SEED]), t[R.TAG_RUN_KEY])] = run
+            out[
+                (
+                    t[vocab.TAG_VARIANT],
+                    t[vocab.TAG_TASK],
+                    int(t[vocab.TAG_SEED]),
+                    t[vocab.TAG_RUN_KEY],
+                )
+            ] = run
         return out
 
     def finished_by_key(self) -> dict[str, Run]:
         """run_key -> a FINISHED trained run anywhere in the store (originals preferred)."""
         exp_ids = store.all_experiment_ids(self.client)
-        flt = f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}' and attributes.status = 'FINISHED'"
+        flt = f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}' and attributes.status = 'FINISHED'"
         out: dict[str, Run] = {}
         for run in self._search(exp_ids, flt) if exp_ids else []:
-            key = run.data.tags[R.TAG_RUN_KEY]
-            if key not in out or R.TAG_SOURCE_RUN in out[key].data.tags:
+            key = run.data.tags[vocab.TAG_RUN_KEY]
+            if key not in out or vocab.TAG_SOURCE_RUN in out[key].data.tags:
                 out[key] = run
         return out
 
@@ -194,23 +195,22 @@ class Tracker:
         if existing is not None:
             run_id = existing.info.run_id
             self.client.update_run(run_id, status="RUNNING")
-            self._load_logged(existing)
+            self._log.load(existing)
             tags = existing.data.tags
             # Launched again: the earlier launches count, and their error is history now.
-            self._prior_attempts[run_id] = int(tags.get(R.TAG_ATTEMPTS) or 1) if attempt else 0
-            if tags.get(R.TAG_ERROR):
-                self._tags(run_id, {R.TAG_PREVIOUS_ERROR: tags[R.TAG_ERROR]})
-                self.client.delete_tag(run_id, R.TAG_ERROR)
+            self._prior_attempts[run_id] = int(tags.get(vocab.TAG_ATTEMPTS) or 1) if attempt else 0
+            if tags.get(vocab.TAG_ERROR):
+                self._tags(run_id, {vocab.TAG_PREVIOUS_ERROR: tags[vocab.TAG_ERROR]})
+                self.client.delete_tag(run_id, vocab.TAG_ERROR)
         else:
             tags = {**run_tags(run), "mlflow.parentRunId": parent_id}
             run_id = self.client.create_run(exp_id, run_name=run.name, tags=tags).info.run_id
-            self._logged[run_id] = set()
-            self._episodes[run_id] = {}
+            self._log.start_empty(run_id)
             params = [Param(k, v) for k, v in flatten(run.identity()).items()]
             for i in range(0, len(params), 100):
                 self.client.log_batch(run_id, params=params[i : i + 100])
             config = yaml.safe_dump({"name": run.name, **run.identity()}, sort_keys=False)
-            self.client.log_text(run_id, config, R.ARTIFACT_CONFIG)
+            self.client.log_text(run_id, config, vocab.ARTIFACT_CONFIG)
             self._prior_attempts[run_id] = 0
         self.note_attempt(run_id, attempt)
         return run_id
@@ -218,7 +218,7 @@ class Tracker:
     def note_attempt(self, run_id: str, attempt: int) -> None:
         """``attempt``: this driver's launch count of the run; the tag counts every launch,
         earlier drivers' included (a resumed run's first launch here is its second)."""
-        self._tags(run_id, {R.TAG_ATTEMPTS: str(self._prior_attempts.get(run_id, 0) + attempt)})
+        self._tags(run_id, {vocab.TAG_ATTEMPTS: str(self._prior_attempts.get(run_id, 0) + attempt)})
 
     def log_metrics(self, run_id: str, metrics: dict[str, float], step: int) -> None:
         ts = _now()
@@ -227,9 +227,7 @@ class Tracker:
     def _log_points(self, run_id: str, points: list[Metric]) -> None:
         """Log the points whose (key, step) the run does not hold yet; the first value wins."""
         self._guard()
-        done = self._logged.setdefault(run_id, set())
-        new = [m for m in points if (m.key, m.step) not in done]
-        done.update((m.key, m.step) for m in new)
+        new = self._log.new_points(run_id, points)
         for i in range(0, len(new), _BATCH):
             self.client.log_batch(run_id, metrics=new[i : i + _BATCH])
 
@@ -240,29 +238,18 @@ class Tracker:
         """Per-task success (and episode counts) at ``epoch``, their mean, and episode rows."""
         metrics: dict[str, float] = {}
         for task, value in success.items():
-            metrics[R.METRIC_TASK_SUCCESS.format(task=task)] = value
-            metrics[R.METRIC_TASK_EPISODES.format(task=task)] = float(episodes.get(task, 0))
+            metrics[vocab.METRIC_TASK_SUCCESS.format(task=task)] = value
+            metrics[vocab.METRIC_TASK_EPISODES.format(task=task)] = float(episodes.get(task, 0))
         if success:
-            metrics[R.METRIC_SUCCESS] = sum(success.values()) / len(success)
+            metrics[vocab.METRIC_SUCCESS] = sum(success.values()) / len(success)
         self.log_metrics(run_id, metrics, epoch)
-        if run_id not in self._episodes:  # a run this tracker did not open: read what it holds
-            self._episodes[run_id] = self._logged_episodes(run_id)
-        tables = self._episodes[run_id]
-        changed: set[int] = set()
-        for row in rows:
-            key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
-            table = tables.setdefault(int(row["epoch"]), {})
-            if key not in table:  # a replayed evaluation adds nothing: the first row is kept
-                table[key] = [row.get(c) for c in R.EPISODE_COLUMNS]
-                changed.add(int(row["epoch"]))
-        for e in sorted(changed):  # this evaluation's table only (and one a replay extended)
-            self._guard()
-            data = _episode_table(tables[e].values())
-            self.client.log_text(run_id, json.dumps(data), episodes_artifact(e))
+        for e, table in self._log.add_rows(run_id, rows).items():  # this evaluation's table
+            self._guard()  # (and any a replay extended)
+            self.client.log_text(run_id, json.dumps(table), episodes_artifact(e))
 
     def log_mechanism(self, run_id: str, values: dict[str, float], epoch: int) -> None:
         """The mechanism probe's values at ``epoch``, each as ``mech/<name>``."""
-        prefix = R.METRIC_MECHANISM_PREFIX
+        prefix = vocab.METRIC_MECHANISM_PREFIX
         self.log_metrics(run_id, {prefix + k: float(v) for k, v in values.items()}, epoch)
 
     def set_tags(self, run_id: str, tags: dict[str, str]) -> None:
@@ -278,12 +265,12 @@ class Tracker:
         this machine can see the worker's disk. A checkpoint missing from storage is an error,
         not a silently incomplete run.
         """
-        tags = {R.TAG_HOST: host or socket.gethostname()}
+        tags = {vocab.TAG_HOST: host or socket.gethostname()}
         if resumed_from:
-            tags[R.TAG_RESUMED_FROM] = str(resumed_from)
+            tags[vocab.TAG_RESUMED_FROM] = str(resumed_from)
         self._tags(run_id, tags)
-        if self.client.get_run(run_id).data.tags.get(R.TAG_ERROR):  # a retry that succeeded
-            self.client.delete_tag(run_id, R.TAG_ERROR)
+        if self.client.get_run(run_id).data.tags.get(vocab.TAG_ERROR):  # a retry that succeeded
+            self.client.delete_tag(run_id, vocab.TAG_ERROR)
         if checkpoint:
             with tempfile.TemporaryDirectory() as tmp:
                 local = fetch(checkpoint, Path(tmp))
@@ -293,16 +280,16 @@ class Tracker:
                         f"the final checkpoint {checkpoint} cannot be read from the driver; "
                         f"give every node and the driver one --storage (e.g. s3://bucket/dir)"
                     )
-                self.client.log_artifact(run_id, str(local), R.ARTIFACT_CHECKPOINT_DIR)
+                self.client.log_artifact(run_id, str(local), vocab.ARTIFACT_CHECKPOINT_DIR)
         self._guard()
         self.client.set_terminated(run_id, status="FINISHED")
-        self._episodes.pop(run_id, None)  # a study's driver holds only its open runs' rows
+        self._log.forget(run_id)
 
     def fail_run(self, run_id: str, error: str, status: str = "FAILED") -> None:
-        self._tags(run_id, {R.TAG_ERROR: error[-4000:]})
+        self._tags(run_id, {vocab.TAG_ERROR: error[-4000:]})
         self._guard()
         self.client.set_terminated(run_id, status=status)
-        self._episodes.pop(run_id, None)
+        self._log.forget(run_id)
 
     def copy_run(
         self, exp_id: str, parent_id: str, run: RunSpec, source: Run, existing: Run | None
@@ -310,9 +297,11 @@ class Tracker:
         """A child run in this study holding a finished run's results (same key, no training)."""
         run_id = self.start_run(exp_id, parent_id, run, existing, attempt=0)
         src = source.info.run_id
-        origin = source.data.tags.get(R.TAG_SOURCE_RUN, src)
-        origin_study = source.data.tags.get(R.TAG_SOURCE_STUDY, source.data.tags[R.TAG_STUDY])
-        self._tags(run_id, {R.TAG_SOURCE_RUN: origin, R.TAG_SOURCE_STUDY: origin_study})
+        origin = source.data.tags.get(vocab.TAG_SOURCE_RUN, src)
+        origin_study = source.data.tags.get(
+            vocab.TAG_SOURCE_STUDY, source.data.tags[vocab.TAG_STUDY]
+        )
+        self._tags(run_id, {vocab.TAG_SOURCE_RUN: origin, vocab.TAG_SOURCE_STUDY: origin_study})
         for key in source.data.metrics:
             history = self.client.get_metric_history(src, key)
             self._log_points(run_id, [Metric(m.key, m.value, m.timestamp, m.step) for m in history])
@@ -331,10 +320,10 @@ class Tracker:
                 folder = str(Path(name).parent)
                 self._guard()
                 self.client.log_artifact(run_id, local, None if folder == "." else folder)
-        carried = (R.TAG_RESUMED_FROM, R.TAG_HOST)
+        carried = (vocab.TAG_RESUMED_FROM, vocab.TAG_HOST)
         self._tags(run_id, {
             tag: value for tag, value in source.data.tags.items()
-            if tag in carried or tag.startswith(R.TAG_ENV_PREFIX)
+            if tag in carried or tag.startswith(vocab.TAG_ENV_PREFIX)
         })  # fmt: skip
         self._guard()
         self.client.set_terminated(run_id, status="FINISHED")
@@ -378,60 +367,8 @@ class Tracker:
         batch = [RunTag(k, redact(str(v))) for k, v in tags.items()]
         self.client.log_batch(run_id, tags=batch)
 
-    def _load_logged(self, run: Run) -> None:
-        """Remember what an existing run already holds, so replays do not duplicate it."""
-        run_id = run.info.run_id
-        done: set[tuple[str, int]] = set()
-        for key in run.data.metrics:
-            done.update((key, m.step) for m in self.client.get_metric_history(run_id, key))
-        self._logged[run_id] = done
-        self._episodes[run_id] = self._logged_episodes(run_id)
-
-    def _logged_episodes(self, run_id: str) -> dict[int, dict[tuple, list[Any]]]:
-        """The run's episode tables as logged so far, by epoch; {} only when it has none yet.
-
-        A replay that extends an evaluation rewrites that evaluation's table from this copy, so
-        a table that exists but cannot be read must stop the run (TrackingError) instead of
-        being replaced by the new rows alone.
-        """
-        tables: dict[int, dict[tuple, list[Any]]] = {}
-        with tempfile.TemporaryDirectory() as tmp:
-            try:
-                for row in read_episode_rows(self.client, run_id, tmp):
-                    key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
-                    values = [row.get(c) for c in R.EPISODE_COLUMNS]
-                    tables.setdefault(int(row["epoch"]), {}).setdefault(key, values)
-            except Exception as e:  # any failure: never let the next write shrink the record
-                raise TrackingError(
-                    f"run {run_id}: its episode tables exist but cannot be read "
-                    f"({type(e).__name__}: {redact(str(e))}); refusing to overwrite them with "
-                    f"partial tables"
-                ) from e
-        return tables
-
     def _search(self, exp_ids: list[str], flt: str) -> list[Run]:
         return store.search_runs(self.client, exp_ids, flt)
-
-
-def _order(values: list[Any]) -> tuple:
-    return tuple((v is None, v) for v in values[:4])
-
-
-def _episode_table(values: Iterable[list[Any]]) -> dict[str, Any]:
-    """One evaluation's episode table in MLflow's table format, rows in a fixed order."""
-    return {"columns": list(R.EPISODE_COLUMNS), "data": sorted(values, key=_order)}
-
-
-def episode_tables(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Episode rows (any order, every evaluation) -> artifact path -> table, as ``log_eval``
-    writes them: one table per evaluated epoch, the first row of an episode kept."""
-    by_epoch: dict[int, dict[tuple, list[Any]]] = {}
-    for row in rows:
-        key = (row["epoch"], row["task"], row["eval_seed"], row["seed"])
-        by_epoch.setdefault(int(row["epoch"]), {}).setdefault(
-            key, [row.get(c) for c in R.EPISODE_COLUMNS]
-        )
-    return {episodes_artifact(e): _episode_table(t.values()) for e, t in sorted(by_epoch.items())}
 
 
 def command_line() -> str:
@@ -441,8 +378,3 @@ def command_line() -> str:
     if argv and Path(argv[0]).name in ("ablate", "__main__.py"):
         argv[0] = "ablate"
     return redact(shlex.join(argv))
-
-
-def episodes_artifact(epoch: int) -> str:
-    """Where the episode table of the evaluation at ``epoch`` is logged."""
-    return f"{R.ARTIFACT_EPISODES_DIR}/{epoch}.json"

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from ablate import records as R
+from ablate import vocab
 from ablate.redact import redact
 
 if TYPE_CHECKING:
@@ -40,7 +40,7 @@ class TrainedRun:
 
     @property
     def run_key(self) -> str:
-        return self.tags[R.TAG_RUN_KEY]
+        return self.tags[vocab.TAG_RUN_KEY]
 
 
 def _trained(run: Run) -> TrainedRun:
@@ -82,7 +82,7 @@ def _by_id(tracker: Tracker, run_id: str) -> TrainedRun | None:
         run = tracker.client.get_run(run_id)
     except Exception:  # MLflow's "not found" differs by store: no such run either way
         return None
-    if run.data.tags.get(R.TAG_KIND) != R.KIND_RUN:
+    if run.data.tags.get(vocab.TAG_KIND) != vocab.KIND_RUN:
         raise EvalTargetError(f"MLflow run {run_id} is not a trained ablate run")
     if run.info.status != "FINISHED":
         raise EvalTargetError(f"run {run_id} is {run.info.status.lower()}, not finished")
@@ -100,10 +100,10 @@ def _by_key(tracker: Tracker, prefix: str, exact: bool = False) -> TrainedRun | 
 
 def download_checkpoint(tracker: Tracker, run: TrainedRun, tmp: Path) -> Path:
     """The run's final checkpoint, from the run that trained it (a copied run holds none)."""
-    origin = run.tags.get(R.TAG_SOURCE_RUN, run.run_id)
+    origin = run.tags.get(vocab.TAG_SOURCE_RUN, run.run_id)
     try:
         folder = Path(
-            tracker.client.download_artifacts(origin, R.ARTIFACT_CHECKPOINT_DIR, str(tmp))
+            tracker.client.download_artifacts(origin, vocab.ARTIFACT_CHECKPOINT_DIR, str(tmp))
         )
     except Exception as e:
         raise EvalTargetError(f"run {origin} has no checkpoint artifact ({e})") from None
@@ -115,7 +115,7 @@ def download_checkpoint(tracker: Tracker, run: TrainedRun, tmp: Path) -> Path:
 
 def download_identity(tracker: Tracker, run: TrainedRun, tmp: Path) -> dict[str, Any]:
     """The run's resolved identity (``config.yaml``: what its run key hashes)."""
-    local = tracker.client.download_artifacts(run.run_id, R.ARTIFACT_CONFIG, str(tmp))
+    local = tracker.client.download_artifacts(run.run_id, vocab.ARTIFACT_CONFIG, str(tmp))
     return dict(yaml.safe_load(Path(local).read_text()))
 
 
@@ -131,12 +131,19 @@ def store_extra_eval(
     epoch, episode rows, rollout videos); sets ``extra.run_id`` and ``extra.media``."""
     from ablate.tracking.rollouts import log_rollouts
 
-    carried = (R.TAG_STUDY, R.TAG_VARIANT, R.TAG_AXIS, R.TAG_RUN_KEY, R.TAG_SEED, R.TAG_TASK)
+    carried = (
+        vocab.TAG_STUDY,
+        vocab.TAG_VARIANT,
+        vocab.TAG_AXIS,
+        vocab.TAG_RUN_KEY,
+        vocab.TAG_SEED,
+        vocab.TAG_TASK,
+    )
     tags = {t: run.tags[t] for t in carried if t in run.tags}
     tags |= {
-        R.TAG_KIND: R.KIND_EXTRA_EVAL, "mlflow.parentRunId": run.run_id,
-        R.TAG_EVAL_OF: run.run_id, R.TAG_EVAL_EPOCH: str(extra.epoch),
-        R.TAG_EVAL_SEED: str(cfg.seed), R.TAG_EVAL_EPISODES: str(cfg.episodes),
+        vocab.TAG_KIND: vocab.KIND_EXTRA_EVAL, "mlflow.parentRunId": run.run_id,
+        vocab.TAG_EVAL_OF: run.run_id, vocab.TAG_EVAL_EPOCH: str(extra.epoch),
+        vocab.TAG_EVAL_SEED: str(cfg.seed), vocab.TAG_EVAL_EPISODES: str(cfg.episodes),
     }  # fmt: skip
     name = f"{extra.name} eval@{extra.epoch} seed {cfg.seed} x{cfg.episodes}"
     created = tracker.client.create_run(run.experiment_id, run_name=name)

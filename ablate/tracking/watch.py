@@ -24,7 +24,7 @@ from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
 from rich.table import Table
 
-from ablate import records as R
+from ablate import vocab
 from ablate.design.cost import makespan
 from ablate.plan.runs import RunSpec
 from ablate.tracking import store
@@ -123,13 +123,13 @@ def study_summaries(workdir: Workdir) -> list[dict[str, Any]]:
     for exp in client.search_experiments():
         if is_claim(exp.name):
             continue
-        found = store.search_runs(client, [exp.experiment_id], f"tags.`{R.TAG_KIND}` LIKE '%'")
-        if not any(r.data.tags.get(R.TAG_KIND) == R.KIND_STUDY for r in found):
+        found = store.search_runs(client, [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` LIKE '%'")
+        if not any(r.data.tags.get(vocab.TAG_KIND) == vocab.KIND_STUDY for r in found):
             continue
         holder = study_holder(client, exp.name)
         held = (holder is not None and holder.live()) or study_locked(workdir, exp.name)
         counts = dict.fromkeys(("finished", "running", "failed", "killed"), 0)
-        kinds = [r for r in found if r.data.tags.get(R.TAG_KIND) == R.KIND_RUN]
+        kinds = [r for r in found if r.data.tags.get(vocab.TAG_KIND) == vocab.KIND_RUN]
         for run in kinds:
             counts[_state(run, held)] = counts.get(_state(run, held), 0) + 1
         rows.append({"study": exp.name, "runs": len(kinds), **counts})
@@ -193,13 +193,13 @@ def _row(
     if run is None or client is None:
         return row
     metrics = run.data.metrics
-    row.success = metrics.get(R.METRIC_SUCCESS)
+    row.success = metrics.get(vocab.METRIC_SUCCESS)
     row.loss = metrics.get("loss")
     start = (run.info.start_time or 0) / 1000
     end = (run.info.end_time or 0) / 1000 if state != "running" else None
     if state in ("finished", "cached"):
         row.epoch = epochs
-        run_s = metrics.get(R.METRIC_RUN_SECONDS)
+        run_s = metrics.get(vocab.METRIC_RUN_SECONDS)
         row.elapsed_s = run_s if run_s else (end - start if end and start else None)
         row.eta_s = 0.0
         if row.elapsed_s and epochs:

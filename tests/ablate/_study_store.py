@@ -11,7 +11,7 @@ import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from ablate import records as R
+from ablate import vocab
 from ablate.plan.runs import RunSpec
 from ablate.spec.models import (
     BenchmarkSpec,
@@ -85,12 +85,12 @@ class StudyWriter:
         params: int | None = None,
         episode_records: bool = True,
     ) -> str:
-        """evals: task -> {epoch: success fraction}; task is a task name or R.MIXED.
+        """evals: task -> {epoch: success fraction}; task is a task name or vocab.MIXED.
         ``episode_records=False`` writes no episodes.json (a run that cannot be paired)."""
         if self.parent_id is None:
             self.parent()
         self._count += 1
-        tasks = tuple(evals) if task == R.MIXED else (task,)
+        tasks = tuple(evals) if task == vocab.MIXED else (task,)
         run = RunSpec(
             study=self.study, variant=variant, axis=axis, task=task, tasks=tasks, seed=seed,
             benchmark=BenchmarkSpec(), data=DataSpec(), policy=PolicyConfig(),
@@ -100,7 +100,7 @@ class StudyWriter:
         )  # fmt: skip
         run_id = self.tracker.start_run(self.exp_id, self.parent_id, run, None, attempt=1)
         if params is None:  # a run whose parameter count was never recorded
-            self.tracker.client.delete_tag(run_id, R.TAG_PARAMS)
+            self.tracker.client.delete_tag(run_id, vocab.TAG_PARAMS)
         epochs = sorted({e for curve in evals.values() for e in curve})
         for epoch in epochs:
             success = {t: curve[epoch] for t, curve in evals.items() if epoch in curve}

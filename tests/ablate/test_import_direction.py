@@ -20,7 +20,7 @@ pytestmark = pytest.mark.fast
 ROOT = Path(__file__).resolve().parents[2]
 LEAVES = {
     "rules",
-    "records",
+    "vocab",
     "workdir",
     "storage",
     "code_identity",
@@ -41,7 +41,7 @@ RANK = {
 
 
 def _part(module: str) -> str | None:
-    """'ablate.report.build' -> 'report'; 'ablate.records' -> 'records'; else None."""
+    """'ablate.report.build' -> 'report'; 'ablate.vocab' -> 'vocab'; else None."""
     parts = module.split(".")
     return parts[1] if parts[0] == "ablate" and len(parts) > 1 else None
 
@@ -124,7 +124,7 @@ def test_the_rule_itself() -> None:
     assert _allowed("cli", "tune") and _allowed("tune", "report")
     assert not _allowed("plan", "report") and not _allowed("spec", "report")
     assert not _allowed("report", "execution") and not _allowed("execution", "report")
-    assert not _allowed("workdir", "tracking") and _allowed("report", "records")
+    assert not _allowed("workdir", "tracking") and _allowed("report", "vocab")
 
 
 def test_only_tracking_talks_to_mlflow() -> None:

@@ -13,7 +13,7 @@ from optuna.trial import TrialState, create_trial
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from ablate.spec.loading import load_spec
 from ablate.spec.search import SearchSpec, decode_params, point_to_diff
@@ -51,7 +51,7 @@ def _spec(write_yaml, train: dict[str, Any] | None = None, **search: Any):
 def _trained_runs(workdir: Workdir, study: str) -> list:
     client = MlflowClient(workdir.tracking_uri)
     exp = client.get_experiment_by_name(study)
-    runs = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    runs = client.search_runs([exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'")
     return runs
 
 
@@ -81,11 +81,17 @@ def test_search_resume_and_duplicate_configs(write_yaml, workdir: Workdir) -> No
     first = tune(spec, workdir, max_parallel=2)
     assert [t.state for t in first.trials] == ["COMPLETE"] * 3 and first.added == 3
     # Two choices, three trials: at least one trial repeats a config and reuses its run.
-    trained = [r for r in _trained_runs(workdir, spec.name) if R.TAG_SOURCE_RUN not in r.data.tags]
-    keys = {r.data.tags[R.TAG_RUN_KEY] for r in trained}
+    trained = [
+        r for r in _trained_runs(workdir, spec.name) if vocab.TAG_SOURCE_RUN not in r.data.tags
+    ]
+    keys = {r.data.tags[vocab.TAG_RUN_KEY] for r in trained}
     assert len(trained) == len(keys) <= 2
     assert all(r.info.status == "FINISHED" for r in _trained_runs(workdir, spec.name))
-    assert {r.data.tags[R.TAG_TRIAL] for r in _trained_runs(workdir, spec.name)} == {"0", "1", "2"}
+    assert {r.data.tags[vocab.TAG_TRIAL] for r in _trained_runs(workdir, spec.name)} == {
+        "0",
+        "1",
+        "2",
+    }
 
     # A crashed driver leaves a RUNNING trial behind; the next call fails and retries it.
     study = open_study(spec, workdir)
@@ -130,9 +136,9 @@ def test_pruning_stops_a_trial_with_bad_intermediate_results(write_yaml, workdir
     out = tune(spec, workdir, max_parallel=1)
     ours = [t for t in out.trials if t.number == 1]
     assert ours[0].state == "PRUNED"
-    run = next(r for r in _trained_runs(workdir, spec.name) if r.data.tags[R.TAG_TRIAL] == "1")
+    run = next(r for r in _trained_runs(workdir, spec.name) if r.data.tags[vocab.TAG_TRIAL] == "1")
     assert run.info.status == "KILLED"
-    assert run.data.tags.get(R.TAG_PRUNED) == "true"
+    assert run.data.tags.get(vocab.TAG_PRUNED) == "true"
     history = MlflowClient(workdir.tracking_uri).get_metric_history(run.info.run_id, "loss")
     assert max(m.step for m in history) < 8  # stopped before training to the end
     assert (

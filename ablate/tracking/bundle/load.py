@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-from ablate import records as R
+from ablate import vocab
 from ablate.tracking.bundle import schema as S
 from ablate.tracking.bundle.read import Bundle, BundleReader, open_bundle
 from ablate.workdir import Workdir
@@ -80,7 +80,7 @@ def decide(bundle: Bundle, existing: dict[tuple, str], keep_mismatched: bool, re
     references: list[dict[str, Any]] = []
     for row in bundle.runs:
         name = row["name"] or f"{row['variant']}/{row['task']}/s{row['seed']}"
-        if row["kind"] == R.KIND_REFERENCE:
+        if row["kind"] == vocab.KIND_REFERENCE:
             if ("reference", row["variant"], row["run_key"]) in existing:
                 result.present.append(name)
             else:
@@ -157,14 +157,16 @@ def _existing(tracker: Any, exp_id: str) -> dict[tuple, str]:
         if tags.get(TAG_PENDING) == "true":
             tracker.client.delete_run(run.info.run_id)
             continue
-        if tags.get(R.TAG_KIND) == R.KIND_REFERENCE:
-            out[("reference", tags.get(R.TAG_VARIANT), tags.get(R.TAG_RUN_KEY))] = "FINISHED"
-        elif tags.get(R.TAG_KIND) == R.KIND_RUN:
+        if tags.get(vocab.TAG_KIND) == vocab.KIND_REFERENCE:
+            out[("reference", tags.get(vocab.TAG_VARIANT), tags.get(vocab.TAG_RUN_KEY))] = (
+                "FINISHED"
+            )
+        elif tags.get(vocab.TAG_KIND) == vocab.KIND_RUN:
             slot = (
-                tags[R.TAG_VARIANT],
-                tags[R.TAG_TASK],
-                int(tags[R.TAG_SEED]),
-                tags[R.TAG_RUN_KEY],
+                tags[vocab.TAG_VARIANT],
+                tags[vocab.TAG_TASK],
+                int(tags[vocab.TAG_SEED]),
+                tags[vocab.TAG_RUN_KEY],
             )
             if out.get(slot) != "FINISHED":
                 out[slot] = run.info.status
@@ -179,22 +181,24 @@ class _Writer:
         self.reader, self.bundle = reader, bundle
         self.created: list[str] = []
         self.origin = {
-            R.TAG_RECORDS_MANIFEST: bundle.manifest_sha256,
-            R.TAG_RECORDS_SOURCE: str(bundle.path),
+            vocab.TAG_RECORDS_MANIFEST: bundle.manifest_sha256,
+            vocab.TAG_RECORDS_SOURCE: str(bundle.path),
         }
 
     def parent(self) -> tuple[str, bool]:
         """The study's parent run: the store's own, else one made from the bundle's."""
         from mlflow.entities import RunTag
 
-        parents = self.tracker._search([self.exp_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+        parents = self.tracker._search(
+            [self.exp_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_STUDY}'"
+        )
         if parents:
             return parents[-1].info.run_id, False
         study = self.bundle.manifest["study"]
         tags = {
             **study.get("parent_tags", {}),
-            R.TAG_KIND: R.KIND_STUDY,
-            R.TAG_STUDY: self.bundle.study,
+            vocab.TAG_KIND: vocab.KIND_STUDY,
+            vocab.TAG_STUDY: self.bundle.study,
         }
         run = self.client.create_run(
             self.exp_id, run_name=self.bundle.study, tags={TAG_PENDING: "true"}
@@ -205,10 +209,10 @@ class _Writer:
             run_id, tags=[RunTag(k, v) for k, v in {**tags, **self.origin}.items()]
         )
         if self.bundle.spec_text is not None:
-            self.client.log_text(run_id, self.bundle.spec_text, R.ARTIFACT_SPEC)
+            self.client.log_text(run_id, self.bundle.spec_text, vocab.ARTIFACT_SPEC)
         for i, wall in enumerate(study.get("wall_s") or []):
             self.client.log_metric(
-                run_id, R.METRIC_STUDY_WALL, float(wall), step=0, timestamp=i + 1
+                run_id, vocab.METRIC_STUDY_WALL, float(wall), step=0, timestamp=i + 1
             )
         self.client.delete_tag(run_id, TAG_PENDING)
         self.client.set_terminated(run_id, "FINISHED")
@@ -219,12 +223,12 @@ class _Writer:
         from mlflow.entities import Param
 
         from ablate.tracking.reader import flatten
-        from ablate.tracking.tracker import episode_tables
+        from ablate.tracking.run_log import episode_tables
 
         row = decision.row
         extra = {"mlflow.parentRunId": parent_id}
         if decision.planned_key is not None:
-            extra[R.TAG_RECORDS_PLANNED_KEY] = decision.planned_key
+            extra[vocab.TAG_RECORDS_PLANNED_KEY] = decision.planned_key
         run_id = self._open(row, extra)
         config = json.loads(row["config_json"]) if row["config_json"] else None
         if config is not None:
@@ -232,7 +236,7 @@ class _Writer:
             for i in range(0, len(params), 100):
                 self.client.log_batch(run_id, params=params[i : i + 100])
             text = yaml.safe_dump({"name": row["name"], **config}, sort_keys=False)
-            self.client.log_text(run_id, text, R.ARTIFACT_CONFIG)
+            self.client.log_text(run_id, text, vocab.ARTIFACT_CONFIG)
         rows = [e for e in self.bundle.episodes if e["run_id"] == row["run_id"]]
         for artifact, table in episode_tables(rows).items():
             self.client.log_text(run_id, json.dumps(table), artifact)
@@ -240,7 +244,7 @@ class _Writer:
             with tempfile.TemporaryDirectory() as tmp:
                 target = Path(tmp) / "latest.ckpt"
                 target.write_bytes((self.bundle.path / row["checkpoint"]).read_bytes())
-                self.client.log_artifact(run_id, str(target), R.ARTIFACT_CHECKPOINT_DIR)
+                self.client.log_artifact(run_id, str(target), vocab.ARTIFACT_CHECKPOINT_DIR)
         return self._close(run_id, row)
 
     def reference(self, row: dict[str, Any]) -> str:

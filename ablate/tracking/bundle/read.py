@@ -21,7 +21,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ablate import records as R
+from ablate import vocab
 from ablate.tracking.bundle import schema as S
 from ablate.tracking.reader import MetricPoint, RecordedPlan, Source, flatten
 from ablate.tracking.results import (
@@ -228,20 +228,20 @@ class BundleReader:
         if plan is None:
             return None
         planned = [
-            R.PlannedRun(p["variant"], p["axis"], p["task"], int(p["seed"]), p["run_key"])
+            vocab.PlannedRun(p["variant"], p["axis"], p["task"], int(p["seed"]), p["run_key"])
             for p in self.bundle.plan
         ]
         return RecordedPlan(planned, list(plan.get("tasks") or []), str(plan["description"]))
 
     @cached_property
-    def _records(self) -> list[R.RunRecord]:
+    def _records(self) -> list[vocab.RunRecord]:
         return [self._record(row) for row in self.bundle.runs]
 
-    def runs(self, study: str) -> list[R.RunRecord]:
+    def runs(self, study: str) -> list[vocab.RunRecord]:
         self.study_info(study)
         return list(self._records)
 
-    def _record(self, row: dict[str, Any]) -> R.RunRecord:
+    def _record(self, row: dict[str, Any]) -> vocab.RunRecord:
         history = self._metrics.get(row["run_id"], [])
         latest: dict[str, float] = {}
         for p in sorted(history, key=lambda p: (p.step, p.timestamp)):
@@ -254,7 +254,7 @@ class BundleReader:
             return {p.step: p.value for p in points}
 
         config = json.loads(row["config_json"]) if row["config_json"] else None
-        return R.RunRecord(
+        return vocab.RunRecord(
             study=row["study"], variant=row["variant"], axis=row["axis"], task=row["task"],
             seed=int(row["seed"]), run_key=row["run_key"], status=row["status"],
             params=row["params"], evals=eval_points(row["task"], list(latest), steps),
@@ -264,10 +264,10 @@ class BundleReader:
             start_time=row["start_time"], end_time=row["end_time"], name=row["name"],
         )  # fmt: skip
 
-    def _row(self, record: R.RunRecord) -> dict[str, Any]:
+    def _row(self, record: vocab.RunRecord) -> dict[str, Any]:
         return next(r for r in self.bundle.runs if r["run_id"] == record.mlflow_run_id)
 
-    def episode_outcomes(self, records: Iterable[R.RunRecord]) -> EpisodeOutcomes:
+    def episode_outcomes(self, records: Iterable[vocab.RunRecord]) -> EpisodeOutcomes:
         out: EpisodeOutcomes = {}
         for rec in records:
             if rec.imported or not rec.evals or rec.mlflow_run_id is None:
@@ -278,26 +278,26 @@ class BundleReader:
                 out.setdefault(key, {}).setdefault(episode, bool(row["success"]))
         return out
 
-    def episode_rows(self, record: R.RunRecord) -> Iterator[dict[str, Any]]:
+    def episode_rows(self, record: vocab.RunRecord) -> Iterator[dict[str, Any]]:
         yield from (dict(r) for r in self._episodes.get(record.mlflow_run_id or "", []))
 
-    def metric_history(self, record: R.RunRecord) -> list[MetricPoint]:
+    def metric_history(self, record: vocab.RunRecord) -> list[MetricPoint]:
         return list(self._metrics.get(record.mlflow_run_id or "", []))
 
     def study_wall(self, info: StudyInfo) -> list[float]:
         return [float(v) for v in self.bundle.manifest["study"].get("wall_s") or []]
 
-    def config(self, record: R.RunRecord) -> dict[str, Any] | None:
+    def config(self, record: vocab.RunRecord) -> dict[str, Any] | None:
         text = self._row(record)["config_json"]
         return json.loads(text) if text else None
 
-    def rollouts(self, record: R.RunRecord) -> list[str]:
+    def rollouts(self, record: vocab.RunRecord) -> list[str]:
         return list(self._row(record)["media"] or [])
 
     def extra_evals(self, study: str) -> list[Any]:
         return []  # `ablate eval` results stay in the store they were made in
 
-    def checkpoint(self, record: R.RunRecord, dest: Path) -> Path | None:
+    def checkpoint(self, record: vocab.RunRecord, dest: Path) -> Path | None:
         name = self._row(record)["checkpoint"]
         if not name:
             return None

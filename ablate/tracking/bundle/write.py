@@ -21,7 +21,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ablate import records as R
+from ablate import vocab
 from ablate.code_identity import CODE_VERSION
 from ablate.redact import redact, redact_all
 from ablate.tracking.bundle import schema as S
@@ -50,20 +50,20 @@ def _float(value: Any) -> float | None:
 
 
 def _run_row(
-    reader: StudyReader, rec: R.RunRecord, history: list, checkpoint: str | None
+    reader: StudyReader, rec: vocab.RunRecord, history: list, checkpoint: str | None
 ) -> dict[str, Any]:
     from core_policy.digest import canonical_json
 
     tags = rec.tags
     config = None if rec.imported else reader.config(rec)
     attempts = sorted(
-        (p.step, p.value) for p in history if p.key == R.METRIC_ATTEMPT_SECONDS
+        (p.step, p.value) for p in history if p.key == vocab.METRIC_ATTEMPT_SECONDS
     )  # one point per attempt (older runs: none, their run_s was one attempt's)
-    run_s = rec.metrics.get(R.METRIC_RUN_SECONDS)
-    phase = lambda name: _float(rec.metrics.get(f"{R.METRIC_PHASE_PREFIX}{name}_s"))  # noqa: E731
+    run_s = rec.metrics.get(vocab.METRIC_RUN_SECONDS)
+    phase = lambda name: _float(rec.metrics.get(f"{vocab.METRIC_PHASE_PREFIX}{name}_s"))  # noqa: E731
     return {
         "run_id": rec.mlflow_run_id or rec.run_key,
-        "kind": R.KIND_REFERENCE if rec.imported else R.KIND_RUN,
+        "kind": vocab.KIND_REFERENCE if rec.imported else vocab.KIND_RUN,
         "study": rec.study,
         "variant": rec.variant,
         "axis": rec.axis,
@@ -75,16 +75,16 @@ def _run_row(
         "name": rec.name,
         "params": rec.params,
         "config_json": None if config is None else canonical_json(config),
-        "code_version": tags.get(R.TAG_ENV_PREFIX + "code_version"),
-        "numerics_digest": tags.get(R.TAG_ENV_PREFIX + "numerics_digest"),
-        "git_commit": tags.get(R.TAG_GIT_COMMIT),
-        "attempts": int(tags[R.TAG_ATTEMPTS]) if tags.get(R.TAG_ATTEMPTS) else None,
+        "code_version": tags.get(vocab.TAG_ENV_PREFIX + "code_version"),
+        "numerics_digest": tags.get(vocab.TAG_ENV_PREFIX + "numerics_digest"),
+        "git_commit": tags.get(vocab.TAG_GIT_COMMIT),
+        "attempts": int(tags[vocab.TAG_ATTEMPTS]) if tags.get(vocab.TAG_ATTEMPTS) else None,
         "run_s": _float(run_s),
         "attempt_s": [v for _, v in attempts] or ([float(run_s)] if run_s is not None else []),
         "train_s": phase("train"),
         "eval_s": phase("eval"),
         "demos_s": phase("demos"),
-        "host": tags.get(R.TAG_HOST),
+        "host": tags.get(vocab.TAG_HOST),
         "start_time": rec.start_time,
         "end_time": rec.end_time,
         "tags_json": json.dumps(_kept_tags(tags), sort_keys=True),
@@ -103,7 +103,7 @@ def _table_bytes(rows: list[dict[str, Any]], schema: pa.Schema) -> bytes:
 def write_bundle(
     reader: StudyReader,
     info: StudyInfo,
-    records: Sequence[R.RunRecord],
+    records: Sequence[vocab.RunRecord],
     out: Path,
     *,
     plan: RecordedPlan | None,
@@ -152,7 +152,7 @@ def write_bundle(
             runs.append(_run_row(reader, rec, history, carried))
         plan_rows = [
             {"variant": p.variant, "axis": p.axis, "task": p.task, "seed": p.seed,
-             "run_key": p.run_key, "tasks": [p.task] if p.task != R.MIXED else list(plan.tasks)}
+             "run_key": p.run_key, "tasks": [p.task] if p.task != vocab.MIXED else list(plan.tasks)}
             for p in (plan.planned if plan else [])
         ]  # fmt: skip
         files: dict[str, dict[str, Any]] = {}
@@ -215,7 +215,9 @@ def _study_section(reader: StudyReader, info: StudyInfo) -> dict[str, Any]:
     }
 
 
-def _carry_checkpoint(reader: StudyReader, rec: R.RunRecord, tmp: Path, run_id: str) -> str | None:
+def _carry_checkpoint(
+    reader: StudyReader, rec: vocab.RunRecord, tmp: Path, run_id: str
+) -> str | None:
     scratch = tmp / ".scratch"
     local = reader.checkpoint(rec, scratch)
     if local is None:

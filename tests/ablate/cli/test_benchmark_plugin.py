@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from tests.ablate.conftest import tiny_study
 from tests.plugins import POINT_REACH, ROOT, env_with, install, write_plugin
 
@@ -55,8 +55,10 @@ def test_a_study_runs_on_an_installed_benchmark_plugin(write_yaml, tmp_path: Pat
 
     client = MlflowClient(f"sqlite:///{wd / 'mlflow.db'}")
     exp = client.get_experiment_by_name("reach")
-    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
-    assert sorted(c.data.tags[R.TAG_VARIANT] for c in children) == ["dp3", "ours"]
+    children = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
+    assert sorted(c.data.tags[vocab.TAG_VARIANT] for c in children) == ["dp3", "ours"]
     for child in children:
         assert child.info.status == "FINISHED"
         success = client.get_metric_history(child.info.run_id, "eval/success/reach-near")

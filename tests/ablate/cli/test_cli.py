@@ -16,7 +16,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from tests.ablate.conftest import tiny_study
 
@@ -162,25 +162,31 @@ def test_driver_killed_mid_study_resumes_from_checkpoints(write_yaml, workdir) -
     assert restarted.returncode == 0, output
     assert "marked KILLED" in output
 
-    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
-    assert sorted(c.data.tags[R.TAG_VARIANT] for c in children) == ["dp3", "ours"]  # no duplicates
+    children = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
+    assert sorted(c.data.tags[vocab.TAG_VARIANT] for c in children) == [
+        "dp3",
+        "ours",
+    ]  # no duplicates
     assert {c.info.status for c in client.search_runs([exp.experiment_id])} == {"FINISHED"}
-    resumed = [c for c in children if c.data.tags[R.TAG_RUN_KEY] in interrupted]
+    resumed = [c for c in children if c.data.tags[vocab.TAG_RUN_KEY] in interrupted]
     assert resumed
     for child in resumed:
-        assert int(child.data.tags[R.TAG_RESUMED_FROM]) >= 2
+        assert int(child.data.tags[vocab.TAG_RESUMED_FROM]) >= 2
         # Finished after a resume: no error left on it, both launches counted, and its time
         # is both attempts' (the killed one's up to its last journaled event).
         tags = child.data.tags
         assert (
-            R.TAG_ERROR not in tags and tags[R.TAG_PREVIOUS_ERROR] == "driver stopped while running"
+            vocab.TAG_ERROR not in tags
+            and tags[vocab.TAG_PREVIOUS_ERROR] == "driver stopped while running"
         )
-        assert tags[R.TAG_ATTEMPTS] == "2"
-        per_attempt = client.get_metric_history(child.info.run_id, R.METRIC_ATTEMPT_SECONDS)
+        assert tags[vocab.TAG_ATTEMPTS] == "2"
+        per_attempt = client.get_metric_history(child.info.run_id, vocab.METRIC_ATTEMPT_SECONDS)
         assert sorted(m.step for m in per_attempt) == [1, 2] and all(
             m.value > 0 for m in per_attempt
         )
-        total = child.data.metrics[R.METRIC_RUN_SECONDS]
+        total = child.data.metrics[vocab.METRIC_RUN_SECONDS]
         assert abs(total - sum(m.value for m in per_attempt)) < 1e-6
     for child in children:  # one complete history: every step exactly once
         loss = [m.step for m in client.get_metric_history(child.info.run_id, "loss")]

@@ -14,7 +14,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from tests.ablate.cli.conftest import RECORDED_TASK
 
@@ -26,7 +26,9 @@ def trained(recorded_study):
     wd, spec_path = recorded_study
     client = MlflowClient(wd.tracking_uri)
     exp = client.get_experiment_by_name("recstudy")
-    (run,) = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    (run,) = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
     return wd, spec_path, client, run
 
 
@@ -56,17 +58,17 @@ def test_the_run_logged_its_rollout_video_and_it_decodes(trained, tmp_path: Path
 
 def test_eval_by_key_prefix_reproduces_the_final_evaluation(trained, tmp_path: Path) -> None:
     wd, _, client, run = trained
-    key = run.data.tags[R.TAG_RUN_KEY]
+    key = run.data.tags[vocab.TAG_RUN_KEY]
     code, out = _cli("eval", key[:10], "--workdir", str(wd.root))
     assert code == 0, out
     assert "checkpoint epoch 2" in out and "95% Jeffreys" in out
     assert f"{RECORDED_TASK}  " in out and "/1 " in out and "% [" in out
     (extra,) = client.search_runs(
-        [run.info.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_EXTRA_EVAL}'"
+        [run.info.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_EXTRA_EVAL}'"
     )
     tags = extra.data.tags
-    assert tags["mlflow.parentRunId"] == tags[R.TAG_EVAL_OF] == run.info.run_id
-    assert tags[R.TAG_RUN_KEY] == key and tags[R.TAG_EVAL_SEED] == "100000"
+    assert tags["mlflow.parentRunId"] == tags[vocab.TAG_EVAL_OF] == run.info.run_id
+    assert tags[vocab.TAG_RUN_KEY] == key and tags[vocab.TAG_EVAL_SEED] == "100000"
     # same checkpoint, episodes and seeded noise as the run's last evaluation: same outcomes
     assert _rows(client, extra.info.run_id, tmp_path) == _rows(client, run.info.run_id, tmp_path)
 
@@ -77,7 +79,7 @@ def test_eval_other_episodes_recorded_then_reported_only_when_asked(trained, tmp
     code, out = _cli("eval", run.info.run_id, *args)
     assert code == 0, out
     assert "/2 " in out and "seed 7000" in out and "video: rollouts/" in out
-    checkpoint = wd.run_dir(run.data.tags[R.TAG_RUN_KEY]) / "latest.ckpt"
+    checkpoint = wd.run_dir(run.data.tags[vocab.TAG_RUN_KEY]) / "latest.ckpt"
     code, out = _cli("eval", str(checkpoint), "--episodes", "1", "--workdir", str(wd.root))
     assert code == 0, out
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from tests.ablate._ui_server import served_ui
 from tests.ablate.cli.conftest import RECORDED_TASK
 from tests.ablate.tracking.test_ui import CHROMIUM, CHROMIUM_ARGS
@@ -28,7 +28,9 @@ def test_artifacts_view_shows_the_rollout_video(recorded_study) -> None:
     wd, _ = recorded_study
     client = MlflowClient(wd.tracking_uri)
     exp = client.get_experiment_by_name("recstudy")
-    (run,) = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    (run,) = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
     video = f"rollouts/{RECORDED_TASK}/epoch2-seed100000.mp4"
     shots = Path(
         os.environ.get("ABLATE_SCREENSHOT_DIR") or Path(__file__).parents[3] / "bench/results"

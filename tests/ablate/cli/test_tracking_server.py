@@ -20,7 +20,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from tests.ablate.cli.test_cli import _ablate, _wait_unlocked, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
@@ -107,16 +107,18 @@ def test_study_report_and_resume_after_sigkill_against_a_tracking_server(
     assert "marked KILLED" in output
     assert "View run" not in output  # MLflow's per-run links stay out of ablate's output
 
-    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
-    assert sorted(c.data.tags[R.TAG_VARIANT] for c in children) == ["dp3", "ours"]
+    children = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
+    assert sorted(c.data.tags[vocab.TAG_VARIANT] for c in children) == ["dp3", "ours"]
     assert {c.info.status for c in client.search_runs([exp.experiment_id])} == {"FINISHED"}
-    resumed = [c for c in children if c.data.tags[R.TAG_RUN_KEY] in interrupted]
-    assert resumed and all(int(c.data.tags[R.TAG_RESUMED_FROM]) >= 2 for c in resumed)
+    resumed = [c for c in children if c.data.tags[vocab.TAG_RUN_KEY] in interrupted]
+    assert resumed and all(int(c.data.tags[vocab.TAG_RESUMED_FROM]) >= 2 for c in resumed)
     for child in children:  # one complete history through the server: every step once
         loss = [m.step for m in client.get_metric_history(child.info.run_id, "loss")]
         assert sorted(loss) == list(range(1, 9))
         # The final checkpoint went through the server into its artifacts destination.
-        (ckpt,) = client.list_artifacts(child.info.run_id, R.ARTIFACT_CHECKPOINT_DIR)
+        (ckpt,) = client.list_artifacts(child.info.run_id, vocab.ARTIFACT_CHECKPOINT_DIR)
         stored = list(artifacts.rglob(f"{child.info.run_id}/artifacts/{ckpt.path}"))
         assert len(stored) == 1 and stored[0].stat().st_size == ckpt.file_size > 0
     # Nothing went to the work directory's own store.
@@ -129,7 +131,9 @@ def test_study_report_and_resume_after_sigkill_against_a_tracking_server(
     output = report.communicate(timeout=300)[0]
     assert report.returncode == 0, output
     assert (out / "ablation.png").is_file()
-    (parent,) = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+    (parent,) = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_STUDY}'"
+    )
     logged = {Path(a.path).name for a in client.list_artifacts(parent.info.run_id, "report")}
     assert "ablation.png" in logged
     assert list(artifacts.rglob(f"{parent.info.run_id}/artifacts/report/ablation.png"))

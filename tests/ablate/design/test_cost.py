@@ -188,8 +188,8 @@ def test_finished_runs_measure_their_shape(write_yaml, tmp_path: Path) -> None:
     from ablate.design.throughput import MeasuredRun, measured_work, planned_work, study_cost
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
+    from ablate.tracking.reader import flatten
     from ablate.tracking.timings import unflatten
-    from ablate.tracking.tracker import flatten
 
     spec = load_spec(write_yaml("t.yaml", tiny_study()))
     runs = plan(spec)

@@ -133,7 +133,7 @@ def test_design_uses_an_earlier_study_on_the_same_tasks(write_yaml, tmp_path: Pa
 def test_a_run_cached_into_another_study_is_counted_once(write_yaml, tmp_path: Path) -> None:
     """Runs copied into a second study (same run keys, as `ablate run` caches them) add no
     degrees of freedom to the measured seed variance."""
-    from ablate import records as R
+    from ablate import vocab
 
     raw = tiny_study()
     spec = write_yaml("s.yaml", raw)
@@ -147,9 +147,9 @@ def test_a_run_cached_into_another_study_is_counted_once(write_yaml, tmp_path: P
         for seed, rate in enumerate((0.2, 0.5, 0.8)):
             run_id = w.run("dp3", "guidance", task, seed, {task: {5: rate}}, episodes=100)
             if name == "earlier":
-                keys.append(w.tracker.client.get_run(run_id).data.tags[R.TAG_RUN_KEY])
+                keys.append(w.tracker.client.get_run(run_id).data.tags[vocab.TAG_RUN_KEY])
             else:  # the same run, cached into the later study under its key
-                w.tracker.set_tags(run_id, {R.TAG_RUN_KEY: keys[seed]})
+                w.tracker.set_tags(run_id, {vocab.TAG_RUN_KEY: keys[seed]})
     result = runner.invoke(app, ["plan", str(spec), "--design", "--json", "--workdir", str(root)])
     assert result.exit_code == 0, result.output
     assert "(2 seed df)" in json.loads(result.stdout)["assumptions"]["source"]

@@ -90,7 +90,7 @@ def test_the_driver_tags_a_recovered_run(write_yaml, workdir) -> None:
     """The worker's 'recovered' event becomes the run's MLflow tag (real MLflow on sqlite)."""
     from mlflow.tracking import MlflowClient
 
-    from ablate import records as R
+    from ablate import vocab
     from ablate.execution.progress import StudyProgress
     from ablate.execution.ray_exec import RayExecutor, _Item
     from ablate.tracking.tracker import Tracker
@@ -107,4 +107,4 @@ def test_the_driver_tags_a_recovered_run(write_yaml, workdir) -> None:
     note = "the latest checkpoint (epoch 3) is missing; resumed from the previous generation"
     executor._handle(item, {"type": "recovered", "run_key": run.run_key, "note": note})
     tags = MlflowClient(workdir.tracking_uri).get_run(item.mlflow_run_id).data.tags
-    assert tags[R.TAG_CHECKPOINT_RECOVERY] == note
+    assert tags[vocab.TAG_CHECKPOINT_RECOVERY] == note

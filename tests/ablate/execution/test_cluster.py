@@ -8,7 +8,7 @@ import shutil
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from tests.ablate._cluster import (
@@ -47,7 +47,9 @@ def test_study_on_a_two_node_loopback_cluster(write_yaml, workdir) -> None:
         shutil.rmtree(tmp_path, ignore_errors=True)
     client = MlflowClient(workdir.tracking_uri)
     exp = client.get_experiment_by_name("cluster")
-    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
-    keys = {c.data.tags[R.TAG_RUN_KEY] for c in children}
+    children = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
+    keys = {c.data.tags[vocab.TAG_RUN_KEY] for c in children}
     assert keys == {r.run_key for r in plan(load_spec(spec_path))}  # same keys as locally
     assert {c.info.status for c in children} == {"FINISHED"}

@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.execution import ray_exec
 from ablate.execution.run_state import stored_checkpoint
 from ablate.execution.scheduler import run_study
@@ -266,16 +266,16 @@ def test_a_run_survives_losing_a_node_that_shares_no_disk(
     client_ = MlflowClient(wd.tracking_uri)
     (child,) = client_.search_runs(
         [client_.get_experiment_by_name("isolated").experiment_id],
-        f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'",
+        f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'",
     )
     assert child.info.status == "FINISHED"
-    assert child.data.tags[R.TAG_ATTEMPTS] == "2"
-    assert child.data.tags[R.TAG_RESUMED_FROM] == str(STALL_EPOCH)  # the resumed epoch
+    assert child.data.tags[vocab.TAG_ATTEMPTS] == "2"
+    assert child.data.tags[vocab.TAG_RESUMED_FROM] == str(STALL_EPOCH)  # the resumed epoch
     assert [m.step for m in client_.get_metric_history(child.info.run_id, "loss")] == [1, 2, 3, 4]
     # The checkpoint artifact came from S3: no run state was ever written to the driver's disk.
     assert not wd.run_dir(run.run_key).exists()
     local = client_.download_artifacts(
-        child.info.run_id, f"{R.ARTIFACT_CHECKPOINT_DIR}/latest.ckpt", str(workdir.root)
+        child.info.run_id, f"{vocab.ARTIFACT_CHECKPOINT_DIR}/latest.ckpt", str(workdir.root)
     )
     assert torch.load(local, map_location="cpu", weights_only=True)["epoch"] == 4
     assert not store.exists("lease.json")  # released by the attempt that finished

@@ -9,7 +9,7 @@ import signal
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from tests.ablate.cli.test_cli import _ablate, wait_for_checkpoint
 from tests.ablate.conftest import tiny_study
 
@@ -46,6 +46,8 @@ def test_second_driver_is_refused_and_ctrl_c_marks_runs_killed(write_yaml, workd
             os.killpg(driver.pid, signal.SIGKILL)
     client = MlflowClient(workdir.tracking_uri)
     exp = client.get_experiment_by_name("interrupted")
-    children = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
+    children = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
+    )
     assert children and {c.info.status for c in children} == {"KILLED"}
-    assert all(c.data.tags.get(R.TAG_ERROR) == "interrupted" for c in children)
+    assert all(c.data.tags.get(vocab.TAG_ERROR) == "interrupted" for c in children)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.code_identity import run_environment
 from ablate.execution.outcome import slot_of
 from ablate.execution.scheduler import run_study
@@ -29,13 +29,15 @@ def armory(ray_cluster):
 
 def _children(client: MlflowClient, study: str) -> list:
     exp = client.get_experiment_by_name(study)
-    flt = f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'"
+    flt = f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'"
     return client.search_runs([exp.experiment_id], flt)
 
 
 def _parent(client: MlflowClient, study: str):
     exp = client.get_experiment_by_name(study)
-    (parent,) = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_STUDY}'")
+    (parent,) = client.search_runs(
+        [exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_STUDY}'"
+    )
     return parent
 
 
@@ -47,7 +49,7 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
 
     client = MlflowClient(workdir.tracking_uri)
     children = _children(client, "alpha")
-    assert sorted((c.data.tags[R.TAG_VARIANT], c.data.tags[R.TAG_SEED]) for c in children) == [
+    assert sorted((c.data.tags[vocab.TAG_VARIANT], c.data.tags[vocab.TAG_SEED]) for c in children) == [
         ("dp3", "0"), ("dp3", "1"), ("ours", "0"), ("ours", "1"),
     ]  # fmt: skip
     parent = _parent(client, "alpha")
@@ -55,18 +57,18 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
     by_key = {r.run_key: r for r in runs}
     for child in children:
         tags = child.data.tags
-        run = by_key[tags[R.TAG_RUN_KEY]]
+        run = by_key[tags[vocab.TAG_RUN_KEY]]
         assert child.info.status == "FINISHED"
         assert tags["mlflow.parentRunId"] == parent.info.run_id
-        phases = {k for k in child.data.metrics if k.startswith(R.METRIC_PHASE_PREFIX)}
-        assert {"time/demos_s", "time/train_s", "time/eval_s", R.METRIC_RUN_SECONDS} <= phases
-        assert (tags[R.TAG_STUDY], tags[R.TAG_AXIS], tags[R.TAG_TASK]) == (
+        phases = {k for k in child.data.metrics if k.startswith(vocab.METRIC_PHASE_PREFIX)}
+        assert {"time/demos_s", "time/train_s", "time/eval_s", vocab.METRIC_RUN_SECONDS} <= phases
+        assert (tags[vocab.TAG_STUDY], tags[vocab.TAG_AXIS], tags[vocab.TAG_TASK]) == (
             "alpha",
             "guidance",
             "drawer-open-v3",
         )
-        assert (tags[R.TAG_VARIANT], int(tags[R.TAG_SEED])) == (run.variant, run.seed)
-        assert int(tags[R.TAG_PARAMS]) == run.params and tags[R.TAG_KIND] == R.KIND_RUN
+        assert (tags[vocab.TAG_VARIANT], int(tags[vocab.TAG_SEED])) == (run.variant, run.seed)
+        assert int(tags[vocab.TAG_PARAMS]) == run.params and tags[vocab.TAG_KIND] == vocab.KIND_RUN
         loss = client.get_metric_history(child.info.run_id, "loss")
         assert sorted(m.step for m in loss) == [1, 2, 3, 4]
         success = client.get_metric_history(child.info.run_id, "eval/success/drawer-open-v3")
@@ -74,16 +76,20 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         latency = client.get_metric_history(child.info.run_id, "mech/latency_ms")
         assert sorted(m.step for m in latency) == [2, 4]  # the mechanism probe, per evaluation
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
-        assert {R.ARTIFACT_CONFIG, R.ARTIFACT_EPISODES_DIR, R.ARTIFACT_CHECKPOINT_DIR} <= artifacts
+        assert {
+            vocab.ARTIFACT_CONFIG,
+            vocab.ARTIFACT_EPISODES_DIR,
+            vocab.ARTIFACT_CHECKPOINT_DIR,
+        } <= artifacts
         # What it trained with, from the worker: code, numerics digest, commit, libraries.
-        assert {k.removeprefix(R.TAG_ENV_PREFIX): v for k, v in tags.items()
-                if k.startswith(R.TAG_ENV_PREFIX)} == run_environment()  # fmt: skip
+        assert {k.removeprefix(vocab.TAG_ENV_PREFIX): v for k, v in tags.items()
+                if k.startswith(vocab.TAG_ENV_PREFIX)} == run_environment()  # fmt: skip
 
     # The store's sqlite file alone shows the study complete (what a second invocation reads
     # without importing MLflow), run for run; a changed spec digest is not complete.
     ids = {slot_of(r): c.info.run_id for c in children for r in runs
-           if r.run_key == c.data.tags[R.TAG_RUN_KEY]}  # fmt: skip
-    digest = R.spec_digest(spec)
+           if r.run_key == c.data.tags[vocab.TAG_RUN_KEY]}  # fmt: skip
+    digest = vocab.spec_digest(spec)
     assert completed_study(workdir.tracking_uri, "alpha", [slot_of(r) for r in runs], digest) == ids
     assert completed_study(workdir.tracking_uri, "alpha", list(ids), "other digest") is None
     assert completed_study(workdir.tracking_uri, "nope", list(ids), digest) is None
@@ -122,14 +128,14 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
     beta = load_spec(write_yaml("b.yaml", other))
     out = run_study(beta, plan(beta), workdir)
     assert out.count("cached") == 3 and out.count("finished") == 0
-    copies = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "beta")}
+    copies = {c.data.tags[vocab.TAG_VARIANT]: c for c in _children(client, "beta")}
     assert set(copies) == {"dp3", "ours", "bottleneck"}
-    source = {c.data.tags[R.TAG_RUN_KEY]: c.info.run_id for c in children}
+    source = {c.data.tags[vocab.TAG_RUN_KEY]: c.info.run_id for c in children}
     for copy in copies.values():
-        assert copy.info.status == "FINISHED" and copy.data.tags[R.TAG_SOURCE_STUDY] == "alpha"
-        assert copy.data.tags[R.TAG_SOURCE_RUN] == source[copy.data.tags[R.TAG_RUN_KEY]]
+        assert copy.info.status == "FINISHED" and copy.data.tags[vocab.TAG_SOURCE_STUDY] == "alpha"
+        assert copy.data.tags[vocab.TAG_SOURCE_RUN] == source[copy.data.tags[vocab.TAG_RUN_KEY]]
         assert "eval/success/drawer-open-v3" in copy.data.metrics
-        assert copy.data.tags[R.TAG_GIT_COMMIT] == run_environment()["git_commit"]
+        assert copy.data.tags[vocab.TAG_GIT_COMMIT] == run_environment()["git_commit"]
 
     # A run that is not FINISHED any more (here KILLED) sends the next invocation down the
     # MLflow path again.
@@ -145,18 +151,18 @@ def test_a_failing_run_does_not_stop_the_others(write_yaml, workdir, armory) -> 
     assert status == {"dp3": "failed", "ours": "finished"} and not out.ok
 
     client = MlflowClient(workdir.tracking_uri)
-    runs = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "faulty")}
+    runs = {c.data.tags[vocab.TAG_VARIANT]: c for c in _children(client, "faulty")}
     failed = runs["dp3"]
     assert failed.info.status == "FAILED"
-    assert "RuntimeError: fault injected at epoch 1" in failed.data.tags[R.TAG_ERROR]
-    assert failed.data.tags[R.TAG_ATTEMPTS] == "2"  # retried once, failed again
+    assert "RuntimeError: fault injected at epoch 1" in failed.data.tags[vocab.TAG_ERROR]
+    assert failed.data.tags[vocab.TAG_ATTEMPTS] == "2"  # retried once, failed again
     assert _parent(client, "faulty").info.status == "FAILED"
 
     # Fixed: the FAILED run is retried (same MLflow run), the finished one is not touched.
     armory.disarm()
     out = run_study(spec, plan(spec), workdir)
     assert {o.run.variant: o.status for o in out.outcomes} == {"dp3": "finished", "ours": "cached"}
-    after = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "faulty")}
+    after = {c.data.tags[vocab.TAG_VARIANT]: c for c in _children(client, "faulty")}
     assert after["dp3"].info.run_id == failed.info.run_id
     assert after["dp3"].info.status == "FINISHED"
     assert _parent(client, "faulty").info.status == "FINISHED"
@@ -174,8 +180,8 @@ def test_retries_resume_from_the_last_checkpoint(write_yaml, workdir, armory) ->
     assert out.ok and [o.status for o in out.outcomes] == ["finished"]
     client = MlflowClient(workdir.tracking_uri)
     (run,) = _children(client, "retried")
-    assert run.data.tags[R.TAG_ATTEMPTS] == "2"
-    assert run.data.tags[R.TAG_RESUMED_FROM] == "2"
+    assert run.data.tags[vocab.TAG_ATTEMPTS] == "2"
+    assert run.data.tags[vocab.TAG_RESUMED_FROM] == "2"
     loss = [m.step for m in client.get_metric_history(run.info.run_id, "loss")]
     assert sorted(loss) == [1, 2, 3, 4]  # every epoch exactly once across both attempts
 
@@ -193,9 +199,9 @@ def test_a_crashed_worker_is_relaunched_then_a_failed_run(write_yaml, workdir, a
     assert status["dp3"][0] == "finished"
     assert status["ours"][0] == "failed" and "worker died" in status["ours"][1]
     client = MlflowClient(workdir.tracking_uri)
-    runs = {c.data.tags[R.TAG_VARIANT]: c for c in _children(client, "crash")}
-    assert runs["ours"].data.tags[R.TAG_ATTEMPTS] == str(1 + INFRA_RETRIES)
-    assert runs["dp3"].data.tags[R.TAG_ATTEMPTS] == "2"
+    runs = {c.data.tags[vocab.TAG_VARIANT]: c for c in _children(client, "crash")}
+    assert runs["ours"].data.tags[vocab.TAG_ATTEMPTS] == str(1 + INFRA_RETRIES)
+    assert runs["dp3"].data.tags[vocab.TAG_ATTEMPTS] == "2"
     history = client.get_metric_history(runs["dp3"].info.run_id, "loss")
     assert sorted(m.step for m in history) == [1, 2]
 

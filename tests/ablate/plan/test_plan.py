@@ -9,8 +9,8 @@ import pytest
 
 import ablate.plan.runs as plan_mod
 from ablate.plan.runs import plan
-from ablate.records import MIXED
 from ablate.spec.loading import load_spec
+from ablate.vocab import MIXED
 from core_policy.digest import canonical_json, sha256_of
 from tests.ablate.conftest import FAKE_STUDY, fake_study
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report.build import ReportOptions, make_report, make_report_from
 from ablate.report.mechanism import cell
 from ablate.tracking.export import RECORDS_DIR
@@ -24,7 +24,7 @@ def probed(tmp_path_factory):
     for variant, seeds in (("dp3", (0, 1, 2)), ("ours", (0, 1, 2)), ("no_gate", (0, 1))):
         for seed in seeds:
             curve = {e: 0.4 + 0.1 * e for e in (1, 2, 3)}
-            run_id = w.run(variant, "guidance", R.MIXED, seed, {"reach": curve, "push": curve})
+            run_id = w.run(variant, "guidance", vocab.MIXED, seed, {"reach": curve, "push": curve})
             if (variant, seed) == ("no_gate", 0):
                 continue  # trained before the probe existed
             for epoch in (1, 2, 3):

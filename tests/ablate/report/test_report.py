@@ -11,7 +11,7 @@ import typer
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli.report import import_results, report
 from ablate.report.build import ReportError, ReportOptions, build_report, make_report
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
@@ -348,7 +348,7 @@ def test_one_seed_says_what_it_cannot_conclude_and_names_a_code_change(tmp_path)
     ids = {v: w.run(v, "guidance", "reach", 0, {"reach": {5: 0.5}}, 10) for v in ("dp3", "ours")}
     client = MlflowClient(uri)
     for variant, digest in (("dp3", "aaaa"), ("ours", "bbbb")):
-        client.set_tag(ids[variant], R.TAG_ENV_PREFIX + "numerics_digest", digest)
+        client.set_tag(ids[variant], vocab.TAG_ENV_PREFIX + "numerics_digest", digest)
     rep = build_report(uri, "one", ReportOptions(reps=400))
     caption = rep.summary.caption
     conclude = caption[caption.index("What this design can conclude:") :]

@@ -13,7 +13,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
@@ -42,7 +42,7 @@ def test_recorded_spec_plans_the_keys_it_was_run_with() -> None:
     for path in ("quickstart.yaml", "main.yaml", "act_small.yaml", "tune_trend.yaml"):
         spec = load_spec(root / path)
         again = load_recorded_spec(dump_spec(spec))
-        assert R.spec_digest(again) == R.spec_digest(spec), path
+        assert vocab.spec_digest(again) == vocab.spec_digest(spec), path
         assert [r.run_key for r in plan(again)] == [r.run_key for r in plan(spec)], path
 
 
@@ -130,7 +130,7 @@ def test_old_store_without_a_recorded_spec_is_reported_whole(write_yaml, workdir
     client = MlflowClient(uri)
     info = build_report(uri, "legacy", ReportOptions(reps=20)).info
     artifacts = Path(client.get_run(info.parent_run_id).info.artifact_uri.removeprefix("file://"))
-    (artifacts / R.ARTIFACT_SPEC).unlink()
+    (artifacts / vocab.ARTIFACT_SPEC).unlink()
     rep = build_report(uri, "legacy", ReportOptions(reps=20))
     assert rep.scope is not None and rep.scope.source == "all"
     assert list(rep.columns) == ["dp3", "ours"]

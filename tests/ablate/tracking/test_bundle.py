@@ -19,7 +19,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from ablate.plan.runs import plan
 from ablate.report.build import ReportOptions, make_report, make_report_from
@@ -114,8 +114,8 @@ def test_import_twice_equals_once_and_runs_count_as_cached(study_a, tmp_path) ->
     client = MlflowClient(b.tracking_uri)
     runs = client.search_runs([client.get_experiment_by_name("rec").experiment_id])
     assert len(runs) == 6  # 4 trained + 1 published + the study's parent, nothing twice
-    trained = [r for r in runs if r.data.tags.get(R.TAG_KIND) == R.KIND_RUN]
-    assert {r.data.tags[R.TAG_RECORDS_MANIFEST] for r in trained} == {first.manifest_sha256}
+    trained = [r for r in runs if r.data.tags.get(vocab.TAG_KIND) == vocab.KIND_RUN]
+    assert {r.data.tags[vocab.TAG_RECORDS_MANIFEST] for r in trained} == {first.manifest_sha256}
     from ablate.tracking.tracker import Tracker
 
     spec = load_spec(spec_path)

@@ -9,11 +9,12 @@ import json
 
 import pytest
 
-from ablate import records as R
+from ablate import vocab
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.results import RunArtifacts, load_episode_outcomes, load_study_runs
-from ablate.tracking.tracker import Tracker, episodes_artifact
+from ablate.tracking.run_log import episodes_artifact
+from ablate.tracking.tracker import Tracker
 from tests.ablate.tracking.conftest import SPEC
 
 # Starts no heavy component, but each test creates a sqlite MLflow store (seconds): not fast.
@@ -62,7 +63,7 @@ def test_each_evaluation_writes_its_own_table_only(tracked_study, monkeypatch) -
     assert RunArtifacts(tracker.client, run_id).episode_tables() == [
         episodes_artifact(e) for e in (1, 2, 3)
     ]
-    assert R.ARTIFACT_EPISODES not in {a.path for a in tracker.client.list_artifacts(run_id)}
+    assert vocab.ARTIFACT_EPISODES not in {a.path for a in tracker.client.list_artifacts(run_id)}
     tracker.finish_run(run_id, None, 0)
     outcomes = _outcomes(tracker, spec, run_id)
     assert {e: len(v) for e, v in outcomes.items()} == {1: 2, 2: 3, 3: 2}
@@ -76,10 +77,10 @@ def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(
     spec, runs, tracker, exp_id, parent_id = tracked_study
     run_id = tracker.start_run(exp_id, parent_id, runs[1], None, attempt=1)
     for epoch in (1, 2):
-        tracker.log_metrics(run_id, {R.METRIC_TASK_SUCCESS.format(task="reach-v3"): 0.5}, epoch)
-    legacy = {"columns": list(R.EPISODE_COLUMNS),
-              "data": [[r[c] for c in R.EPISODE_COLUMNS] for e in (1, 2) for r in _rows(e)]}  # fmt: skip
-    tracker.client.log_text(run_id, json.dumps(legacy), R.ARTIFACT_EPISODES)  # as runs were
+        tracker.log_metrics(run_id, {vocab.METRIC_TASK_SUCCESS.format(task="reach-v3"): 0.5}, epoch)
+    legacy = {"columns": list(vocab.EPISODE_COLUMNS),
+              "data": [[r[c] for c in vocab.EPISODE_COLUMNS] for e in (1, 2) for r in _rows(e)]}  # fmt: skip
+    tracker.client.log_text(run_id, json.dumps(legacy), vocab.ARTIFACT_EPISODES)  # as runs were
     tracker.fail_run(run_id, "interrupted", status="KILLED")
     assert {e: len(v) for e, v in _outcomes(tracker, spec, run_id).items()} == {1: 2, 2: 2}
 
@@ -90,7 +91,7 @@ def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(
     again.log_eval(run_id, 3, {"reach-v3": 1.0}, {"reach-v3": 2}, _rows(3))
     again.finish_run(run_id, None, 0)
     assert RunArtifacts(again.client, run_id).episode_tables() == [
-        R.ARTIFACT_EPISODES,
+        vocab.ARTIFACT_EPISODES,
         episodes_artifact(3),
     ]
     assert {e: len(v) for e, v in _outcomes(again, spec, run_id).items()} == {1: 2, 2: 2, 3: 2}
@@ -101,7 +102,7 @@ def test_a_run_with_the_old_single_table_is_read_resumed_and_copied(
     source = again.finished_by_key()[runs[1].run_key]
     copy_id = again.copy_run(b_exp, b_parent, plan(other)[1], source, None)
     assert RunArtifacts(again.client, copy_id).episode_tables() == [
-        R.ARTIFACT_EPISODES,
+        vocab.ARTIFACT_EPISODES,
         episodes_artifact(3),
     ]
     assert _outcomes(again, other, copy_id) == _outcomes(again, spec, run_id)

@@ -1,10 +1,10 @@
-"""results.py against a real sqlite MLflow store populated with the records.py conventions."""
+"""results.py against a real sqlite MLflow store populated with the vocab.py conventions."""
 
 from __future__ import annotations
 
 import pytest
 
-from ablate import records as R
+from ablate import vocab
 from ablate.report.checkpoints import CheckpointRule, CheckpointRuleError, select_checkpoints
 from ablate.tracking.results import (
     TIDY_COLUMNS,
@@ -37,7 +37,7 @@ def store(tmp_path_factory):
     mixed = StudyWriter(uri, root, "mx")
     mixed.parent(baseline="dp3", method="ours")
     evals = {"reach": {5: 0.5, 10: 0.75}, "push": {5: 0.25, 10: 0.5}}
-    mixed.run("dp3", "main", R.MIXED, 0, evals, episodes=20, params=5_860_000)
+    mixed.run("dp3", "main", vocab.MIXED, 0, evals, episodes=20, params=5_860_000)
     return uri
 
 
@@ -74,7 +74,7 @@ def test_per_task_runs_and_retry_dedupe(store):
 
 def test_mixed_run_carries_task_names(store):
     (rec,) = load_study_runs(store, "mx")
-    assert rec.task == R.MIXED and rec.params == 5_860_000
+    assert rec.task == vocab.MIXED and rec.params == 5_860_000
     assert sorted((e.task, e.epoch, e.success, e.episodes) for e in rec.evals) == [
         ("push", 5, 0.25, 20),
         ("push", 10, 0.5, 20),

@@ -26,7 +26,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from typer.testing import CliRunner
 
-from ablate import records as R
+from ablate import vocab
 from ablate.cli import app
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
@@ -101,7 +101,7 @@ def test_a_second_driver_is_refused_naming_the_holder(
             assert part in text, text
         assert "Traceback" not in text
         run = tracker.client.get_run(run_id)  # the first driver's run: live, untouched
-        assert run.info.status == "RUNNING" and R.TAG_ERROR not in run.data.tags
+        assert run.info.status == "RUNNING" and vocab.TAG_ERROR not in run.data.tags
         assert [m.value for m in tracker.client.get_metric_history(run_id, "loss")] == [0.5]
         status = runner.invoke(app, ["status", str(spec), "--workdir", str(tmp_path / "b"),
                                      "--tracking-uri", store, "--json"])  # fmt: skip

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ablate import records as R
+from ablate import vocab
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
 from ablate.tracking.timings import finished_runs, param_value
@@ -30,10 +30,10 @@ def test_finished_originals_carry_their_times_and_identity(
     assert finished == {runs[1].run_key}
     (m,) = measured
     assert (m.run_key, m.train_s, m.eval_s, m.resumed_from_epoch) == (runs[1].run_key, 50, 7, 1)
-    assert m.cpus == 1.0  # every run records the CPUs it was granted (R.TAG_CPUS)
+    assert m.cpus == 1.0  # every run records the CPUs it was granted (vocab.TAG_CPUS)
     assert PolicyConfig.model_validate(m.identity["policy"]) == runs[1].policy
     assert m.identity["seed"] == 0 and m.identity["tasks"] == ["reach-v3"]
-    assert tracker.client.get_run(done).data.tags[R.TAG_CPUS] == "1.0"
+    assert tracker.client.get_run(done).data.tags[vocab.TAG_CPUS] == "1.0"
 
 
 def test_param_values_read_back() -> None:

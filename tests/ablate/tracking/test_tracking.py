@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from ablate import records as R
+from ablate import vocab
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
+from ablate.tracking.reader import flatten
 from ablate.tracking.results import read_episode_rows
-from ablate.tracking.tracker import Tracker, episodes_artifact, flatten
+from ablate.tracking.run_log import episodes_artifact
+from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
 from tests.ablate.tracking.conftest import SPEC
 
@@ -24,9 +26,9 @@ def test_study_parent_and_child_tags(tracked_study) -> None:
     spec, runs, tracker, exp_id, parent_id = tracked_study
     assert tracker.begin_study(spec) == (exp_id, parent_id)  # reused, not duplicated
     parent = tracker.client.get_run(parent_id).data.tags
-    assert parent[R.TAG_KIND] == R.KIND_STUDY and parent[R.TAG_BASELINE] == "dp3"
-    assert parent[R.TAG_METHOD] == "ours" and parent[R.TAG_CHECKPOINT_RULE] == "last"
-    assert parent[R.TAG_BENCHMARK] == "fake" and json.loads(parent[R.TAG_VARIANTS]) == [
+    assert parent[vocab.TAG_KIND] == vocab.KIND_STUDY and parent[vocab.TAG_BASELINE] == "dp3"
+    assert parent[vocab.TAG_METHOD] == "ours" and parent[vocab.TAG_CHECKPOINT_RULE] == "last"
+    assert parent[vocab.TAG_BENCHMARK] == "fake" and json.loads(parent[vocab.TAG_VARIANTS]) == [
         "dp3",
         "ours",
     ]
@@ -34,13 +36,13 @@ def test_study_parent_and_child_tags(tracked_study) -> None:
     child = tracker.client.get_run(run_id)
     tags = child.data.tags
     assert tags["mlflow.parentRunId"] == parent_id
-    assert (tags[R.TAG_STUDY], tags[R.TAG_VARIANT], tags[R.TAG_TASK]) == (
+    assert (tags[vocab.TAG_STUDY], tags[vocab.TAG_VARIANT], tags[vocab.TAG_TASK]) == (
         "study-a",
         "ours",
         "reach-v3",
     )
-    assert tags[R.TAG_RUN_KEY] == runs[1].run_key and tags[R.TAG_SEED] == "0"
-    assert int(tags[R.TAG_PARAMS]) == runs[1].params and tags[R.TAG_KIND] == R.KIND_RUN
+    assert tags[vocab.TAG_RUN_KEY] == runs[1].run_key and tags[vocab.TAG_SEED] == "0"
+    assert int(tags[vocab.TAG_PARAMS]) == runs[1].params and tags[vocab.TAG_KIND] == vocab.KIND_RUN
     assert child.data.params["policy.trend.enabled"] == "True"
     assert child.data.params["policy.unet.down_dims"] == "[16, 32]"
     assert flatten({"a": {"b": [1, 2]}, "c": 3}) == {"a.b": "[1, 2]", "c": "3"}
@@ -63,13 +65,13 @@ def test_metrics_are_logged_once_per_step_also_after_reopening(tracked_study) ->
     again.log_metrics(run_id, {"loss": 0.5}, 2)
     again.log_eval(run_id, 1, {"reach-v3": 1.0}, {"reach-v3": 2}, rows)
     assert _history(again, run_id, "loss") == [(1, 1.0), (2, 0.5)]
-    assert _history(again, run_id, R.METRIC_TASK_SUCCESS.format(task="reach-v3")) == [(1, 0.5)]
-    assert _history(again, run_id, R.METRIC_TASK_EPISODES.format(task="reach-v3")) == [(1, 2.0)]
-    assert _history(again, run_id, R.METRIC_SUCCESS) == [(1, 0.5)]
+    assert _history(again, run_id, vocab.METRIC_TASK_SUCCESS.format(task="reach-v3")) == [(1, 0.5)]
+    assert _history(again, run_id, vocab.METRIC_TASK_EPISODES.format(task="reach-v3")) == [(1, 2.0)]
+    assert _history(again, run_id, vocab.METRIC_SUCCESS) == [(1, 0.5)]
     table = json.loads(
         Path(again.client.download_artifacts(run_id, episodes_artifact(1))).read_text()
     )
-    assert table["columns"] == list(R.EPISODE_COLUMNS) and len(table["data"]) == 2
+    assert table["columns"] == list(vocab.EPISODE_COLUMNS) and len(table["data"]) == 2
     assert again.client.get_run(run_id).info.status == "RUNNING"
 
 
@@ -78,7 +80,7 @@ def test_stale_running_runs_become_killed(tracked_study) -> None:
     run_id = tracker.start_run(exp_id, parent_id, runs[0], None, attempt=1)
     assert set(tracker.mark_stale(exp_id)) == {"study-a", runs[0].name}
     run = tracker.client.get_run(run_id)
-    assert run.info.status == "KILLED" and "driver stopped" in run.data.tags[R.TAG_ERROR]
+    assert run.info.status == "KILLED" and "driver stopped" in run.data.tags[vocab.TAG_ERROR]
 
 
 def test_copy_into_another_study_and_statuses(tracked_study, fake_benchmark, write_yaml) -> None:
@@ -102,10 +104,10 @@ def test_copy_into_another_study_and_statuses(tracked_study, fake_benchmark, wri
     copy_id = tracker.copy_run(b_exp, b_parent, b_runs[1], source, None)
     copy = tracker.client.get_run(copy_id)
     assert copy.info.status == "FINISHED"
-    assert copy.data.tags[R.TAG_SOURCE_RUN] == run_id
-    assert copy.data.tags[R.TAG_SOURCE_STUDY] == "study-a"
-    assert copy.data.tags[R.TAG_STUDY] == "study-b"
-    key = R.METRIC_TASK_SUCCESS.format(task="reach-v3")
+    assert copy.data.tags[vocab.TAG_SOURCE_RUN] == run_id
+    assert copy.data.tags[vocab.TAG_SOURCE_STUDY] == "study-a"
+    assert copy.data.tags[vocab.TAG_STUDY] == "study-b"
+    key = vocab.METRIC_TASK_SUCCESS.format(task="reach-v3")
     assert _history(tracker, copy_id, key) == _history(tracker, run_id, key) == [(1, 0.5), (2, 1.0)]
     # Copies are never preferred as a source: the original is named.
     assert tracker.finished_by_key()[runs[1].run_key].info.run_id == run_id
@@ -118,7 +120,7 @@ def test_copy_into_another_study_and_statuses(tracked_study, fake_benchmark, wri
 
 
 def test_readers_see_what_the_writer_wrote(tracked_study) -> None:
-    """The results reader (another module) parses our runs: the records.py contract holds."""
+    """The results reader (another module) parses our runs: the vocab.py contract holds."""
     from ablate.tracking.results import load_study_info, load_study_runs
 
     spec, runs, tracker, exp_id, parent_id = tracked_study
@@ -143,7 +145,7 @@ def test_readers_see_what_the_writer_wrote(tracked_study) -> None:
 
 def _episodes(tracker: Tracker, run_id: str, tmp: Path) -> list[list]:
     rows = read_episode_rows(tracker.client, run_id, tmp)
-    return [[row[c] for c in R.EPISODE_COLUMNS] for row in rows]
+    return [[row[c] for c in vocab.EPISODE_COLUMNS] for row in rows]
 
 
 def _row(epoch: int, seed: int) -> dict:
@@ -154,7 +156,7 @@ def _row(epoch: int, seed: int) -> dict:
 def test_a_reopened_run_keeps_its_episodes_and_failures_surface(
     tracked_study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from ablate.tracking.tracker import TrackingError
+    from ablate.tracking.run_log import TrackingError
 
     _spec, runs, _tracker, exp_id, parent_id = tracked_study
     wd = Workdir.resolve(tmp_path / "wd")

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from ablate import records as R
+from ablate import vocab
 from ablate.execution.scheduler import run_study
 from ablate.plan.runs import plan
 from ablate.spec.loading import load_spec
@@ -66,8 +66,8 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp
     client = MlflowClient(wd.tracking_uri)
     exp = client.get_experiment_by_name("uistudy")
     assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND
-    runs = client.search_runs([exp.experiment_id], f"tags.`{R.TAG_KIND}` = '{R.KIND_RUN}'")
-    expected = {r.info.run_name: r.data.metrics[R.METRIC_SUCCESS] for r in runs}
+    runs = client.search_runs([exp.experiment_id], f"tags.`{vocab.TAG_KIND}` = '{vocab.KIND_RUN}'")
+    expected = {r.info.run_name: r.data.metrics[vocab.METRIC_SUCCESS] for r in runs}
     assert len(expected) == 2
 
     with served_ui(["uistudy", "--workdir", str(wd.root)], tmp_path / "ui.log") as ui:
@@ -88,7 +88,7 @@ def test_comparison_page_shows_every_variant_and_its_success(finished_study, tmp
             page.goto(compare, wait_until="domcontentloaded", timeout=60_000)  # the UI polls
             for name in expected:
                 page.get_by_text(name).first.wait_for(timeout=90_000)
-            page.get_by_text(R.METRIC_SUCCESS).first.wait_for(timeout=60_000)
+            page.get_by_text(vocab.METRIC_SUCCESS).first.wait_for(timeout=60_000)
             text = page.inner_text("body")
             page.screenshot(path=str(tmp_path / "compare.png"))
             page.goto(table, wait_until="domcontentloaded", timeout=60_000)

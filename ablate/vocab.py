@@ -1,6 +1,7 @@
-"""The contract between tracking (writer) and results/report (readers).
+"""The store's vocabulary: the contract between tracking (writer) and results/report (readers).
 
-MLflow is the store; these names are how ablate finds its runs in it. Keep every tag and metric
+MLflow is the store; these names are how ablate finds its runs in it (named ``vocab``, not
+``records``: run records are the exported Parquet evidence of :mod:`ablate.tracking.bundle`). Keep every tag and metric
 name here so that writer and readers can never drift apart.
 """
 
