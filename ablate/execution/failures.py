@@ -43,3 +43,17 @@ def stored_events(location: str) -> list[dict[str, Any]]:
                 return []
             records = Journal(path).records()
     return [r for r in records if r.get("type") in ("train", "eval")]
+
+
+def describe(error: BaseException) -> str:
+    """A one-line cause first (for tables and tags), then the remote traceback."""
+    import ray.exceptions as rex
+
+    if isinstance(error, rex.RayTaskError):
+        cause = getattr(error, "cause", None) or error
+        if isinstance(cause, rex.RayTaskError) and cause is not error:
+            return describe(cause)
+        return f"{type(cause).__name__}: {cause}\n{error}"
+    if isinstance(error, rex.WorkerCrashedError | rex.NodeDiedError | rex.TaskCancelledError):
+        return f"worker died: {type(error).__name__}: {error}"
+    return f"{type(error).__name__}: {error}"

@@ -40,7 +40,7 @@ from ablate.workdir import StudyBusyError, Workdir, study_lock, study_locked
 __all__ = ["StudyBusyError", "plan_rows", "run_study", "study_lock", "study_locked"]
 
 if TYPE_CHECKING:
-    from ablate.execution.ray_exec import RunMonitor
+    from ablate.execution.run_recorder import RunMonitor
 
 
 PLAN_COLUMNS = ("variant", "axis", "task", "seed", "params", "run_key", "status")

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -50,17 +49,21 @@ from ablate.report.run_draws import (
     state_weights,
     task_states,
 )
+from ablate.report.seed_noise import SeedNoise
 from ablate.report.seed_variance import SeedVariance, estimate_seed_variance
 from ablate.report.stats import Interval, iqm, mean_score, poi_per_task
+from ablate.report.verdicts import DeltaResult, TaskDelta, holm, p_value, verdict
 from ablate.rules import DEFAULT_SEED_SD
 
 __all__ = [
     "DEFAULT_SEED_SD",
+    "DeltaResult",
     "Evaluation",
     "Evidence",
     "RunEvidence",
     "SeedVariance",
     "estimate_seed_variance",
+    "holm",
     "single_run_interval",
 ]
 
@@ -68,49 +71,6 @@ METHOD = (
     "hierarchical posterior simulation: evaluation states resampled (Bayesian bootstrap, "
     "shared by every run and variant), seed variance, rule re-applied"
 )
-
-
-@dataclass
-class TaskDelta:
-    task: str
-    point: float
-    low: float
-    high: float
-    p_value: float  # two-sided, from the replicates
-    verdict: str = "not resolved"
-
-
-@dataclass
-class DeltaResult:
-    """Paired difference X - Y (fractions), overall and per task, with Holm-adjusted verdicts."""
-
-    interval: Interval
-    verdict: str
-    tasks: list[TaskDelta] = field(default_factory=list)
-    p_value: float = 1.0  # two-sided, overall, from the replicates (for family adjustment)
-    paired: bool = True  # False when a side has no per-episode records (unpaired draws)
-
-    def count(self, verdict: str) -> int:
-        return sum(1 for t in self.tasks if t.verdict == verdict)
-
-
-def verdict(low: float, high: float) -> str:
-    """better / worse when the 95% interval excludes 0, else not resolved."""
-    if low > 0:
-        return "better"
-    if high < 0:
-        return "worse"
-    return "not resolved"
-
-
-def holm(p_values: Sequence[float]) -> list[float]:
-    """Holm step-down adjusted p-values (family-wise error over the given tests)."""
-    order = np.argsort(p_values)
-    m, running, out = len(p_values), 0.0, [1.0] * len(p_values)
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * p_values[i]))
-        out[i] = running
-    return out
 
 
 class Posterior:
@@ -137,8 +97,7 @@ class Posterior:
             strata.setdefault(cats.get(t, ""), []).append(i)
         self._strata = list(strata.values())
         self._cell_cache: dict[str, list[np.ndarray | None]] = {}
-        self._split_cache: dict[str, tuple[np.ndarray, ...]] = {}
-        self._z_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self._noise = SeedNoise(seed_variance, self.reps, len(self.tasks), self._rng)
 
     @cached_property
     def method(self) -> str:
@@ -181,52 +140,6 @@ class Posterior:
             out[task] = (states, state_weights(len(states), self.reps, self._rng("states", task)))
         return out
 
-    @cached_property
-    def _variance(self) -> tuple[np.ndarray, np.ndarray]:
-        """(shared, task-specific) seed variance per replicate."""
-        return self.seed_variance.draws(self.reps, self._rng("sigma"), len(self.tasks))
-
-    def _split(self, label: str) -> tuple[np.ndarray, ...]:
-        """(block shared, block task-specific, interaction shared, interaction task-specific)
-        seed variance per replicate for ``label``: the block part is common to every variant
-        of a seed, the interaction part its own (ablate.report.seed_blocks)."""
-        if label not in self._split_cache:
-            shared, specific = self._variance
-            own = self.seed_variance.blocks is not None and label in (
-                self.seed_variance.blocks.heterogeneous
-            )  # fmt: skip
-            rng = self._rng("interaction", label) if own else self._rng("interaction")
-            i_shared, i_specific = self.seed_variance.interaction_draws(
-                self.reps, rng, len(self.tasks), label, (shared, specific)
-            )
-            self._split_cache[label] = (
-                np.maximum(shared - i_shared, 0.0), np.maximum(specific - i_specific, 0.0),
-                i_shared, i_specific,
-            )  # fmt: skip
-        return self._split_cache[label]
-
-    def _z(self, *names: str) -> np.ndarray:
-        """(reps,) standard normals of their own stream (a seed's block effect: the same for
-        every label that asks)."""
-        if names not in self._z_cache:
-            self._z_cache[names] = self._rng(*names).standard_normal(self.reps)
-        return self._z_cache[names]
-
-    def _shift(self, label: str, task: str, seeds: Sequence[int]) -> np.ndarray:
-        """(reps,) seed noise of a cell's mean over the runs of ``seeds``: per seed, the
-        seed's block effect (common to every variant of that seed: it cancels in a paired Δ
-        over the same seeds) plus the label's interaction with it, each shared by the label's
-        tasks (mixed training) and the cell's own part."""
-        b_shared, b_specific, i_shared, i_specific = self._split(label)
-        total = np.zeros(self.reps)
-        for seed in seeds:
-            s = str(seed)
-            total += np.sqrt(b_shared) * self._z("seed block", s)
-            total += np.sqrt(b_specific) * self._z("seed block", task, s)
-            total += np.sqrt(i_shared) * self._z("seed effect", label, s)
-            total += np.sqrt(i_specific) * self._z("seed effect", label, task, s)
-        return total / len(seeds)
-
     def _cells(self, label: str) -> list[np.ndarray | None]:
         """Per task, the label's (reps, S) replicate scores, or None where it has no run.
 
@@ -253,7 +166,7 @@ class Posterior:
         if any(r.fixed is None for r in runs):
             # Not clipped to [0, 1]: clipping a replicate truncates the seed noise of
             # cells near 0 or 1 and under-covers; interval ends are clamped instead.
-            draws = draws + self._shift(label, task, [r.seed for r in runs])[:, None]
+            draws = draws + self._noise.shift(label, task, [r.seed for r in runs])[:, None]
         return draws
 
     def _interval(
@@ -344,7 +257,7 @@ class Posterior:
         for i in present:
             d = diff[i][:, 0]
             ci = self._interval(points[i], d)
-            per_task.append(TaskDelta(self.tasks[i], points[i], ci.low, ci.high, _p_value(d)))
+            per_task.append(TaskDelta(self.tasks[i], points[i], ci.low, ci.high, p_value(d)))
         for t, adjusted in zip(per_task, holm([t.p_value for t in per_task]), strict=True):
             if adjusted < 1 - self.confidence:
                 t.verdict = "better" if t.point > 0 else "worse"
@@ -352,7 +265,7 @@ class Posterior:
             overall,
             verdict(overall.low, overall.high),
             per_task,
-            p_value=_p_value(draws),
+            p_value=p_value(draws),
             paired=self.paired(x, y),
         )
 
@@ -368,11 +281,6 @@ class Posterior:
 
 
 RATE = (0.0, 1.0)  # the range of a success rate (and of a probability)
-
-
-def _p_value(draws: np.ndarray) -> float:
-    """Two-sided: twice the smaller share of replicates on either side of 0."""
-    return min(1.0, 2 * min(float((draws <= 0).mean()), float((draws >= 0).mean())))
 
 
 def _mean_of_cells(cells: list[np.ndarray]) -> np.ndarray:

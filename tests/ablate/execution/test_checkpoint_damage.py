@@ -92,7 +92,7 @@ def test_the_driver_tags_a_recovered_run(write_yaml, workdir) -> None:
 
     from ablate import vocab
     from ablate.execution.progress import StudyProgress
-    from ablate.execution.ray_exec import RayExecutor, _Item
+    from ablate.execution.run_recorder import RunItem, RunRecorder
     from ablate.tracking.tracker import Tracker
 
     spec = load_spec(write_yaml("s.yaml", tiny_study(seeds=[0])))
@@ -101,10 +101,10 @@ def test_the_driver_tags_a_recovered_run(write_yaml, workdir) -> None:
     tracker.experiment_id(spec.name, create=True)
     exp_id, parent_id = tracker.begin_study(spec)
     progress = StudyProgress(1, enabled=False)
-    executor = RayExecutor(workdir, tracker, exp_id, parent_id, {}, progress)
-    item = _Item([run])
-    executor._handle(item, {"type": "started", "run_key": run.run_key, "environment": {}})
+    recorder = RunRecorder(workdir, tracker, exp_id, parent_id, {}, progress)
+    item = RunItem([run])
+    recorder.handle(item, {"type": "started", "run_key": run.run_key, "environment": {}})
     note = "the latest checkpoint (epoch 3) is missing; resumed from the previous generation"
-    executor._handle(item, {"type": "recovered", "run_key": run.run_key, "note": note})
+    recorder.handle(item, {"type": "recovered", "run_key": run.run_key, "note": note})
     tags = MlflowClient(workdir.tracking_uri).get_run(item.mlflow_run_id).data.tags
     assert tags[vocab.TAG_CHECKPOINT_RECOVERY] == note

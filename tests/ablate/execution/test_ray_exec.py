@@ -45,7 +45,7 @@ def test_local_ray_is_fresh_and_quiet(tmp_path: Path) -> None:
 
 
 def test_launch_order_is_costliest_first_and_stable(write_yaml) -> None:
-    from ablate.execution.ray_exec import expected_cost, launch_order
+    from ablate.execution.placement import expected_cost, launch_order
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
     from tests.ablate.conftest import tiny_study
@@ -60,7 +60,7 @@ def test_launch_order_is_costliest_first_and_stable(write_yaml) -> None:
 def test_runs_are_handed_to_ray_only_when_they_can_start() -> None:
     """The driver keeps runs until the study's slots have room, so the costliest waiting run
     takes the next free slot (Ray's queue would start them in its own order)."""
-    from ablate.execution.ray_exec import fits
+    from ablate.execution.placement import fits
 
     two_cpus = (2.0, 0.0)
     assert fits((1.0, 0.0), (0.0, 0.0), two_cpus)
@@ -80,8 +80,9 @@ def test_fractional_gpus_reach_the_ray_request(write_yaml, workdir) -> None:
     import ray
 
     from ablate.execution.progress import StudyProgress
-    from ablate.execution.ray_exec import RayExecutor, _Item
+    from ablate.execution.ray_exec import RayExecutor
     from ablate.execution.remote import execute_remote
+    from ablate.execution.run_recorder import RunItem
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
     from tests.ablate.conftest import tiny_study
@@ -102,7 +103,7 @@ def test_fractional_gpus_reach_the_ray_request(write_yaml, workdir) -> None:
     pool = RayExecutor(workdir, None, "0", "0", {}, StudyProgress(0, enabled=False))  # type: ignore[arg-type]
     pool.task, pool.sink = _Task(), None
     for run in runs[:2]:
-        pool._launch(_Item([run]))
+        pool._launch(RunItem([run]))
     assert [(kw["num_gpus"], kw["num_cpus"]) for kw in seen] == [(0.5, 1.0), (0.5, 1.0)]
 
 
