@@ -95,9 +95,13 @@ def trial_variant(spec: StudySpec, number: int, point: dict[str, Any]) -> Varian
     base = next(v for v in spec.variants if v.name == search_of(spec).base_variant)
     diff = deep_merge(base.diff.model_dump(mode="json"), point_to_diff(point))
     return VariantSpec.model_validate(
-        {"name": trial_name(number), "axis": "search", "diff": diff,
-         "description": f"optuna trial {number}"}
-    )  # fmt: skip
+        {
+            "name": trial_name(number),
+            "axis": "search",
+            "diff": diff,
+            "description": f"optuna trial {number}",
+        }
+    )
 
 
 def trial_spec(spec: StudySpec, variants: list[VariantSpec]) -> StudySpec:
@@ -220,9 +224,14 @@ def _run_batch(
     else:
         progress.add_total(len(runs))
     outcome = run_study(
-        tspec, runs, workdir, address=address, max_parallel=max_parallel, progress=progress,
+        tspec,
+        runs,
+        workdir,
+        address=address,
+        max_parallel=max_parallel,
+        progress=progress,
         monitor=monitor,
-    )  # fmt: skip
+    )
     by_variant: dict[str, list[Any]] = defaultdict(list)
     for o in outcome.outcomes:
         by_variant[o.run.variant].append(o)
@@ -249,8 +258,9 @@ def _all_failed(spec: StudySpec, workdir: Workdir, batch: list[optuna.Trial]) ->
     """The message of a batch whose every trial failed: which trials, and the first error."""
     names = [trial_name(t.number) for t in batch]
     runs = load_study_runs(workdir.tracking_uri, spec.name)
-    errors = [r.tags.get(vocab.TAG_ERROR, "") for r in runs
-              if r.status == "FAILED" and r.variant in names]  # fmt: skip
+    errors = [
+        r.tags.get(vocab.TAG_ERROR, "") for r in runs if r.status == "FAILED" and r.variant in names
+    ]
     first = next((e.strip().splitlines()[-1] for e in errors if e.strip()), "no error recorded")
     return (
         f"every trial of the last batch failed ({', '.join(names)}): {first}; fix the cause "

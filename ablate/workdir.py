@@ -55,9 +55,12 @@ class Workdir:
 
     @classmethod
     def resolve(
-        cls, path: str | Path | None = None, tracking_uri: str | None = None, create: bool = True,
+        cls,
+        path: str | Path | None = None,
+        tracking_uri: str | None = None,
+        create: bool = True,
         storage: str | None = None,
-    ) -> Workdir:  # fmt: skip
+    ) -> Workdir:
         """The work directory; created unless ``create`` is False (read-only commands).
 
         The tracking store is ``tracking_uri`` (``--tracking-uri``), else $MLFLOW_TRACKING_URI,

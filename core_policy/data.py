@@ -109,8 +109,10 @@ def write_replay_buffer(
     """
     path = Path(path)
     tasks = episode_task if episode_task is not None else [0] * len(episodes)
-    eps = [Episode(**{k: np.asarray(ep[k]) for k in DATA_KEYS}, task_index=int(t))
-           for ep, t in zip(episodes, tasks, strict=True)]  # fmt: skip
+    eps = [
+        Episode(**{k: np.asarray(ep[k]) for k in DATA_KEYS}, task_index=int(t))
+        for ep, t in zip(episodes, tasks, strict=True)
+    ]
     meta = dict(attrs or {})
     names = meta.pop("tasks", [f"task-{i}" for i in range(max(tasks) + 1)])
     content = [[array_checksum(getattr(e, k)) for k in DATA_KEYS] + [e.task_index] for e in eps]

@@ -306,11 +306,18 @@ def torch_policy_fn(policy: Any, generator_seed: int | None = None) -> PolicyFn:
         kwargs: dict[str, Any] = {}
         if generator_seed is not None and shape is not None and EPISODE_KEY in obs:
             rows = [
-                torch.randn(shape, generator=torch.Generator().manual_seed(
-                    int(np.random.SeedSequence([generator_seed, *map(int, ep)]).generate_state(1)[0])
-                ))
+                torch.randn(
+                    shape,
+                    generator=torch.Generator().manual_seed(
+                        int(
+                            np.random.SeedSequence([generator_seed, *map(int, ep)]).generate_state(
+                                1
+                            )[0]
+                        )
+                    ),
+                )
                 for ep in obs[EPISODE_KEY]
-            ]  # fmt: skip
+            ]
             kwargs["noise"] = torch.stack(rows).to(device)  # (B, H, A)
         if getattr(policy, "wants_episode", False) and EPISODE_KEY in obs:
             kwargs["episode"] = torch.from_numpy(obs[EPISODE_KEY])  # (B, 2) [seed, step]

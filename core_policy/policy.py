@@ -84,9 +84,7 @@ class MTGPolicy(nn.Module):
         z = u = None
         if self.trend is not None:
             norm_in = self.trend.cfg.input_norm
-            z = self.trend.latent(
-                pc if norm_in else raw_pc, state if norm_in else raw_state, task
-            )  # fmt: skip
+            z = self.trend.latent(pc if norm_in else raw_pc, state if norm_in else raw_state, task)
             u = self.trend.guidance(z)  # (B, psi_dim), shared by every frame
         return Encoded(torch.cat([f_p, f_q], dim=-1), state, task, z, u)
 

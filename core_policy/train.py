@@ -218,9 +218,7 @@ def _train_epoch(
     sums: dict[str, float] = {}
     n_batches = 0
     on_cuda = torch.device(device).type == "cuda"
-    batches = iterate_batches(
-        sampler, cfg.batch_size, rng, prefetch=prefetch, pin_memory=on_cuda
-    )  # fmt: skip
+    batches = iterate_batches(sampler, cfg.batch_size, rng, prefetch=prefetch, pin_memory=on_cuda)
     with contextlib.closing(batches):  # stops the prefetch thread, even on an error
         for batch in batches:
             try:

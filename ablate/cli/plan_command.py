@@ -90,9 +90,13 @@ def plan(
 
 
 def _print_design(
-    study: StudySpec, wd: Workdir, effect: float | None, nodes: int | None, json_: bool,
+    study: StudySpec,
+    wd: Workdir,
+    effect: float | None,
+    nodes: int | None,
+    json_: bool,
     seed_correlation: float | None = None,
-) -> None:  # fmt: skip
+) -> None:
     from ablate.report.design import design_and_cost
 
     report, cost = design_and_cost(

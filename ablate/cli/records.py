@@ -65,9 +65,12 @@ def export(
         announce_study(study_or_spec, wd)
         with extends_anywhere(allow_extends_outside):
             done = export_study(
-                MlflowReader(wd.tracking_uri), study_or_spec, out, all_configs=all_configs,
+                MlflowReader(wd.tracking_uri),
+                study_or_spec,
+                out,
+                all_configs=all_configs,
                 checkpoints=checkpoints,
-            )  # fmt: skip
+            )
     w = done.written
     typer.echo(
         f"exported {w.runs} run(s) of study {done.study} to {w.path} "

@@ -54,9 +54,14 @@ def run(
         display.line(f"study [bold]{study.name}[/bold]: {len(runs)} runs, {where}")
         with display:
             outcome = run_study(
-                study, runs, wd, address=address, max_parallel=max_parallel,
-                retries=retries, progress=display,
-            )  # fmt: skip
+                study,
+                runs,
+                wd,
+                address=address,
+                max_parallel=max_parallel,
+                retries=retries,
+                progress=display,
+            )
     display.line(
         f"done in {outcome.seconds:.1f}s: {outcome.count('finished')} trained, "
         f"{outcome.count('cached')} cached, {outcome.count('failed')} failed"

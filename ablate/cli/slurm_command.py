@@ -66,12 +66,24 @@ def slurm(
         study = load_study_spec(spec, workdir, tracking_uri, set_, allow_extends_outside)
         wd = Workdir.resolve(workdir, tracking_uri, create=False)
         job = SlurmJob(
-            spec=spec, workdir=wd.root.resolve(), nodes=nodes, cpus_per_node=cpus_per_node,
-            gpus_per_node=gpus_per_node, time=time, partition=partition, account=account,
-            sbatch_args=tuple(sbatch_arg or ()), storage=storage, tracking_uri=tracking_uri,
-            overrides=tuple(set_ or ()), max_parallel=max_parallel, retries=retries,
-            signal_lead_s=signal_lead, requeue=requeue, name=f"ablate-{study.name}",
-        )  # fmt: skip
+            spec=spec,
+            workdir=wd.root.resolve(),
+            nodes=nodes,
+            cpus_per_node=cpus_per_node,
+            gpus_per_node=gpus_per_node,
+            time=time,
+            partition=partition,
+            account=account,
+            sbatch_args=tuple(sbatch_arg or ()),
+            storage=storage,
+            tracking_uri=tracking_uri,
+            overrides=tuple(set_ or ()),
+            max_parallel=max_parallel,
+            retries=retries,
+            signal_lead_s=signal_lead,
+            requeue=requeue,
+            name=f"ablate-{study.name}",
+        )
         if dry_run:
             typer.echo(batch_script(job), nl=False)
             return

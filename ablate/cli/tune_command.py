@@ -56,14 +56,22 @@ def tune(
         display = StudyProgress(0, enabled=progress and sys.stdout.isatty())
         with display:
             outcome = run_tune(
-                study, wd, trials=trials, address=address, max_parallel=max_parallel,
+                study,
+                wd,
+                trials=trials,
+                address=address,
+                max_parallel=max_parallel,
                 progress=display,
-            )  # fmt: skip
+            )
     rows = [
-        {"trial": t.number, "state": t.state, "value": t.value,
-         **{k.rsplit(".", 1)[-1]: v for k, v in t.params.items()}}
+        {
+            "trial": t.number,
+            "state": t.state,
+            "value": t.value,
+            **{k.rsplit(".", 1)[-1]: v for k, v in t.params.items()},
+        }
         for t in outcome.trials
-    ]  # fmt: skip
+    ]
     print_rows(rows, tuple(rows[0]) if rows else ("trial",), title=f"tuning study {study.name}")
     if outcome.best is not None:
         typer.echo(

@@ -99,10 +99,14 @@ class Estimate:
     def to_json(self) -> dict[str, Any]:
         r = _round1
         return {
-            "runs_to_train": self.runs, "cached_runs": self.cached, "slots": self.slots,
-            "wall_s": r(self.wall_s), "cpu_s": r(self.cpu_s),
-            "train_s": r(self.train_s), "eval_s": r(self.eval_s),
-        }  # fmt: skip
+            "runs_to_train": self.runs,
+            "cached_runs": self.cached,
+            "slots": self.slots,
+            "wall_s": r(self.wall_s),
+            "cpu_s": r(self.cpu_s),
+            "train_s": r(self.train_s),
+            "eval_s": r(self.eval_s),
+        }
 
 
 def _round1(x: float | None) -> float | None:
@@ -313,9 +317,10 @@ class CostReport:
             out.append(f"a {e} effect is out of reach of any number of seeds up to the limit")
         if self.blocked:
             alone = (
-                "out of reach" if self.seeds_independent is None
+                "out of reach"
+                if self.seeds_independent is None
                 else f"{self.seeds_independent} seed(s)"
-            )  # fmt: skip
+            )
             out.append(f"assuming independent seeds it needs {alone}")
         if self.by_episodes is not None:
             out.append(

@@ -193,11 +193,16 @@ def design_report(
     independent = 100 * delta_sd(design, a.independent())
     variants = [
         {"variant": v.name, "axis": v.axis}
-        | ({} if v.name == spec.baseline else {
-            "delta_half_width_pp": round(Z_95 * sd, 3),
-            "min_detectable_effect_pp": round((Z_95 + Z_80) * sd, 3)})
+        | (
+            {}
+            if v.name == spec.baseline
+            else {
+                "delta_half_width_pp": round(Z_95 * sd, 3),
+                "min_detectable_effect_pp": round((Z_95 + Z_80) * sd, 3),
+            }
+        )
         for v in spec.variants
-    ]  # fmt: skip
+    ]
     return DesignReport(
         spec.name,
         design,

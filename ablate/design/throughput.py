@@ -94,14 +94,20 @@ def eval_shape(
     shape: str, batch: int, threads: int, bench: BenchmarkSpec, tasks: Sequence[str]
 ) -> str:
     """Evaluation shape: the policy call at a batch of envs, and the tasks' simulators."""
-    return sha256_of({
-        "shape": shape, "batch": batch, "threads": threads,
-        "benchmark": bench.model_dump(mode="json"), "tasks": sorted(tasks),
-    })  # fmt: skip
+    return sha256_of(
+        {
+            "shape": shape,
+            "batch": batch,
+            "threads": threads,
+            "benchmark": bench.model_dump(mode="json"),
+            "tasks": sorted(tasks),
+        }
+    )
 
 
-def episode_lengths(bench: BenchmarkSpec, tasks: Sequence[str], data: DataSpec, data_dir: Path,
-                    memo: Lengths) -> list[int] | None:  # fmt: skip
+def episode_lengths(
+    bench: BenchmarkSpec, tasks: Sequence[str], data: DataSpec, data_dir: Path, memo: Lengths
+) -> list[int] | None:
     """The demos' episode lengths (cache or table), None when the benchmark cannot say."""
     from core_policy.envs import get_benchmark
 
@@ -115,10 +121,18 @@ def episode_lengths(bench: BenchmarkSpec, tasks: Sequence[str], data: DataSpec, 
 
 
 def shaped(
-    run_key: str, slot: str, policy: PolicyConfig, train: TrainConfig, eval_: EvalProtocol,
-    bench: BenchmarkSpec, tasks: Sequence[str], cpus: float, lengths: list[int], cached: bool,
+    run_key: str,
+    slot: str,
+    policy: PolicyConfig,
+    train: TrainConfig,
+    eval_: EvalProtocol,
+    bench: BenchmarkSpec,
+    tasks: Sequence[str],
+    cpus: float,
+    lengths: list[int],
+    cached: bool,
     gpus: float = 0.0,
-) -> Shaped:  # fmt: skip
+) -> Shaped:
     """A run's workload (see the module docstring) from its configs and its demos' lengths."""
     from core_policy.data import window_indices
 
@@ -157,10 +171,21 @@ def planned_work(
         lengths = episode_lengths(r.benchmark, r.tasks, r.data, data_dir, memo)
         if lengths is None:
             return None
-        out.append(shaped(
-            r.run_key, f"{r.variant}/{r.task}", r.policy, r.train, r.eval, r.benchmark,
-            r.tasks, r.resources.cpus, lengths, r.run_key in finished, r.resources.gpus,
-        ))  # fmt: skip
+        out.append(
+            shaped(
+                r.run_key,
+                f"{r.variant}/{r.task}",
+                r.policy,
+                r.train,
+                r.eval,
+                r.benchmark,
+                r.tasks,
+                r.resources.cpus,
+                lengths,
+                r.run_key in finished,
+                r.resources.gpus,
+            )
+        )
     return out
 
 
@@ -183,9 +208,9 @@ def measured_work(m: MeasuredRun, data_dir: Path, memo: Lengths) -> Shaped | Non
     return shaped(m.run_key, "", policy, train, eval_, bench, tasks, m.cpus or 1.0, lengths, True)
 
 
-def measured_rates(measured: list[MeasuredRun], data_dir: Path, memo: Lengths) -> tuple[
-    dict[str, float], dict[str, float], int, int
-]:  # fmt: skip
+def measured_rates(
+    measured: list[MeasuredRun], data_dir: Path, memo: Lengths
+) -> tuple[dict[str, float], dict[str, float], int, int]:
     """(thread-seconds per step by shape, seconds per slot-cycle by eval shape, runs used, of
     which how many did not record their CPUs)."""
     steps: dict[str, list[float]] = {}
@@ -228,10 +253,15 @@ class _Calibration:
         train = {"shape": w.shape, "threads": w.threads}
         call = {"policy": s.policy.model_dump(mode="json"), "batch": w.batch, "threads": w.threads}
         envs = [
-            {"benchmark": s.benchmark.model_dump(mode="json"), "task": t, "n_obs": h.n_obs,
-             "n_action": h.n_action, "seed": s.eval_seed}
+            {
+                "benchmark": s.benchmark.model_dump(mode="json"),
+                "task": t,
+                "n_obs": h.n_obs,
+                "n_action": h.n_action,
+                "seed": s.eval_seed,
+            }
             for t in s.tasks
-        ]  # fmt: skip
+        ]
         return train, call, envs
 
     def pending(self, s: Shaped) -> bool:
@@ -257,21 +287,33 @@ class _Calibration:
             "call", call, lambda: predict_seconds(s.policy, w.batch, w.threads)
         )
         env = [
-            self.cache.get_or_measure("env", e, lambda e=e: env_step_seconds(
-                s.benchmark.name, dict(s.benchmark.options), e["task"], h.n_obs, h.n_action,
-                s.eval_seed,
-            ))
+            self.cache.get_or_measure(
+                "env",
+                e,
+                lambda e=e: env_step_seconds(
+                    s.benchmark.name,
+                    dict(s.benchmark.options),
+                    e["task"],
+                    h.n_obs,
+                    h.n_action,
+                    s.eval_seed,
+                ),
+            )
             for e in envs
-        ]  # fmt: skip
+        ]
         if not any(env):  # no evaluator: the runs train without evaluating
             return 0.0
         return (predict / max(1, w.threads) + w.batch * h.n_action * sum(env) / len(env)) / w.batch
 
 
 def rates_for(
-    planned: list[Shaped], measured: list[MeasuredRun], data_dir: Path, memo: Lengths,
-    note: Callable[[str], None] | None = None, cache: Any = None,
-) -> tuple[Rates, str]:  # fmt: skip
+    planned: list[Shaped],
+    measured: list[MeasuredRun],
+    data_dir: Path,
+    memo: Lengths,
+    note: Callable[[str], None] | None = None,
+    cache: Any = None,
+) -> tuple[Rates, str]:
     """Rates for every shape of the plan (measured first, else calibrated here; GPU runs only
     from measurements: calibration times the CPU), and where they came from, in words."""
     from ablate.design.calibrate import CalibrationCache
@@ -325,11 +367,18 @@ def rates_for(
 
 
 def study_cost(
-    spec: StudySpec, runs: list[RunSpec], data_dir: Path, finished: set[str],
-    measured: list[MeasuredRun], design: Design, assumptions: Assumptions,
-    effect_pp: float | None = None, nodes: int | None = None,
-    note: Callable[[str], None] | None = None, cache: Any = None,
-) -> CostReport:  # fmt: skip
+    spec: StudySpec,
+    runs: list[RunSpec],
+    data_dir: Path,
+    finished: set[str],
+    measured: list[MeasuredRun],
+    design: Design,
+    assumptions: Assumptions,
+    effect_pp: float | None = None,
+    nodes: int | None = None,
+    note: Callable[[str], None] | None = None,
+    cache: Any = None,
+) -> CostReport:
     """The cost report of ``spec``'s design, and with ``effect_pp`` of the smallest designs that
     resolve it (``finished``: run keys FINISHED in the work directory; ``measured``: their
     timings, from ablate.tracking.timings)."""
@@ -352,11 +401,18 @@ def study_cost(
         return DesignCost(seeds, episodes, estimate(ws, rates, Cluster(here)), on)
 
     report = CostReport(
-        spec.name, here, nodes, design, costed(design.seeds, design.episodes, works), words,
-        unknown="" if works is not None else "the benchmark knows no episode lengths before "
+        spec.name,
+        here,
+        nodes,
+        design,
+        costed(design.seeds, design.episodes, works),
+        words,
+        unknown=""
+        if works is not None
+        else "the benchmark knows no episode lengths before "
         "its demos exist, so the optimizer steps are unknown",
         effect_pp=effect_pp,
-    )  # fmt: skip
+    )
     if works is not None and report.current is not None and report.current.here.missing:
         report.unknown = "no throughput for some shapes (GPU runs are not calibrated)"
     if effect_pp is None:

@@ -93,9 +93,12 @@ class StudyProgress:
             self._info[run.run_key] = {}
 
     def update(
-        self, run_key: str, epoch: int | None = None, loss: float | None = None,
+        self,
+        run_key: str,
+        epoch: int | None = None,
+        loss: float | None = None,
         success: float | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """New training metrics (epoch, loss) or a new evaluation (mean success) of a run."""
         task = self._runs.get(run_key)
         if task is None:
@@ -109,9 +112,11 @@ class StudyProgress:
 
 
 def print_rows(
-    rows: Sequence[dict[str, Any]], columns: Sequence[str], title: str = "",
+    rows: Sequence[dict[str, Any]],
+    columns: Sequence[str],
+    title: str = "",
     console: Console | None = None,
-) -> None:  # fmt: skip
+) -> None:
     """A plain rich table of dict rows (plan, status); statuses get their colour."""
     table = Table(title=title or None, show_lines=False)
     for col in columns:

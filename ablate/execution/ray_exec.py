@@ -39,10 +39,16 @@ class RayExecutor:
     """Trains a set of run keys on Ray; the caller owns the study-level MLflow state."""
 
     def __init__(
-        self, workdir: Workdir, tracker: Tracker, exp_id: str, parent_id: str,
-        existing: dict[tuple, Any], progress: StudyProgress, address: str | None = None,
+        self,
+        workdir: Workdir,
+        tracker: Tracker,
+        exp_id: str,
+        parent_id: str,
+        existing: dict[tuple, Any],
+        progress: StudyProgress,
+        address: str | None = None,
         monitor: RunMonitor | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.workdir, self.progress, self.address, self.monitor = (
             workdir,
             progress,
@@ -175,9 +181,7 @@ class RayExecutor:
             options.update(hook(run, item.attempt))
         return self.task.options(
             num_cpus=run.resources.cpus, num_gpus=run.resources.gpus, name=run.name, **options
-        ).remote(
-            run, self.workdir.run_location(run.run_key), str(self.workdir.data_dir), self.sink
-        )  # fmt: skip
+        ).remote(run, self.workdir.run_location(run.run_key), str(self.workdir.data_dir), self.sink)
 
     # ------------------------------------------------------------------ events
     def _drain(self, active: dict[Any, RunItem]) -> None:

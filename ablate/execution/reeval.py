@@ -87,9 +87,11 @@ def reevaluate(
         episodes = request.episodes or int(protocol["episodes"])
         seed = protocol["seeds"][0] if request.eval_seed is None else request.eval_seed
         cfg = EvalConfig(
-            episodes=episodes, seed=seed, max_steps=int(protocol["max_steps"]),
+            episodes=episodes,
+            seed=seed,
+            max_steps=int(protocol["max_steps"]),
             n_envs=min(int(protocol["n_envs"]), episodes),
-        )  # fmt: skip
+        )
         extra = ExtraEval("", run.run_id, run.name, run.run_key, epoch, seed)
         rows: list[dict[str, Any]] = []
         media_dir = tmp / "media"
@@ -101,9 +103,13 @@ def reevaluate(
             tape = EpisodeRecorder(task, request.record, media_dir, prefix="eval-")
             try:
                 records = evaluate(
-                    evaluator, policy, cfg, task_id=trained.index(task) if embedded else None,
-                    progress=progress, observer=tape if request.record else None,
-                )  # fmt: skip
+                    evaluator,
+                    policy,
+                    cfg,
+                    task_id=trained.index(task) if embedded else None,
+                    progress=progress,
+                    observer=tape if request.record else None,
+                )
             finally:
                 evaluator.close()
             extra.outcomes[task] = (sum(r.success for r in records), len(records))

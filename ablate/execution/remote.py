@@ -31,9 +31,13 @@ def execute_remote(run: RunSpec, run_dir: str, cache_dir: str, sink: Any) -> Run
     try:
         device = run_device(run.resources.gpus)
         return run_one(
-            run, run_dir=run_dir, cache_dir=Path(cache_dir), cpus=cpus, device=device,
+            run,
+            run_dir=run_dir,
+            cache_dir=Path(cache_dir),
+            cpus=cpus,
+            device=device,
             emit=sink.put.remote,
-        )  # fmt: skip
+        )
     finally:
         ray.get(sink.put.remote({"type": "flushed", "run_key": run.run_key}))
 

@@ -50,9 +50,15 @@ class RunRecorder:
     """Records the runs of one study's invocation; the caller owns the study-level state."""
 
     def __init__(
-        self, workdir: Workdir, tracker: Tracker, exp_id: str, parent_id: str,
-        existing: dict[tuple, Any], progress: StudyProgress, monitor: RunMonitor | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        workdir: Workdir,
+        tracker: Tracker,
+        exp_id: str,
+        parent_id: str,
+        existing: dict[tuple, Any],
+        progress: StudyProgress,
+        monitor: RunMonitor | None = None,
+    ) -> None:
         self.workdir, self.tracker, self.progress = workdir, tracker, progress
         self.exp_id, self.parent_id, self.existing = exp_id, parent_id, existing
         self.monitor = monitor

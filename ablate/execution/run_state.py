@@ -149,8 +149,9 @@ def _download(state: RunState) -> None:
         got = store.read(JOURNAL)
         data, state.journal_etag = got if got is not None else (b"", None)
         state.journal_path.write_bytes(data)
-        state.journal.append({"type": "holder", "step": 0, "token": state.token,
-                              "host": socket.gethostname()})  # fmt: skip
+        state.journal.append(
+            {"type": "holder", "step": 0, "token": state.token, "host": socket.gethostname()}
+        )
         state.lease.check()
         try:
             state.journal_etag = store.write(

@@ -55,10 +55,17 @@ def plan_rows(spec: StudySpec, runs: list[RunSpec], workdir: Workdir) -> list[di
     else:
         statuses = ["pending"] * len(runs)
     return [
-        {"variant": r.variant, "axis": r.axis, "task": r.task, "seed": r.seed,
-         "params": r.params, "run_key": r.run_key, "status": s}
+        {
+            "variant": r.variant,
+            "axis": r.axis,
+            "task": r.task,
+            "seed": r.seed,
+            "params": r.params,
+            "run_key": r.run_key,
+            "status": s,
+        }
         for r, s in zip(runs, statuses, strict=True)
-    ]  # fmt: skip
+    ]
 
 
 @dataclass

@@ -101,10 +101,15 @@ def run_one(
 
     started = time.time()
     send = emit or (lambda event: None)
-    send({
-        "type": "started", "run_key": run.run_key, "host": socket.gethostname(), "t": started,
-        "environment": run_environment(),
-    })  # fmt: skip
+    send(
+        {
+            "type": "started",
+            "run_key": run.run_key,
+            "host": socket.gethostname(),
+            "t": started,
+            "environment": run_environment(),
+        }
+    )
     torch.set_num_threads(max(1, cpus))
     train_cfg = TrainConfig.model_validate({**run.train.model_dump(), "num_threads": max(1, cpus)})
     bench = get_benchmark(run.benchmark.name, **run.benchmark.options)
@@ -115,9 +120,12 @@ def run_one(
             send({"type": "recovered", "run_key": run.run_key, "note": state.recovery})
         with phases.timed("demos"):
             dataset = bench.make_dataset(
-                list(run.tasks), run.data.demos, run.data.seed, node_cache(cache_dir),
+                list(run.tasks),
+                run.data.demos,
+                run.data.seed,
+                node_cache(cache_dir),
                 progress=False,
-            )  # fmt: skip
+            )
         evaluation = _Evaluation(run, bench, state, last_epoch=train_cfg.epochs)
         evaluation.probe = MechanismProbe(run.policy, train_cfg, dataset.path, run.seed)
         journal = Journal(state.journal_path)
@@ -128,11 +136,18 @@ def run_one(
         succeeded = False
         try:
             result = train(
-                run.policy, train_cfg, dataset.path, checkpoint_dir=state.dir, log=session.log,
-                on_epoch_end=session.on_epoch_end, device=device,
-                checkpoint_every=run.eval.every_epochs, on_checkpoint=state.on_checkpoint,
-                record_checkpoint=state.record_checkpoint, on_resume=session.on_resume,
-            )  # fmt: skip
+                run.policy,
+                train_cfg,
+                dataset.path,
+                checkpoint_dir=state.dir,
+                log=session.log,
+                on_epoch_end=session.on_epoch_end,
+                device=device,
+                checkpoint_every=run.eval.every_epochs,
+                on_checkpoint=state.on_checkpoint,
+                record_checkpoint=state.record_checkpoint,
+                on_resume=session.on_resume,
+            )
             succeeded = True
         finally:
             session.evaluator.close(succeeded)
@@ -176,9 +191,13 @@ class _Session:
     """
 
     def __init__(
-        self, run: RunSpec, journal: Journal, send: Emit, evaluator: _Evaluation,
+        self,
+        run: RunSpec,
+        journal: Journal,
+        send: Emit,
+        evaluator: _Evaluation,
         synced: Callable[[], None] = lambda: None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.run, self.journal, self.send, self.evaluator = run, journal, send, evaluator
         self.synced = synced  # makes the journal durable in storage (object stores)
         self.resumed: int | None = None

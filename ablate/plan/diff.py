@@ -52,8 +52,10 @@ class VariantDiff:
 
     def rows(self) -> list[dict[str, str]]:
         """One row per differing key: {"key", a's name, b's name} (values as text)."""
-        return [{"key": c.key, self.a: format_value(c.a), self.b: format_value(c.b)}
-                for c in self.changes]  # fmt: skip
+        return [
+            {"key": c.key, self.a: format_value(c.a), self.b: format_value(c.b)}
+            for c in self.changes
+        ]
 
     def params_line(self) -> str:
         """'parameters: dp3 2,193,316, ours 2,941,508 (+748,192, +34.1%)'."""

@@ -74,9 +74,15 @@ class RunSpec(BaseModel):
     def identity(self) -> dict[str, Any]:
         """Everything the run key hashes (also logged as the run's config.yaml)."""
         return identity(
-            self.benchmark, self.tasks, self.data, self.dataset_digest,
-            self.policy, self.train, self.eval, self.seed,
-        )  # fmt: skip
+            self.benchmark,
+            self.tasks,
+            self.data,
+            self.dataset_digest,
+            self.policy,
+            self.train,
+            self.eval,
+            self.seed,
+        )
 
 
 def dataset_digest(bench: BenchmarkSpec, tasks: tuple[str, ...], data: DataSpec) -> str:

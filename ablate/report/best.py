@@ -78,8 +78,10 @@ class ResolvedBest:
         for row in rows:
             sections.setdefault(row.axis, []).append(row)
         for section in sections.values():
-            cells = {str(i): Cell(r.success.mean, missing_tasks=r.success.missing_tasks)
-                     for i, r in enumerate(section)}  # fmt: skip
+            cells = {
+                str(i): Cell(r.success.mean, missing_tasks=r.success.missing_tasks)
+                for i, r in enumerate(section)
+            }
             labels = {str(i): r.info.label for i, r in enumerate(section)}
             shown = {k: c for k, c in cells.items() if c.mean is not None and not c.missing_tasks}
             top = max((round_half_up(c.mean, digits) for c in shown.values()), default=None)

@@ -40,13 +40,8 @@ from ablate.report.model import Evidence, ReportOptions, StudyReport
 from ablate.report.preflight import check_rule, check_store, parse_formats
 from ablate.report.provenance import write_provenance
 from ablate.report.seed_variance import without_blocks
-from ablate.report.summary import (
-    ColumnInfo,
-    build_summary,
-    summary_csv,
-    summary_latex,
-    summary_markdown,
-)
+from ablate.report.summary import ColumnInfo, build_summary
+from ablate.report.summary_tables import summary_csv, summary_latex, summary_markdown
 from ablate.report.tables import (
     build_per_task_table,
     per_task_csv,
@@ -142,9 +137,12 @@ def build_report(
     # An explicit spec wins over the parent run's tags: the rule is not part of run identity,
     # so editing it in the spec and re-reporting must take effect.
     info = presented(
-        info, hints, checkpoint_rule=options.checkpoint, baseline=options.baseline,
+        info,
+        hints,
+        checkpoint_rule=options.checkpoint,
+        baseline=options.baseline,
         method=options.method,
-    )  # fmt: skip
+    )
     rule = CheckpointRule.parse(info.checkpoint_rule or None)
     tasks = list(dict.fromkeys([*scope.tasks, *study_tasks(records)]))  # planned ones first
     categories = resolve_categories(tasks, info.benchmark, info.reference_categories)
@@ -168,18 +166,26 @@ def build_report(
     if options.independent_seeds:
         seed_variance = without_blocks(seed_variance)
     posterior = Posterior(
-        evidence, list(categories), best_k(rule), seed_variance, categories,
-        resample_tasks=options.resample_tasks, reps=options.reps,
-    )  # fmt: skip
+        evidence,
+        list(categories),
+        best_k(rule),
+        seed_variance,
+        categories,
+        resample_tasks=options.resample_tasks,
+        reps=options.reps,
+    )
     intervals = _single_run_intervals(evidence, best_k(rule), options.reps)
     table = build_per_task_table(selected, list(columns), categories, options.digits, intervals)
     summary = build_summary(
         selected, columns, categories, base_label, method_label, posterior, options.digits
     )
     status = (
-        "unplanned" if scope.planned is None or scope.all_configs
-        else "interim" if scope.unfinished else "complete"
-    )  # fmt: skip
+        "unplanned"
+        if scope.planned is None or scope.all_configs
+        else "interim"
+        if scope.unfinished
+        else "complete"
+    )
     table.study_status = summary.study_status = status
     best = ResolvedBest(posterior)  # bold only what is resolved
     best.mark_table(table)
@@ -187,9 +193,20 @@ def build_report(
     summary.checkpoint = str(rule)
     missing = missing_lines(records, selected, columns, list(categories), rule, scope.absent)
     report = StudyReport(
-        study, info, rule, tidy, selected, columns, categories, table, summary, posterior,
-        missing, scope, records,
-    )  # fmt: skip
+        study,
+        info,
+        rule,
+        tidy,
+        selected,
+        columns,
+        categories,
+        table,
+        summary,
+        posterior,
+        missing,
+        scope,
+        records,
+    )
     write_captions(report, base_label, interim_notes(candidates), options.reps)
     return report
 
@@ -232,7 +249,7 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
         sections = [(axis, [r.info.label for r in rows]) for axis, rows in s.sections()]
         fig = checkpoint_figure(
             report.tidy, sections, _curve_title(report), s.baseline, s.method, note
-        )  # fmt: skip
+        )
         paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)
     spec = report.scope.spec if report.scope is not None else None
     return paths + write_changes(spec, report.summary.method, out_dir, options.formats)

@@ -31,9 +31,10 @@ def _span(values: Sequence[int]) -> str:
 
 def _statuses(records, label: str, tasks) -> str:
     counts = Counter(
-        r.status for r in records if label_of(r.variant, r.imported) == label
-        and (r.task == vocab.MIXED or r.task in tasks)
-    )  # fmt: skip
+        r.status
+        for r in records
+        if label_of(r.variant, r.imported) == label and (r.task == vocab.MIXED or r.task in tasks)
+    )
     return ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "no runs"
 
 

@@ -130,7 +130,15 @@ def design_and_cost(
     report = design_report_in(spec, wd, effect_pp, seed_corr)
     finished, measured = finished_runs(wd)
     cost = study_cost(
-        spec, plan(spec), wd.data_dir, finished, measured, report.design, report.assumptions,
-        effect_pp, nodes, note=note,
-    )  # fmt: skip
+        spec,
+        plan(spec),
+        wd.data_dir,
+        finished,
+        measured,
+        report.design,
+        report.assumptions,
+        effect_pp,
+        nodes,
+        note=note,
+    )
     return report, cost

@@ -55,9 +55,13 @@ def ablation_figure(summary: Summary, note: str | None = None) -> Figure:
     fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN * (1.8 if with_delta else 1)), layout="constrained")
     ratios = [max(len(p), 2) for _, p in panels]
     grid = fig.subplots(
-        2 if with_delta else 1, len(panels), sharey="row", sharex="col", squeeze=False,
+        2 if with_delta else 1,
+        len(panels),
+        sharey="row",
+        sharex="col",
+        squeeze=False,
         gridspec_kw={"width_ratios": ratios},
-    )  # fmt: skip
+    )
     refs = {r.role: r for _, rows in sections for r in rows if r.role in ("baseline", "method")}
     for ax, (axis, points) in zip(grid[0], panels, strict=True):
         for role, style in (("baseline", BASELINE_STYLE), ("method", METHOD_STYLE)):
@@ -91,9 +95,13 @@ def ablation_figure(summary: Summary, note: str | None = None) -> Figure:
     handles, labels = grid[0][0].get_legend_handles_labels()
     if handles:  # above the panels, so it never hides a point or an interval
         fig.legend(
-            handles, labels, loc="outside upper center", ncols=len(handles), frameon=False,
+            handles,
+            labels,
+            loc="outside upper center",
+            ncols=len(handles),
+            frameon=False,
             fontsize=SMALL,
-        )  # fmt: skip
+        )
     if note:
         interim = any(getattr(r, "interim", False) for _, rows in panels for r in rows)
         grey = "\ngrey: an unfinished run's latest evaluation (‡ in the tables)" if interim else ""
@@ -105,9 +113,13 @@ def _point(ax, x: int, ci, row, filled: bool) -> None:
     """A point with its 95% interval (percent); 'missing' where there is no estimate."""
     if not np.isfinite(ci.point):
         ax.annotate(
-            "no result", (x, 0.03), xycoords=("data", "axes fraction"), ha="center",
-            fontsize=6, color="0.5",
-        )  # fmt: skip
+            "no result",
+            (x, 0.03),
+            xycoords=("data", "axes fraction"),
+            ha="center",
+            fontsize=6,
+            color="0.5",
+        )
         return
     y = 100 * ci.point
     err = [[y - 100 * ci.low], [100 * ci.high - y]] if np.isfinite(ci.low) else None
@@ -116,9 +128,16 @@ def _point(ax, x: int, ci, row, filled: bool) -> None:
         "0.6" if getattr(row, "interim", False) else "tab:red" if row.role == "method" else "black"
     )
     ax.errorbar(
-        x, y, yerr=err, fmt="D" if row.info.imported else "o", markersize=4, capsize=2,
-        color=color, markerfacecolor=None if filled else "white", zorder=3,
-    )  # fmt: skip
+        x,
+        y,
+        yerr=err,
+        fmt="D" if row.info.imported else "o",
+        markersize=4,
+        capsize=2,
+        color=color,
+        markerfacecolor=None if filled else "white",
+        zorder=3,
+    )
 
 
 def checkpoint_figure(
@@ -136,8 +155,20 @@ def checkpoint_figure(
     (an interim study's progress) is printed in red under the title, on the figure itself."""
     measured = tidy[~tidy["imported"].astype(bool)] if not tidy.empty else tidy
     labels = list(dict.fromkeys(lab for _, labs in sections for lab in labs))
-    cycle = iter(c for c in ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown",
-                             "tab:pink", "tab:olive", "tab:cyan") * 4)  # fmt: skip
+    cycle = iter(
+        c
+        for c in (
+            "tab:blue",
+            "tab:orange",
+            "tab:green",
+            "tab:purple",
+            "tab:brown",
+            "tab:pink",
+            "tab:olive",
+            "tab:cyan",
+        )
+        * 4
+    )
     colors = {
         lab: "0.35" if lab == baseline else "tab:red" if lab == method else next(cycle)
         for lab in labels
@@ -169,9 +200,15 @@ def checkpoint_figure(
         fig.suptitle(title, fontsize=FONT)
     if note:
         axes[0].annotate(
-            note, (0.0, 1.0), xycoords="figure fraction", xytext=(4, -4),
-            textcoords="offset points", va="top", fontsize=SMALL, color="tab:red",
-        )  # fmt: skip
+            note,
+            (0.0, 1.0),
+            xycoords="figure fraction",
+            xytext=(4, -4),
+            textcoords="offset points",
+            va="top",
+            fontsize=SMALL,
+            color="tab:red",
+        )
     return fig
 
 
@@ -179,9 +216,13 @@ def shared_legend(fig: Figure, handles: dict[str, object]) -> None:
     """One legend for every panel, below them (a variant keeps its colour in each panel)."""
     if handles:
         fig.legend(
-            list(handles.values()), list(handles), loc="outside lower center",
-            ncols=min(len(handles), 6), frameon=False, fontsize=SMALL,
-        )  # fmt: skip
+            list(handles.values()),
+            list(handles),
+            loc="outside lower center",
+            ncols=min(len(handles), 6),
+            frameon=False,
+            fontsize=SMALL,
+        )
 
 
 def save(

@@ -45,10 +45,13 @@ def mechanism_figure(reader: StudyReader, report: StudyReport, path: Path) -> Pa
     order = [label for label in report.columns if not report.columns[label].imported]
     others = iter(_PALETTE * 4)
     colors = {
-        label: "0.35" if label == summary.baseline else "tab:red"
-        if label == summary.method else next(others)
+        label: "0.35"
+        if label == summary.baseline
+        else "tab:red"
+        if label == summary.method
+        else next(others)
         for label in order
-    }  # fmt: skip
+    }
     fig = Figure(figsize=(WIDTH_IN, HEIGHT_IN), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(CURVES)))
     handles: dict[str, object] = {}

@@ -79,14 +79,19 @@ def attempts(reader: StudyReader, runs: list[vocab.RunRecord]) -> dict[str, Any]
         counts[str(n)] = counts.get(str(n), 0) + 1
         if n > 1:
             per = sorted(
-                (p.step, p.value) for p in reader.metric_history(run)
+                (p.step, p.value)
+                for p in reader.metric_history(run)
                 if p.key == vocab.METRIC_ATTEMPT_SECONDS
-            )  # fmt: skip
-            retried.append({
-                "run": run.name or run.run_key, "run_key": run.run_key, "attempts": n,
-                "attempt_s": [round(v, 1) for _, v in per],
-                "run_s": _round(run.metrics.get(vocab.METRIC_RUN_SECONDS)),
-            })  # fmt: skip
+            )
+            retried.append(
+                {
+                    "run": run.name or run.run_key,
+                    "run_key": run.run_key,
+                    "attempts": n,
+                    "attempt_s": [round(v, 1) for _, v in per],
+                    "run_s": _round(run.metrics.get(vocab.METRIC_RUN_SECONDS)),
+                }
+            )
     return {"count": dict(sorted(counts.items(), key=lambda kv: int(kv[0]))), "retried": retried}
 
 
@@ -169,7 +174,9 @@ def provenance(
         "environment": {k: os.environ[k] for k in ENV_KEYS if k in os.environ},
         "tracking_uri": source.location if source.kind == "mlflow" else None,
         "read_from": {"kind": source.kind, "location": source.location, **source.details},
-        "records": None if evidence is None else {
+        "records": None
+        if evidence is None
+        else {
             "path": evidence.path.name,
             "manifest_sha256": evidence.manifest_sha256,
             "runs": evidence.runs,
@@ -200,11 +207,17 @@ def provenance(
             "seeds": sorted(int(s) for s in set(measured["seed"])),
             "episodes_per_evaluation": int(measured["episodes"].max()) if len(measured) else 0,
         },
-        "report_options": None if options is None else {
-            "reps": options.reps, "seed_sd": options.seed_sd, "digits": options.digits,
-            "resample_tasks": options.resample_tasks, "all_configs": options.all_configs,
+        "report_options": None
+        if options is None
+        else {
+            "reps": options.reps,
+            "seed_sd": options.seed_sd,
+            "digits": options.digits,
+            "resample_tasks": options.resample_tasks,
+            "all_configs": options.all_configs,
             "independent_seeds": options.independent_seeds,
-            "checkpoint": options.checkpoint, "baseline": options.baseline,
+            "checkpoint": options.checkpoint,
+            "baseline": options.baseline,
             "method": options.method,
         },
         "wall_time": {
@@ -213,7 +226,7 @@ def provenance(
             "runs_total_s": round(sum(s for s in run_seconds if s is not None), 1),
         },
         "machine": machine_info(),
-    }  # fmt: skip
+    }
     return redact_all(record)
 
 

@@ -151,10 +151,12 @@ def run_draws(
     if weights is None or not run.has_outcomes:
         reps = weights.shape[0] if weights is not None else 1
         rates = np.stack(
-            [rng.beta(e.successes + JEFFREYS, e.episodes - e.successes + JEFFREYS, reps)
-             for e in run.evaluations],
+            [
+                rng.beta(e.successes + JEFFREYS, e.episodes - e.successes + JEFFREYS, reps)
+                for e in run.evaluations
+            ],
             axis=1,
-        )  # fmt: skip
+        )
     else:
         index = {s: j for j, s in enumerate(states)}
         y = np.zeros((len(run.evaluations), len(states)))  # (E, n) outcomes

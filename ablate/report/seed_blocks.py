@@ -160,10 +160,15 @@ def _noise(outcomes: dict[tuple[str, int], np.ndarray]) -> float | None:
         return None
     m = table.mean
     resid = (
-        table - m(axis=2, keepdims=True) - m(axis=1, keepdims=True) - m(axis=0, keepdims=True)
-        + m(axis=(1, 2), keepdims=True) + m(axis=(0, 2), keepdims=True)
-        + m(axis=(0, 1), keepdims=True) - m()
-    )  # fmt: skip
+        table
+        - m(axis=2, keepdims=True)
+        - m(axis=1, keepdims=True)
+        - m(axis=0, keepdims=True)
+        + m(axis=(1, 2), keepdims=True)
+        + m(axis=(0, 2), keepdims=True)
+        + m(axis=(0, 1), keepdims=True)
+        - m()
+    )
     ms = float((resid**2).sum()) / ((v - 1) * (s - 1) * (n - 1))
     return ms / n
 

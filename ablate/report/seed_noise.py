@@ -24,8 +24,11 @@ class SeedNoise:
 
     def __init__(self, seed_variance: SeedVariance, reps: int, n_tasks: int, stream: Stream):
         self.seed_variance, self.reps, self.n_tasks, self._stream = (
-            seed_variance, reps, n_tasks, stream,
-        )  # fmt: skip
+            seed_variance,
+            reps,
+            n_tasks,
+            stream,
+        )
         self._split_cache: dict[str, tuple[np.ndarray, ...]] = {}
         self._z_cache: dict[tuple[str, ...], np.ndarray] = {}
 
@@ -47,9 +50,11 @@ class SeedNoise:
                 self.reps, rng, self.n_tasks, label, (shared, specific)
             )
             self._split_cache[label] = (
-                np.maximum(shared - i_shared, 0.0), np.maximum(specific - i_specific, 0.0),
-                i_shared, i_specific,
-            )  # fmt: skip
+                np.maximum(shared - i_shared, 0.0),
+                np.maximum(specific - i_specific, 0.0),
+                i_shared,
+                i_specific,
+            )
         return self._split_cache[label]
 
     def _z(self, *names: str) -> np.ndarray:

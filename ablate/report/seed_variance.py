@@ -81,9 +81,10 @@ class SeedVariance:
             ) + self.describe_blocks()
         n = self.cell.parts
         by = (
-            "by policy: one per seed and variant, mixed training" if self.mixed
+            "by policy: one per seed and variant, mixed training"
+            if self.mixed
             else f"pooled over {n} cell{'' if n == 1 else 's'} (variant × task)"
-        )  # fmt: skip
+        )
         text = f"seed-to-seed SD estimated at {100 * self.sd:.1f} pp ({self.df} df {by})"
         if self.policy is not None:
             text += f"; {100 * np.sqrt(self.policy.value):.1f} pp for a policy's mean over tasks"
@@ -107,9 +108,10 @@ class SeedVariance:
         level = self.blocks.level if self.blocks is not None else None
         if level is None:
             why = (
-                "--independent-seeds" if self.independent
+                "--independent-seeds"
+                if self.independent
                 else "the seed x variant interaction is not observable here"
-            )  # fmt: skip
+            )
             return (
                 f"; variants of one seed are assumed to share no seed effect ({why}), so each "
                 f"Δ keeps both variants' whole seed variance"
@@ -127,9 +129,13 @@ class SeedVariance:
         return text
 
     def interaction_draws(
-        self, reps: int, rng: np.random.Generator, tasks: int, label: str,
+        self,
+        reps: int,
+        rng: np.random.Generator,
+        tasks: int,
+        label: str,
         totals: tuple[np.ndarray, np.ndarray],
-    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(shared, task-specific) seed x variant interaction variance per replicate for
         ``label``: all of the seed variance (``totals``) when it is not observable. Drawn from
         its own estimate and never capped by the whole variance's draws (two noisy estimates
@@ -149,8 +155,9 @@ class SeedVariance:
         # policies, and independent draws would often invent a task-specific part.
         cell = (
             np.maximum(blocks.cell.ms * own.df / chi2 - blocks.cell.noise, 0.0)
-            if blocks.cell is not None else drawn
-        )  # fmt: skip
+            if blocks.cell is not None
+            else drawn
+        )
         t = max(tasks, 2)
         specific = np.minimum(np.maximum(cell - drawn, 0.0) * t / (t - 1), t * drawn)
         return np.maximum(drawn - specific / t, 0.0), specific
@@ -215,9 +222,11 @@ def _pool(parts: list[tuple[float, float, int]]) -> VarianceEstimate | None:
     if df == 0:
         return None
     return VarianceEstimate(
-        sum(b * d for b, _, d in parts) / df, sum(e * d for _, e, d in parts) / df, df,
+        sum(b * d for b, _, d in parts) / df,
+        sum(e * d for _, e, d in parts) / df,
+        df,
         sum(1 for _, _, d in parts if d),
-    )  # fmt: skip
+    )
 
 
 def _measured(runs) -> list[RunEvidence]:

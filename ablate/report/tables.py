@@ -221,14 +221,21 @@ def per_task_csv(table: PerTaskTable) -> str:
             v
             for cell in cells
             for v in (
-                machine_number(cell.std), machine_number(cell.low), machine_number(cell.high),
+                machine_number(cell.std),
+                machine_number(cell.low),
+                machine_number(cell.high),
                 str(cell.interim).lower() if cell.mean is not None else "",
             )
-        ]  # fmt: skip
+        ]
         writer.writerow(
-            [row.category, row.task, *(machine_number(c.mean) for c in cells), *details,
-             table.study_status]
-        )  # fmt: skip
+            [
+                row.category,
+                row.task,
+                *(machine_number(c.mean) for c in cells),
+                *details,
+                table.study_status,
+            ]
+        )
     return buf.getvalue()
 
 

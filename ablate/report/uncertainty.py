@@ -158,11 +158,14 @@ class Posterior:
             return None
         states, weights = self._states[task]
         draws = np.stack(
-            [run_draws(r, self.best_k, weights, states,
-                       self._rng("run", label, task, str(r.seed)))
-             for r in runs],
+            [
+                run_draws(
+                    r, self.best_k, weights, states, self._rng("run", label, task, str(r.seed))
+                )
+                for r in runs
+            ],
             axis=1,
-        )  # fmt: skip
+        )
         if any(r.fixed is None for r in runs):
             # Not clipped to [0, 1]: clipping a replicate truncates the seed noise of
             # cells near 0 or 1 and under-covers; interval ends are clamped instead.

@@ -163,15 +163,20 @@ def _stamp_rollouts(report_dir: Path) -> Path | None:
     summary = report_dir / "summary.csv"
     variants = (
         dict.fromkeys(r["variant"] for r in csv.DictReader(summary.open(encoding="utf-8")))
-        if summary.is_file() else {}
-    )  # fmt: skip
+        if summary.is_file()
+        else {}
+    )
     absent = [v for v in variants if v not in listed]
     note = (
         f"{MARK} the videos were MLflow artifacts in the work directory that was lost with its "
         f"machine, so they are named here but cannot be opened."
-        + (f" Not listed: {', '.join(absent)} (runs copied from another study, whose videos "
-           f"the copy did not carry at the time)." if absent else "")
-    )  # fmt: skip
+        + (
+            f" Not listed: {', '.join(absent)} (runs copied from another study, whose videos "
+            f"the copy did not carry at the time)."
+            if absent
+            else ""
+        )
+    )
     head, sep, rest = text.partition("\n\n")
     path.write_text(f"{head}{sep}{note}\n\n{rest}", encoding="utf-8")
     return path

@@ -230,9 +230,13 @@ def _expand_one(
         taken[name] = f"{KEY}[{i}]"
         described = ", ".join(f"{p}={v!r}" for p, v in point.items())
         variants.append(
-            {"name": name, "axis": sweep.axis, "diff": point_to_diff(point),
-             "description": sweep.description or f"sweep: {described}"}
-        )  # fmt: skip
+            {
+                "name": name,
+                "axis": sweep.axis,
+                "diff": point_to_diff(point),
+                "description": sweep.description or f"sweep: {described}",
+            }
+        )
     return issues, variants
 
 

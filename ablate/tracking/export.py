@@ -73,9 +73,14 @@ def export_study(
         raise ReportError(f"study {study!r} has no finished runs of this configuration to export")
     target = out or default_report_dir(study) / RECORDS_DIR
     written = write_bundle(
-        reader, presented(info, hints), finished, target, plan=plan_of(scope),
-        spec_text=spec_text_of(reader, scope, hints, info), checkpoints=checkpoints,
-    )  # fmt: skip
+        reader,
+        presented(info, hints),
+        finished,
+        target,
+        plan=plan_of(scope),
+        spec_text=spec_text_of(reader, scope, hints, info),
+        checkpoints=checkpoints,
+    )
     unfinished = sum(1 for r in kept if not r.imported and r.status != "FINISHED")
     unfinished += len(scope.absent)
     return Exported(study, written, unfinished)

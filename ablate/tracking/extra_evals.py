@@ -48,9 +48,13 @@ def load_extra_evals(tracking_uri: str, study: str) -> list[ExtraEval]:
         tags = run.data.tags
         name = f"{tags[vocab.TAG_VARIANT]}/{tags[vocab.TAG_TASK]}/s{tags[vocab.TAG_SEED]}"  # RunSpec.name
         extra = ExtraEval(
-            run.info.run_id, tags[vocab.TAG_EVAL_OF], name, tags[vocab.TAG_RUN_KEY],
-            int(tags[vocab.TAG_EVAL_EPOCH]), int(tags[vocab.TAG_EVAL_SEED]),
-        )  # fmt: skip
+            run.info.run_id,
+            tags[vocab.TAG_EVAL_OF],
+            name,
+            tags[vocab.TAG_RUN_KEY],
+            int(tags[vocab.TAG_EVAL_EPOCH]),
+            int(tags[vocab.TAG_EVAL_SEED]),
+        )
         with tempfile.TemporaryDirectory() as tmp:
             for row in read_episode_rows(client, run.info.run_id, tmp, run.info.artifact_uri):
                 k, n = extra.outcomes.get(row["task"], (0, 0))

@@ -127,8 +127,9 @@ class Scope:
             if len(keys) < 2:
                 continue
             newest = {k: max(r.start_time or 0 for r in by_config[(variant, k)]) for k in keys}
-            planned = [k for k in keys if any(r.run_key in planned_keys
-                                             for r in by_config[(variant, k)])]  # fmt: skip
+            planned = [
+                k for k in keys if any(r.run_key in planned_keys for r in by_config[(variant, k)])
+            ]
             primary = planned[0] if planned else max(keys, key=lambda k: newest[k])
             ref = by_config[(variant, primary)][-1].config
             for k in keys:
@@ -259,9 +260,15 @@ def resolve_scope(
     if kept is not None:  # records: the plan they were exported under, at its code version
         digest = vocab.spec_digest(recorded) if recorded is not None else None
         return Scope(
-            study, "records", kept.description, list(kept.planned), list(kept.tasks), digest,
-            all_configs, spec=recorded,
-        )  # fmt: skip
+            study,
+            "records",
+            kept.description,
+            list(kept.planned),
+            list(kept.tasks),
+            digest,
+            all_configs,
+            spec=recorded,
+        )
     if recorded is not None:
         try:
             planned, tasks = _planned(recorded)

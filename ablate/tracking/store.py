@@ -81,9 +81,10 @@ def get_or_create_experiment(
     if exp is None:
         try:
             return client.create_experiment(
-                study, artifact_location=artifact_location,
+                study,
+                artifact_location=artifact_location,
                 tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND},
-            )  # fmt: skip
+            )
         except MlflowException as e:
             if e.error_code != "RESOURCE_ALREADY_EXISTS":
                 raise

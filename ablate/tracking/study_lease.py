@@ -180,9 +180,13 @@ class StudyLease:
     before every write, :meth:`release`. Use as a context manager."""
 
     def __init__(
-        self, client: MlflowClient, study: str, exp_id: str, workdir: Path,
+        self,
+        client: MlflowClient,
+        study: str,
+        exp_id: str,
+        workdir: Path,
         ttl_s: float | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.client, self.study, self.exp_id, self.workdir = client, study, exp_id, workdir
         self.ttl_s = ttl_s or lease_ttl()
         self.holder: Holder | None = None
@@ -206,9 +210,16 @@ class StudyLease:
             started = time.monotonic()
             now = time.time()
             me = Holder(
-                generation, uuid.uuid4().hex, socket.gethostname(), machine_id(), os.getpid(),
-                str(self.workdir), now, now, self.ttl_s,
-            )  # fmt: skip
+                generation,
+                uuid.uuid4().hex,
+                socket.gethostname(),
+                machine_id(),
+                os.getpid(),
+                str(self.workdir),
+                now,
+                now,
+                self.ttl_s,
+            )
             try:
                 claim = self.client.create_experiment(
                     claim_name(self.study, generation), tags={CLAIM_TAG: me.to_json()}
@@ -224,8 +235,11 @@ class StudyLease:
                 if key.startswith(TAG_PREFIX) and key != TAG_PREFIX + str(generation):
                     self.client.delete_experiment_tag(self.exp_id, key)
             if current is not None and not current.released:
-                log.warning("took over study %r from a driver that stopped: %s", self.study,
-                            current.describe())  # fmt: skip
+                log.warning(
+                    "took over study %r from a driver that stopped: %s",
+                    self.study,
+                    current.describe(),
+                )
             return me
         raise StudyBusyError(f"study {self.study!r}: other drivers keep claiming it; try again")
 
@@ -295,5 +309,6 @@ class StudyLease:
     def _lose(self, why: str) -> None:
         if self._lost is None:
             self._lost = why
-            log.warning("study %r: lease lost (%s); this driver writes nothing more", self.study,
-                        why)  # fmt: skip
+            log.warning(
+                "study %r: lease lost (%s); this driver writes nothing more", self.study, why
+            )

@@ -232,9 +232,13 @@ class Tracker:
             self.client.log_batch(run_id, metrics=new[i : i + _BATCH])
 
     def log_eval(
-        self, run_id: str, epoch: int, success: dict[str, float], episodes: dict[str, int],
+        self,
+        run_id: str,
+        epoch: int,
+        success: dict[str, float],
+        episodes: dict[str, int],
         rows: Iterable[dict[str, Any]] = (),
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Per-task success (and episode counts) at ``epoch``, their mean, and episode rows."""
         metrics: dict[str, float] = {}
         for task, value in success.items():
@@ -321,10 +325,14 @@ class Tracker:
                 self._guard()
                 self.client.log_artifact(run_id, local, None if folder == "." else folder)
         carried = (vocab.TAG_RESUMED_FROM, vocab.TAG_HOST)
-        self._tags(run_id, {
-            tag: value for tag, value in source.data.tags.items()
-            if tag in carried or tag.startswith(vocab.TAG_ENV_PREFIX)
-        })  # fmt: skip
+        self._tags(
+            run_id,
+            {
+                tag: value
+                for tag, value in source.data.tags.items()
+                if tag in carried or tag.startswith(vocab.TAG_ENV_PREFIX)
+            },
+        )
         self._guard()
         self.client.set_terminated(run_id, status="FINISHED")
         return run_id

@@ -141,10 +141,13 @@ def store_extra_eval(
     )
     tags = {t: run.tags[t] for t in carried if t in run.tags}
     tags |= {
-        vocab.TAG_KIND: vocab.KIND_EXTRA_EVAL, "mlflow.parentRunId": run.run_id,
-        vocab.TAG_EVAL_OF: run.run_id, vocab.TAG_EVAL_EPOCH: str(extra.epoch),
-        vocab.TAG_EVAL_SEED: str(cfg.seed), vocab.TAG_EVAL_EPISODES: str(cfg.episodes),
-    }  # fmt: skip
+        vocab.TAG_KIND: vocab.KIND_EXTRA_EVAL,
+        "mlflow.parentRunId": run.run_id,
+        vocab.TAG_EVAL_OF: run.run_id,
+        vocab.TAG_EVAL_EPOCH: str(extra.epoch),
+        vocab.TAG_EVAL_SEED: str(cfg.seed),
+        vocab.TAG_EVAL_EPISODES: str(cfg.episodes),
+    }
     name = f"{extra.name} eval@{extra.epoch} seed {cfg.seed} x{cfg.episodes}"
     created = tracker.client.create_run(run.experiment_id, run_name=name)
     extra.run_id = created.info.run_id

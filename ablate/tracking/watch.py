@@ -86,18 +86,37 @@ class StudyView:
             holder = asdict(self.holder) | {"live": self.holder.live(self.at)}
         runs = [{k: v for k, v in asdict(r).items() if k != "s_per_epoch"} for r in self.runs]
         return {
-            "study": self.study, "state": self.state, "at": _iso(self.at),
-            "counts": self.counts(), "eta_s": _round(self.eta_s), "estimated_finish": finish,
-            "holder": holder, "runs": runs,
-        }  # fmt: skip
+            "study": self.study,
+            "state": self.state,
+            "at": _iso(self.at),
+            "counts": self.counts(),
+            "eta_s": _round(self.eta_s),
+            "estimated_finish": finish,
+            "holder": holder,
+            "runs": runs,
+        }
 
 
 def study_view(workdir: Workdir, study: str, planned: Sequence[RunSpec]) -> StudyView:
     """The view of ``study``'s planned runs (the plan of its spec, or of its recorded spec)."""
     now = time.time()
     if not workdir.store_exists:  # nothing ran here yet; reading must not create a store
-        pending = [_row(None, r.variant, r.axis, r.task, r.seed, r.params, r.run_key, "pending",
-                        r.train.epochs, None, now) for r in planned]  # fmt: skip
+        pending = [
+            _row(
+                None,
+                r.variant,
+                r.axis,
+                r.task,
+                r.seed,
+                r.params,
+                r.run_key,
+                "pending",
+                r.train.epochs,
+                None,
+                now,
+            )
+            for r in planned
+        ]
         return StudyView(study, "idle" if pending else "done", pending, at=now)
     tracker = Tracker(workdir)
     client = tracker.client
@@ -109,8 +128,21 @@ def study_view(workdir: Workdir, study: str, planned: Sequence[RunSpec]) -> Stud
     rows = []
     for spec, state in zip(planned, states, strict=True):
         run = stored.get((spec.variant, spec.task, spec.seed, spec.run_key))
-        rows.append(_row(client, spec.variant, spec.axis, spec.task, spec.seed, spec.params,
-                         spec.run_key, state, spec.train.epochs, run, now))  # fmt: skip
+        rows.append(
+            _row(
+                client,
+                spec.variant,
+                spec.axis,
+                spec.task,
+                spec.seed,
+                spec.params,
+                spec.run_key,
+                state,
+                spec.train.epochs,
+                run,
+                now,
+            )
+        )
     finished = all(r.status in TERMINAL for r in rows)
     state = "running" if held else "done" if finished else "idle"
     return StudyView(study, state, rows, holder, _study_eta(rows) if held else None, now)
@@ -186,9 +218,18 @@ def clock(seconds: float | None) -> str:
 
 # ---------------------------------------------------------------------- one run
 def _row(
-    client: MlflowClient | None, variant: str, axis: str, task: str, seed: int,
-    params: int | None, key: str, state: str, epochs: int | None, run: Run | None, now: float,
-) -> RunView:  # fmt: skip
+    client: MlflowClient | None,
+    variant: str,
+    axis: str,
+    task: str,
+    seed: int,
+    params: int | None,
+    key: str,
+    state: str,
+    epochs: int | None,
+    run: Run | None,
+    now: float,
+) -> RunView:
     row = RunView(variant, axis, task, seed, params, key, state, epochs=epochs)
     if run is None or client is None:
         return row

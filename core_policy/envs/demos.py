@@ -115,9 +115,13 @@ def collect_demos(
                         )
                     bar.update(job, description=f"{task} (attempt {attempt + 1})")
                     ep = expert_episode(
-                        env, expert, demo_seed(seed, attempt), task_index, max_steps,
+                        env,
+                        expert,
+                        demo_seed(seed, attempt),
+                        task_index,
+                        max_steps,
                         post_success_steps,
-                    )  # fmt: skip
+                    )
                     attempt += 1
                     if ep is not None:
                         kept.append(ep)

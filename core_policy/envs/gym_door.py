@@ -147,10 +147,16 @@ class GymBenchmark(Benchmark):
             raise ValueError(f"gym benchmark: {env_id!r} is not a registered gymnasium id")
         self.env_id = env_id
         self.options = {
-            "env_id": env_id, "point_cloud": point_cloud, "state": state, "success": success,
-            "ee_pose": ee_pose, "expert": expert, "make_kwargs": dict(make_kwargs or {}),
-            "max_demo_steps": max_demo_steps, "post_success_steps": post_success_steps,
-        }  # fmt: skip
+            "env_id": env_id,
+            "point_cloud": point_cloud,
+            "state": state,
+            "success": success,
+            "ee_pose": ee_pose,
+            "expert": expert,
+            "make_kwargs": dict(make_kwargs or {}),
+            "max_demo_steps": max_demo_steps,
+            "post_success_steps": post_success_steps,
+        }
         self.point_cloud = load_function(point_cloud, "point_cloud")
         self.state = load_function(state, "state") if state else np.ravel
         self.success = load_function(success, "success") if success else _default_success
@@ -201,10 +207,14 @@ class GymBenchmark(Benchmark):
 
     def _spec(self, tasks: Sequence[str], n_demos: int, seed: int) -> dict[str, Any]:
         return {
-            "benchmark": self.name, "generator_version": GENERATOR_VERSION, "tasks": list(tasks),
-            "n_demos": n_demos, "seed": seed, "options": self.options,
+            "benchmark": self.name,
+            "generator_version": GENERATOR_VERSION,
+            "tasks": list(tasks),
+            "n_demos": n_demos,
+            "seed": seed,
+            "options": self.options,
             "gymnasium": gymnasium.__version__,
-        }  # fmt: skip
+        }
 
     def dataset_digest(self, tasks: str | Sequence[str], n_demos: int, seed: int) -> str:
         return digest_of(self._spec(self.check_tasks(tasks), n_demos, seed))
@@ -227,11 +237,16 @@ class GymBenchmark(Benchmark):
 
         def build() -> tuple[list, list[str], dict[str, Any]]:
             episodes, stats = collect_demos(
-                names, n_demos, seed, self.make_env, lambda task: expert,
+                names,
+                n_demos,
+                seed,
+                self.make_env,
+                lambda task: expert,
                 max_steps=self.options["max_demo_steps"],
                 post_success_steps=self.options["post_success_steps"],
-                max_attempts=self.max_attempts_factor * n_demos + 2, progress=progress,
-            )  # fmt: skip
+                max_attempts=self.max_attempts_factor * n_demos + 2,
+                progress=progress,
+            )
             return episodes, names, {"benchmark": self.name, "spec": spec, "expert_stats": stats}
 
         return DatasetRef(path=build_cached(path, digest, build), digest=digest)
@@ -264,10 +279,12 @@ class EpisodeGymEnv(gymnasium.Env):
         self.render_mode = render_mode
         first = episode_env.reset(int(seed))  # the shapes, from the first episode's first frame
         n_points = first.point_cloud.shape[0] if first.point_cloud is not None else 0
-        self.observation_space = spaces.Dict({
-            "point_cloud": spaces.Box(-np.inf, np.inf, (n_points, 3), np.float32),
-            "state": spaces.Box(-np.inf, np.inf, first.state.shape, np.float32),
-        })  # fmt: skip
+        self.observation_space = spaces.Dict(
+            {
+                "point_cloud": spaces.Box(-np.inf, np.inf, (n_points, 3), np.float32),
+                "state": spaces.Box(-np.inf, np.inf, first.state.shape, np.float32),
+            }
+        )
         self.action_space = action_space or spaces.Box(-np.inf, np.inf, (action_dim,), np.float32)
 
     @staticmethod
@@ -321,6 +338,10 @@ def as_gym(
             raise ValueError(f"benchmark {bench.name!r} has no simulator to step")
         env = evaluator.make_env()
     return EpisodeGymEnv(
-        env, seed=seed, action_dim=bench.action_dim, action_space=getattr(env, "action_space", None),
-        max_steps=max_steps, render_mode=render_mode,
-    )  # fmt: skip
+        env,
+        seed=seed,
+        action_dim=bench.action_dim,
+        action_space=getattr(env, "action_space", None),
+        max_steps=max_steps,
+        render_mode=render_mode,
+    )

@@ -99,9 +99,12 @@ class MetaWorldEnv:
             goals = metaworld._N_GOALS
             try:
                 env = gymnasium.make(
-                    "Meta-World/MT1", env_name=self.task, seed=0, disable_env_checker=True,
+                    "Meta-World/MT1",
+                    env_name=self.task,
+                    seed=0,
+                    disable_env_checker=True,
                     num_goals=1,
-                )  # fmt: skip
+                )
             finally:
                 metaworld._N_GOALS = goals
             env.reset()  # sets MT1's task: observability and task data; vector replaced below

@@ -48,10 +48,20 @@ DIFFICULTY: dict[str, str] = {f"{t}-v3": cat for cat, ts in _SPLIT.items() for t
 GOAL_NOT_IN_CLOUD: frozenset[str] = frozenset(
     f"{t}-v3"
     for t in (
-        "reach", "reach-wall", "push", "push-wall", "push-back", "pick-place", "pick-place-wall",
-        "pick-out-of-hole", "coffee-pull", "stick-pull", "stick-push", "hand-insert",
+        "reach",
+        "reach-wall",
+        "push",
+        "push-wall",
+        "push-back",
+        "pick-place",
+        "pick-place-wall",
+        "pick-out-of-hole",
+        "coffee-pull",
+        "stick-pull",
+        "stick-push",
+        "hand-insert",
     )
-)  # fmt: skip
+)
 """Tasks whose goal is randomized per episode and marked only by an invisible site (or a hole in
 the table, which the camera does not see): no ray hits within 4 cm of it at reset, and it moves
 relative to the object across seeds. A policy on point cloud + DP3's 9-d state cannot know where

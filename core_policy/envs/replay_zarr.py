@@ -334,8 +334,10 @@ def build_leftovers(folder: Path, idle_s: float = 600.0) -> list[tuple[Path, str
         if m["pid"] is None:
             out.append((p, "stale demo cache left by an interrupted rebuild"))
             continue
-        newest = max((os.lstat(os.path.join(d, f)).st_mtime for d, _, fs in os.walk(p) for f in fs),
-                     default=os.lstat(p).st_mtime)  # fmt: skip
+        newest = max(
+            (os.lstat(os.path.join(d, f)).st_mtime for d, _, fs in os.walk(p) for f in fs),
+            default=os.lstat(p).st_mtime,
+        )
         if not _pid_alive(int(m["pid"])) and time.time() - newest > idle_s:
             out.append((p, f"partial demo cache of a dead writer (pid {m['pid']})"))
     return out

@@ -98,14 +98,18 @@ def decide(bundle: Bundle, existing: dict[tuple, str], keep_mismatched: bool, re
             runs.append(_Decision(row, None))
             continue
         reason = (
-            f"this code cannot plan it: {why}" if keys is None
-            else f"this code plans no {name} for the bundle's spec" if planned is None
+            f"this code cannot plan it: {why}"
+            if keys is None
+            else f"this code plans no {name} for the bundle's spec"
+            if planned is None
             else f"this code plans {planned[:12]}... (another code version or configuration)"
-        )  # fmt: skip
+        )
         if keep_mismatched:
             runs.append(_Decision(row, planned or "none"))
-            result.refused.append(f"{name}: records key {row['run_key'][:12]}...: {reason}; "
-                                  f"kept as another configuration (--keep-mismatched)")  # fmt: skip
+            result.refused.append(
+                f"{name}: records key {row['run_key'][:12]}...: {reason}; "
+                f"kept as another configuration (--keep-mismatched)"
+            )
         else:
             result.refused.append(f"{name}: records key {row['run_key'][:12]}...: {reason}")
     return runs, references
@@ -256,9 +260,11 @@ class _Writer:
         from mlflow.entities import Metric, RunTag
 
         run = self.client.create_run(
-            self.exp_id, start_time=row["start_time"], run_name=row["name"],
+            self.exp_id,
+            start_time=row["start_time"],
+            run_name=row["name"],
             tags={TAG_PENDING: "true"},
-        )  # fmt: skip
+        )
         run_id = run.info.run_id
         self.created.append(run_id)
         tags = {**json.loads(row["tags_json"]), **self.origin, **extra}
@@ -267,8 +273,9 @@ class _Writer:
             self.client.log_batch(run_id, tags=batch[i : i + 900])
         points = [
             Metric(m["key"], m["value"], m["timestamp"], m["step"])
-            for m in self.bundle.metrics if m["run_id"] == row["run_id"]
-        ]  # fmt: skip
+            for m in self.bundle.metrics
+            if m["run_id"] == row["run_id"]
+        ]
         for i in range(0, len(points), 900):
             self.client.log_batch(run_id, metrics=points[i : i + 900])
         return run_id

@@ -75,10 +75,16 @@ def open_bundle(path: str | Path) -> Bundle:
     }
     spec = (root / S.SPEC).read_text(encoding="utf-8") if S.SPEC in files else None
     bundle = Bundle(
-        root, manifest, hashlib.sha256(text.encode("utf-8")).hexdigest(),
-        tables[S.RUNS], tables[S.METRICS], tables[S.EPISODES], tables[S.PLAN], spec,
+        root,
+        manifest,
+        hashlib.sha256(text.encode("utf-8")).hexdigest(),
+        tables[S.RUNS],
+        tables[S.METRICS],
+        tables[S.EPISODES],
+        tables[S.PLAN],
+        spec,
         sum(int(f["bytes"]) for f in files.values()) + len(text.encode("utf-8")),
-    )  # fmt: skip
+    )
     _check_rows(bundle)
     return bundle
 
@@ -212,13 +218,16 @@ class BundleReader:
             raise UnknownStudyError(study, [self.bundle.study])
         s = self.bundle.manifest["study"]
         return StudyInfo(
-            name=s["name"], parent_run_id=None, baseline=s.get("baseline"),
-            method=s.get("method"), benchmark=s.get("benchmark"),
+            name=s["name"],
+            parent_run_id=None,
+            baseline=s.get("baseline"),
+            method=s.get("method"),
+            benchmark=s.get("benchmark"),
             checkpoint_rule=s.get("checkpoint_rule"),
             variant_order=list(s.get("variant_order") or []),
             reference_categories=dict(s.get("reference_categories") or {}),
             tags=dict(s.get("parent_tags") or {}),
-        )  # fmt: skip
+        )
 
     def recorded_spec_text(self, info: StudyInfo) -> str | None:
         return self.bundle.spec_text
@@ -255,14 +264,25 @@ class BundleReader:
 
         config = json.loads(row["config_json"]) if row["config_json"] else None
         return vocab.RunRecord(
-            study=row["study"], variant=row["variant"], axis=row["axis"], task=row["task"],
-            seed=int(row["seed"]), run_key=row["run_key"], status=row["status"],
-            params=row["params"], evals=eval_points(row["task"], list(latest), steps),
-            imported=bool(row["imported"]), mlflow_run_id=row["run_id"], artifact_uri=None,
-            tags=json.loads(row["tags_json"]), metrics=latest,
+            study=row["study"],
+            variant=row["variant"],
+            axis=row["axis"],
+            task=row["task"],
+            seed=int(row["seed"]),
+            run_key=row["run_key"],
+            status=row["status"],
+            params=row["params"],
+            evals=eval_points(row["task"], list(latest), steps),
+            imported=bool(row["imported"]),
+            mlflow_run_id=row["run_id"],
+            artifact_uri=None,
+            tags=json.loads(row["tags_json"]),
+            metrics=latest,
             config=flatten(config) if config else {},
-            start_time=row["start_time"], end_time=row["end_time"], name=row["name"],
-        )  # fmt: skip
+            start_time=row["start_time"],
+            end_time=row["end_time"],
+            name=row["name"],
+        )
 
     def _row(self, record: vocab.RunRecord) -> dict[str, Any]:
         return next(r for r in self.bundle.runs if r["run_id"] == record.mlflow_run_id)

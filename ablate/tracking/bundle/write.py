@@ -126,10 +126,15 @@ def write_bundle(
             run_id = rec.mlflow_run_id or rec.run_key
             history = reader.metric_history(rec)
             metrics += [
-                {"run_id": run_id, "key": p.key, "step": p.step, "value": p.value,
-                 "timestamp": p.timestamp}
+                {
+                    "run_id": run_id,
+                    "key": p.key,
+                    "step": p.step,
+                    "value": p.value,
+                    "timestamp": p.timestamp,
+                }
                 for p in sorted(history, key=lambda p: (p.key, p.step, p.timestamp))
-            ]  # fmt: skip
+            ]
             rows = sorted(
                 reader.episode_rows(rec),
                 key=lambda r: (
@@ -140,21 +145,33 @@ def write_bundle(
                 ),
             )
             episodes += [
-                {"run_id": run_id, "epoch": int(r["epoch"]), "task": str(r["task"]),
-                 "eval_seed": int(r["eval_seed"]), "seed": int(r["seed"]),
-                 "success": bool(r["success"]), "steps": _int(r.get("steps")),
-                 "first_success_step": _int(r.get("first_success_step"))}
+                {
+                    "run_id": run_id,
+                    "epoch": int(r["epoch"]),
+                    "task": str(r["task"]),
+                    "eval_seed": int(r["eval_seed"]),
+                    "seed": int(r["seed"]),
+                    "success": bool(r["success"]),
+                    "steps": _int(r.get("steps")),
+                    "first_success_step": _int(r.get("first_success_step")),
+                }
                 for r in rows
-            ]  # fmt: skip
+            ]
             carried = None
             if checkpoints and rec.status == "FINISHED" and not rec.imported:
                 carried = _carry_checkpoint(reader, rec, tmp, run_id)
             runs.append(_run_row(reader, rec, history, carried))
         plan_rows = [
-            {"variant": p.variant, "axis": p.axis, "task": p.task, "seed": p.seed,
-             "run_key": p.run_key, "tasks": [p.task] if p.task != vocab.MIXED else list(plan.tasks)}
+            {
+                "variant": p.variant,
+                "axis": p.axis,
+                "task": p.task,
+                "seed": p.seed,
+                "run_key": p.run_key,
+                "tasks": [p.task] if p.task != vocab.MIXED else list(plan.tasks),
+            }
             for p in (plan.planned if plan else [])
-        ]  # fmt: skip
+        ]
         files: dict[str, dict[str, Any]] = {}
         for name, rows_, schema in (
             (S.RUNS, runs, S.RUN_SCHEMA),
@@ -175,11 +192,12 @@ def write_bundle(
             "format": S.FORMAT,
             "version": S.VERSION,
             "study": _study_section(reader, info),
-            "plan": None if plan is None else {"description": plan.description,
-                                               "tasks": list(plan.tasks)},
+            "plan": None
+            if plan is None
+            else {"description": plan.description, "tasks": list(plan.tasks)},
             "written_by": {"code_version": CODE_VERSION},
             "files": files,
-        }  # fmt: skip
+        }
         text = json.dumps(redact_all(manifest), indent=2, sort_keys=True) + "\n"
         (tmp / S.MANIFEST).write_text(text, encoding="utf-8")
         size = sum(f.stat().st_size for f in tmp.rglob("*") if f.is_file())

@@ -9,7 +9,8 @@ import pytest
 from ablate.report.build import ReportOptions, build_report
 from ablate.report.figures import ablation_figure
 from ablate.report.stats import Interval
-from ablate.report.summary import _adjust_families, summary_markdown
+from ablate.report.summary import _adjust_families
+from ablate.report.summary_tables import summary_markdown
 from ablate.report.uncertainty import DeltaResult
 from tests.ablate._study_store import StudyWriter, store_uri
 

@@ -336,7 +336,7 @@ def test_captions_say_family_sizes_and_what_the_design_concludes(study) -> None:
 
 
 def build_summary_rows(rep) -> dict[str, dict[str, str]]:
-    from ablate.report.summary import _fields
+    from ablate.report.summary_tables import _fields
 
     return {r.info.label: _fields(r, rep.summary) for r in rep.summary.rows}
 
