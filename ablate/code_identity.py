@@ -33,9 +33,10 @@ import core_policy
 # bumped is in the history of this line (`git log -L '/^CODE_VERSION/,+1:ablate/code_identity.py'`).
 CODE_VERSION = "2026.12-6"
 
-# Digest of the numerics sources (``numerics_digest()``) when CODE_VERSION was last reviewed:
-# set with the bump to -6 (2026-12-23).
-NUMERICS_DIGEST = "42f41d1c782d0a69"
+# Digest of the numerics sources (``numerics_digest()``) when they were last reviewed against
+# CODE_VERSION. Last review: the image observation (variant dp) adds modules and late config
+# fields; no existing number moves (tests/core_policy/test_pins.py, every shipped run key).
+NUMERICS_DIGEST = "676582d0bb039df0"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

@@ -73,13 +73,23 @@ class _Versioned(_Strict):
         return getattr(self, name) == type(self).model_fields[name].default
 
 
-class EncoderConfig(_Strict):
-    """DP3 PointNet over xyz plus a state MLP (per observation frame)."""
+Observation = Literal["point_cloud", "image"]
+
+
+class EncoderConfig(_Versioned):
+    """DP3 PointNet over xyz plus a state MLP (per observation frame); ``observation: image``
+    swaps the PointNet for Diffusion Policy's image encoder (core_policy.image_encoder) over
+    the benchmark's rendered frames, with ``point_out_dim`` as its feature size."""
+
+    _LATE_FIELDS: ClassVar[tuple[str, ...]] = ("observation", "image_width", "image_keypoints")
 
     point_hidden: tuple[Width, ...] = Field((64, 128, 256), max_length=MAX_LAYERS)
     point_out_dim: int = Field(64, gt=0, le=MAX_WIDTH)
     state_hidden: int = Field(64, gt=0, le=MAX_WIDTH)
     state_out_dim: int = Field(64, gt=0, le=MAX_WIDTH)
+    observation: Observation = "point_cloud"
+    image_width: int = Field(16, ge=4, le=64)  # ResNet-18 stage widths: x (1, 2, 4, 8)
+    image_keypoints: int = Field(32, gt=0, le=MAX_WIDTH)  # spatial-softmax keypoints
 
     @field_validator("point_hidden")
     @classmethod

@@ -29,6 +29,7 @@ from core_policy.digest import sha256_of
 from core_policy.envs.replay_mmap import MMAP_ABOVE_BYTES, mapped_array
 from core_policy.envs.replay_zarr import (
     DATA_KEYS,
+    IMAGE_KEY,
     Episode,
     array_checksum,
     build_cached,
@@ -45,6 +46,7 @@ class ReplayBuffer:
     episode_ends: np.ndarray  # (E,) int64, exclusive
     episode_task: np.ndarray  # (E,) int64
     attrs: dict[str, Any]
+    image: np.ndarray | None = None  # (T, H, W, 3) uint8 rendered frames, where the data has them
 
     @property
     def n_episodes(self) -> int:
@@ -74,6 +76,8 @@ class ReplayBuffer:
                 data[k] = mapped_array(path, f"data/{k}", arr, attrs)
             else:
                 data[k] = np.asarray(arr[...], dtype=np.float32)
+        if IMAGE_KEY in root["data"]:  # uint8, read as stored
+            data[IMAGE_KEY] = np.asarray(root["data"][IMAGE_KEY][...], dtype=np.uint8)
         ends = np.asarray(root["meta"]["episode_ends"][:], dtype=np.int64)
         meta = root["meta"]
         task = (
@@ -89,6 +93,8 @@ class ReplayBuffer:
         """Raise ValueError naming the file and the inconsistent array (the one layout check,
         replay_zarr.check_layout, that the dataset cache applies too)."""
         arrays = {f"data/{k}": getattr(self, k) for k in DATA_KEYS}
+        if self.image is not None:
+            arrays[f"data/{IMAGE_KEY}"] = self.image
         arrays |= {"meta/episode_ends": self.episode_ends, "meta/episode_task": self.episode_task}
         n_tasks = len(self.tasks) or int(self.episode_task.max(initial=-1)) + 1
         reason = check_layout(arrays, n_tasks)
@@ -201,12 +207,15 @@ class WindowSampler:
         b = self.buffer
         idx = self.frame_idx[rows]  # (B, H)
         obs_idx = idx[:, : self.n_obs]  # (B, N)
+        obs = {
+            "point_cloud": torch.from_numpy(b.point_cloud[obs_idx]),  # (B, N, P, 3)
+            "state": torch.from_numpy(b.state[obs_idx]),  # (B, N, D_s)
+            "task_id": torch.from_numpy(self.task[rows]),  # (B,)
+        }
+        if b.image is not None:
+            obs[IMAGE_KEY] = torch.from_numpy(b.image[obs_idx])  # (B, N, H, W, 3) uint8
         return {
-            "obs": {
-                "point_cloud": torch.from_numpy(b.point_cloud[obs_idx]),  # (B, N, P, 3)
-                "state": torch.from_numpy(b.state[obs_idx]),  # (B, N, D_s)
-                "task_id": torch.from_numpy(self.task[rows]),  # (B,)
-            },
+            "obs": obs,
             "action": torch.from_numpy(b.action[idx]),  # (B, H, A)
             "future": torch.from_numpy(b.ee_pose[self.future_idx[rows]]),  # (B, K, 2, 4)
         }

@@ -1,4 +1,5 @@
-"""DP3 observation encoders: a PointNet over xyz and a state MLP, applied per frame."""
+"""DP3 observation encoders: a PointNet over xyz and a state MLP, applied per frame (or, for
+the 2-D baseline, Diffusion Policy's image encoder in the PointNet's place)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ import torch
 from torch import nn
 
 from core_policy import critical_points
-from core_policy.config import EncoderConfig
+from core_policy.config import EncoderConfig, Observation
 from core_policy.critical_points import frame_max, mlp_max_pool, supports
+from core_policy.image_encoder import ImageEncoder
 from core_policy.kernels import FastKernelModule
 
 
@@ -71,17 +73,41 @@ class StateEncoder(nn.Module):
 
 
 class FrameEncoder(nn.Module):
-    """Encodes every frame of an observation window independently (shared weights)."""
+    """Encodes every frame of an observation window independently (shared weights).
 
-    def __init__(self, cfg: EncoderConfig, state_dim: int) -> None:
+    ``observation`` (default: the config's) picks what the first feature reads: the point cloud
+    (``self.points``, DP3) or the rendered image (``self.image``, DP); the other is None.
+    """
+
+    def __init__(
+        self, cfg: EncoderConfig, state_dim: int, observation: Observation | None = None
+    ) -> None:
         super().__init__()
-        self.points = PointNetEncoder(cfg.point_hidden, cfg.point_out_dim)
+        self.observation = observation or cfg.observation
+        self.points: PointNetEncoder | None = None
+        self.image: ImageEncoder | None = None
+        if self.observation == "image":
+            self.image = ImageEncoder(cfg.image_width, cfg.image_keypoints, cfg.point_out_dim)
+        else:
+            self.points = PointNetEncoder(cfg.point_hidden, cfg.point_out_dim)
         self.state = StateEncoder(state_dim, cfg.state_hidden, cfg.state_out_dim)
         self.out_dim = cfg.point_out_dim + cfg.state_out_dim
 
-    def forward(self, point_cloud: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        # point_cloud: (B, N, P, 3), state: (B, N, D_s) -> f_P (B, N, dP), f_q (B, N, dq)
+    def forward(
+        self, point_cloud: torch.Tensor, state: torch.Tensor, image: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, ...]:
+        # point_cloud: (B, N, P, 3), state: (B, N, D_s), image: (B, N, H, W, 3) uint8 or None
+        # -> f_P (B, N, dP) (the image feature for observation "image"), f_q (B, N, dq)
         b, n = state.shape[:2]
-        f_p = self.points(point_cloud.flatten(0, 1)).view(b, n, -1)
+        if self.image is not None:
+            if image is None:
+                raise ValueError(
+                    "encoder.observation is 'image' but the observation has no rendered frames: "
+                    "the benchmark must render them (MetaWorld: benchmark option image_size)"
+                )
+            f_p = self.image(image.flatten(0, 1)).view(b, n, -1)
+        else:
+            assert self.points is not None
+            f_p = self.points(point_cloud.flatten(0, 1)).view(b, n, -1)
         f_q = self.state(state.flatten(0, 1)).view(b, n, -1)
         return f_p, f_q

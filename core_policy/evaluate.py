@@ -46,6 +46,7 @@ class Frame:
     state: np.ndarray  # (D_s,) float32
     ee_pose: np.ndarray  # (2, 4) float32, per gripper slot: tcp xyz + gripper scalar
     raw: np.ndarray  # (D_raw,) float64, the simulator's own observation vector
+    image: np.ndarray | None = None  # (H, W, 3) uint8 rendered view, where the env renders one
 
 
 class EpisodeEnv(Protocol):
@@ -121,6 +122,8 @@ def _stack_obs(slots: list[_Slot], task_id: int | None, raw: bool) -> dict[str, 
     }  # (B, N, P, 3), (B, N, D_s)
     obs["point_cloud"] = obs["point_cloud"].astype(np.float32, copy=False)
     obs["state"] = obs["state"].astype(np.float32, copy=False)
+    if slots[0].history[-1].image is not None:  # (B, N, H, W, 3) uint8
+        obs["image"] = np.stack([np.stack([f.image for f in s.history]) for s in slots])
     if task_id is not None:
         obs["task_id"] = np.full(len(slots), task_id, dtype=np.int64)  # (B,)
     if raw:

@@ -79,7 +79,7 @@ class MTGPolicy(nn.Module):
         raw_pc, raw_state = obs["point_cloud"], obs["state"]  # (B, N, P, 3), (B, N, D_s)
         pc = self.normalizer.normalize("point_cloud", raw_pc)
         state = self.normalizer.normalize("state", raw_state)
-        f_p, f_q = self.obs_encoder(pc, state)
+        f_p, f_q = self.obs_encoder(pc, state, obs.get("image"))  # image: (B, N, H, W, 3)
         task = self.task_embed(obs["task_id"].long()) if self.task_embed is not None else None
         z = u = None
         if self.trend is not None:

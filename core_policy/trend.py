@@ -86,7 +86,8 @@ class TrendPathway(nn.Module):
         super().__init__()
         t, n = cfg.trend, cfg.horizon.n_obs
         self.cfg = t
-        self.encoder = FrameEncoder(cfg.encoder, cfg.state_dim)  # E_trend, separate weights
+        # E_trend, separate weights; over the point cloud whatever the policy's own encoder sees
+        self.encoder = FrameEncoder(cfg.encoder, cfg.state_dim, observation="point_cloud")
         in_dim = n * (self.encoder.out_dim + cfg.state_dim)
         te = cfg.task_embedding
         self.task_dim = te.dim if (te.n_tasks and t.task_conditioned) else 0

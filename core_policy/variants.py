@@ -88,6 +88,10 @@ ARCHITECTURE_VARIANTS: dict[str, dict[str, Any]] = {
     },
     "act": {"backbone": "act", "trend": {"enabled": False}},
     "act_trend": {"backbone": "act"},
+    # dp: Diffusion Policy from 2-D images (the paper's "DP"): DP3's UNet and schedule over
+    # DP's image encoder (core_policy.image_encoder) instead of the PointNet; needs a benchmark
+    # that renders frames (MetaWorld: image_size). No trend pathway (a baseline).
+    "dp": {"trend": {"enabled": False}, "encoder": {"observation": "image"}},
 }
 # What each architecture variant's overhead is measured against (default: dp3).
 REFERENCE_OF: dict[str, str] = {"act_trend": "act"}

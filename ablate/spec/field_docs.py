@@ -60,6 +60,15 @@ FIELD_DOCS: dict[str, str] = {
     "policy.encoder.point_out_dim": "Point-cloud feature size per frame (after max-pooling).",
     "policy.encoder.state_hidden": "Hidden width of the state MLP.",
     "policy.encoder.state_out_dim": "State feature size per frame.",
+    "policy.encoder.observation": (
+        "What the frame encoder sees: point_cloud (DP3's PointNet) or image (Diffusion "
+        "Policy's ResNet-18 with GroupNorm and spatial softmax, over the benchmark's rendered "
+        "frames: MetaWorld needs benchmark option image_size)."
+    ),
+    "policy.encoder.image_width": (
+        "Image encoder: width of the ResNet-18's first stage (stages x1, x2, x4, x8; DP's is 64)."
+    ),
+    "policy.encoder.image_keypoints": "Image encoder: keypoints of the spatial-softmax pool.",
     "policy.unet": "DP3's ConditionalUnet1D over the action horizon.",
     "policy.unet.down_dims": "Channel width of each level; the last is the bottleneck. Every "
     "entry divisible by n_groups; the horizon by 2**(levels-1).",

@@ -71,6 +71,7 @@ def expert_episode(
             break
     if first_success is None:
         return None
+    rendered = all(f.image is not None for f in frames)
     return Episode(
         point_cloud=np.stack([f.point_cloud for f in frames]),  # (T, P, 3)
         state=np.stack([f.state for f in frames]),  # (T, D_s)
@@ -78,6 +79,7 @@ def expert_episode(
         ee_pose=np.stack([f.ee_pose for f in frames]),  # (T, 2, 4)
         task_index=task_index,
         seed=seed,
+        image=np.stack([f.image for f in frames]) if rendered else None,  # (T, H, W, 3) uint8
     )
 
 

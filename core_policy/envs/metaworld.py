@@ -65,11 +65,15 @@ def all_tasks() -> list[str]:
 class MetaWorldEnv:
     """EpisodeEnv for one task: one simulator, re-seeded per episode; frames with point clouds."""
 
-    def __init__(self, task: str, point_cloud: PointCloudConfig) -> None:
+    def __init__(
+        self, task: str, point_cloud: PointCloudConfig, image_size: int | None = None
+    ) -> None:
         if task not in ALL_V3_TASKS:
             raise ValueError(f"unknown MetaWorld task {task!r}; valid: {', '.join(all_tasks())}")
         self.task = task
         self.point_cloud = point_cloud
+        self.image_size = image_size  # render (S, S, 3) frames beside the point cloud when set
+        self._image_view: OffscreenView | None = None
         self._env: gymnasium.Env | None = None
         self._camera: RayCastCamera | None = None
         self._steps = 0
@@ -154,9 +158,10 @@ class MetaWorldEnv:
         return self._view.frame(self.sim.data)
 
     def close(self) -> None:
-        if self._view is not None:
-            self._view.close()
-            self._view = None
+        for view in (self._view, self._image_view):
+            if view is not None:
+                view.close()
+        self._view = self._image_view = None
         if self._env is not None:
             self._env.close()
         self._env = None
@@ -180,7 +185,18 @@ class MetaWorldEnv:
             state=state,
             ee_pose=np.stack([ee, ee]),  # (2, 4)
             raw=np.array(obs, dtype=np.float64),  # (39,)
+            image=self._image(data) if observe and self.image_size else None,  # (S, S, 3)
         )
+
+    def _image(self, data: Any) -> np.ndarray:
+        """The policy's colour view: the point-cloud camera's pose at image_size x image_size
+        (its own renderer, apart from the video's). Rendering reads the state only, so demos
+        and evaluation see the same picture of the same state."""
+        if self._image_view is None:
+            camera = look_at_camera(self.point_cloud.position, self.point_cloud.look_at)
+            size = int(self.image_size or 0)
+            self._image_view = OffscreenView(self.sim.model, camera, size, size)
+        return self._image_view.frame(data)
 
 
 class ExpertPolicy:
@@ -224,9 +240,12 @@ class MetaWorldBenchmark(Benchmark):
         max_demo_steps: int = MAX_EPISODE_STEPS,
         post_success_steps: int = 10,
         max_attempts_factor: int = 3,
+        image_size: int | None = None,
     ) -> None:
         """point_cloud: camera/crop/sampling settings; n_points overrides point_cloud.n_points
-        (the one setting that must match PolicyConfig.n_points)."""
+        (the one setting that must match PolicyConfig.n_points); image_size: also render a
+        square colour frame of that many pixels per side from the point-cloud camera (a 2-D
+        image policy's observation, ``encoder.observation: image``), cached with the demos."""
         cfg = PointCloudConfig.model_validate(point_cloud or {})
         if n_points is not None:
             cfg = PointCloudConfig.model_validate({**cfg.model_dump(), "n_points": n_points})
@@ -236,6 +255,9 @@ class MetaWorldBenchmark(Benchmark):
             raise ValueError(f"post_success_steps must be in [0, {MAX_EPISODE_STEPS}]")
         if not 1 <= max_attempts_factor <= 1000:
             raise ValueError("max_attempts_factor must be in [1, 1000]")
+        if image_size is not None and not 16 <= image_size <= 512:
+            raise ValueError("image_size must be in [16, 512] pixels (or left out: no images)")
+        self.image_size = image_size
         self.point_cloud = cfg
         self.max_demo_steps = max_demo_steps
         self.post_success_steps = post_success_steps
@@ -257,11 +279,11 @@ class MetaWorldBenchmark(Benchmark):
 
     def make_env(self, task: str) -> MetaWorldEnv:
         self.check_tasks([task])
-        return MetaWorldEnv(task, self.point_cloud)
+        return MetaWorldEnv(task, self.point_cloud, self.image_size)
 
     def make_evaluator(self, task: str) -> Evaluator:
         self.check_tasks([task])
-        return Evaluator(task, lambda: MetaWorldEnv(task, self.point_cloud))
+        return Evaluator(task, lambda: MetaWorldEnv(task, self.point_cloud, self.image_size))
 
     def dataset_spec(self, tasks: Sequence[str], n_demos: int, seed: int) -> dict[str, Any]:
         """Everything that affects the generated data; its digest is the cache key."""
@@ -276,6 +298,8 @@ class MetaWorldBenchmark(Benchmark):
             "post_success_steps": self.post_success_steps,
             "metaworld": importlib.metadata.version("metaworld"),
             "mujoco": importlib.metadata.version("mujoco"),
+            # Only where asked for: every dataset without images keeps its digest.
+            **({"image_size": self.image_size} if self.image_size else {}),
         }
 
     def dataset_digest(self, tasks: str | Sequence[str], n_demos: int, seed: int) -> str:
@@ -321,7 +345,7 @@ class MetaWorldBenchmark(Benchmark):
                 names,
                 n_demos,
                 seed,
-                lambda task: MetaWorldEnv(task, self.point_cloud),
+                lambda task: MetaWorldEnv(task, self.point_cloud, self.image_size),
                 lambda task: ExpertPolicy(task).act,
                 max_steps=self.max_demo_steps,
                 post_success_steps=self.post_success_steps,

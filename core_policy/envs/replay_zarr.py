@@ -29,6 +29,9 @@ import numpy as np
 from core_policy.digest import sha256_of
 
 DATA_KEYS = ("point_cloud", "state", "action", "ee_pose")
+# Rendered colour frames (T, H, W, 3) uint8, beside the point clouds: only in datasets of a
+# benchmark asked to render them (a 2-D image policy's observation, e.g. MetaWorld image_size).
+IMAGE_KEY = "image"
 META_KEYS = ("episode_ends", "episode_task")
 _CHUNK_FRAMES = 100  # frames per chunk: ~600 KB of 512-point clouds, a good read granularity
 
@@ -43,12 +46,13 @@ class Episode:
     ee_pose: np.ndarray  # (T, 2, 4) float32
     task_index: int  # index into the dataset's task list
     seed: int | None = None  # simulator seed it was recorded from (stored in attrs, for replays)
+    image: np.ndarray | None = None  # (T, H, W, 3) uint8 rendered frames, where asked for
 
     def __post_init__(self) -> None:
         t = self.action.shape[0]
-        for key in DATA_KEYS:
+        for key in (*DATA_KEYS, IMAGE_KEY):
             arr = getattr(self, key)
-            if arr.shape[0] != t:
+            if arr is not None and arr.shape[0] != t:
                 raise ValueError(f"episode {key} has {arr.shape[0]} frames, action has {t}")
         if t == 0:
             raise ValueError("an episode needs at least one frame")
@@ -163,6 +167,9 @@ def write_replay(
         f"data/{key}": np.concatenate([getattr(e, key) for e in episodes]).astype(np.float32)
         for key in DATA_KEYS
     }
+    if all(e.image is not None for e in episodes):  # colour frames stay uint8 (4x smaller)
+        images = [e.image for e in episodes if e.image is not None]
+        arrays[f"data/{IMAGE_KEY}"] = np.concatenate(images).astype(np.uint8)
     arrays["meta/episode_ends"] = np.cumsum([e.action.shape[0] for e in episodes], dtype=np.int64)
     arrays["meta/episode_task"] = np.array([e.task_index for e in episodes], dtype=np.int64)
     import zarr  # here, not at import: dataset digests need no zarr
@@ -191,7 +198,7 @@ def open_arrays(path: Path, groups: Sequence[str] = ("data", "meta")) -> dict[st
 
     root = zarr.open_group(str(path), mode="r")
     out: dict[str, Any] = {}
-    for group, keys in (("data", DATA_KEYS), ("meta", META_KEYS)):
+    for group, keys in (("data", (*DATA_KEYS, IMAGE_KEY)), ("meta", META_KEYS)):
         if group not in groups or group not in root:
             continue
         for key in keys:
@@ -208,12 +215,15 @@ def check_layout(arrays: dict[str, np.ndarray], n_tasks: int) -> str | None:
     if missing:
         return f"missing arrays {missing}"
     t = arrays["data/action"].shape[0]
-    for name in (f"data/{k}" for k in DATA_KEYS):
+    for name in (f"data/{k}" for k in (*DATA_KEYS, IMAGE_KEY)):
         if name in arrays and arrays[name].shape[0] != t:
             return f"{name} has {arrays[name].shape[0]} frames, data/action has {t}"
     pc = arrays["data/point_cloud"]
     if pc.ndim != 3 or pc.shape[2] != 3:
         return f"data/point_cloud must be (T, P, 3), got {pc.shape}"
+    image = arrays.get(f"data/{IMAGE_KEY}")
+    if image is not None and (image.ndim != 4 or image.shape[3] != 3):
+        return f"data/{IMAGE_KEY} must be (T, H, W, 3), got {image.shape}"
     if "data/ee_pose" in arrays and arrays["data/ee_pose"].shape[1:] != (2, 4):
         return f"data/ee_pose must be (T, 2, 4), got {arrays['data/ee_pose'].shape}"
     ends = arrays["meta/episode_ends"]

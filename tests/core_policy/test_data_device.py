@@ -44,12 +44,15 @@ def _batch(cfg: PolicyConfig, b: int, device: str) -> dict[str, Any]:
     def rand(*shape: int) -> torch.Tensor:
         return torch.rand(shape, generator=gen).to(device)
 
+    obs = {
+        "point_cloud": rand(b, n, cfg.n_points, 3),
+        "state": rand(b, n, cfg.state_dim),
+        "task_id": torch.arange(b, device=device) % 2,
+    }
+    if cfg.encoder.observation == "image":  # (B, N, H, W, 3) uint8 rendered frames
+        obs["image"] = (rand(b, n, 32, 32, 3) * 255).to(torch.uint8)
     return {
-        "obs": {
-            "point_cloud": rand(b, n, cfg.n_points, 3),
-            "state": rand(b, n, cfg.state_dim),
-            "task_id": torch.arange(b, device=device) % 2,
-        },
+        "obs": obs,
         "action": rand(b, h, cfg.action_dim) * 2 - 1,
         "future": rand(b, len(cfg.trend.offsets), 2, 4),
     }
