@@ -108,7 +108,9 @@ def test_a_tiny_dp_trains_and_evaluates(image_bench, image_demos) -> None:
     from core_policy.train import train
 
     cfg = tiny_config(
-        deep_merge(ARCHITECTURE_VARIANTS["dp"], {"encoder": {"image_width": 4, "image_keypoints": 4}})
+        deep_merge(
+            ARCHITECTURE_VARIANTS["dp"], {"encoder": {"image_width": 4, "image_keypoints": 4}}
+        )
     )
     losses: list[float] = []
     result = train(
