@@ -8,7 +8,9 @@ speed-up over an older commit, bench/policy_before_after.py.
 Variants are interleaved round-robin so that machine noise hits them alike; ratios vs dp3 are
 reported from the same run. ACT vs ACT + Trend: --variants act,act_trend --reference act (ACT
 predicts its chunk in one pass: "predict" is one forward, not 10 DDIM steps).
-Usage: python bench/policy_speed.py [--threads 2] [--repeats 20] [--variants a,b] [--reference a]"""
+DP from images (dp) gets random uint8 frames of --image-size pixels.
+Usage: python bench/policy_speed.py [--threads 2] [--repeats 20] [--variants a,b] [--reference a]
+       [--image-size 84] [--out policy_speed.json]"""
 
 from __future__ import annotations
 
@@ -31,14 +33,17 @@ from core_policy.variants import (
 )
 
 
-def _batch(cfg, b: int) -> dict:
+def _batch(cfg, b: int, image_size: int) -> dict:
     n, h = cfg.horizon.n_obs, cfg.horizon.horizon
+    obs = {
+        "point_cloud": torch.randn(b, n, cfg.n_points, 3),
+        "state": torch.randn(b, n, cfg.state_dim),
+        "task_id": torch.zeros(b, dtype=torch.long),
+    }
+    if cfg.encoder.observation == "image":  # dp: rendered frames, (B, N, S, S, 3) uint8
+        obs["image"] = torch.randint(0, 256, (b, n, image_size, image_size, 3), dtype=torch.uint8)
     return {
-        "obs": {
-            "point_cloud": torch.randn(b, n, cfg.n_points, 3),
-            "state": torch.randn(b, n, cfg.state_dim),
-            "task_id": torch.zeros(b, dtype=torch.long),
-        },
+        "obs": obs,
         "action": torch.randn(b, h, cfg.action_dim),
         "future": torch.randn(b, len(cfg.trend.offsets), 2, 4),
     }
@@ -58,6 +63,8 @@ def main() -> None:
         "the machine is shared (e.g. run under nice beside a study); sums all threads",
     )
     ap.add_argument("--bf16", action="store_true", help="bf16 autocast for the training step")
+    ap.add_argument("--image-size", type=int, default=84, help="frame size of image variants (dp)")
+    ap.add_argument("--out", default="policy_speed.json", help="file name under bench/results/")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -71,7 +78,12 @@ def main() -> None:
         cfg = preset("cpu_small", catalogue[name])
         policy = MTGPolicy(cfg)
         step = make_train_step(policy, TrainConfig(bf16=args.bf16))
-        setups[name] = (policy, step, _batch(cfg, 32), _batch(cfg, 1)["obs"])
+        setups[name] = (
+            policy,
+            step,
+            _batch(cfg, 32, args.image_size),
+            _batch(cfg, 1, args.image_size)["obs"],
+        )
     clock = time.perf_counter if args.clock == "wall" else time.process_time
     step_ms: dict[str, list[float]] = {n: [] for n in names}
     infer_ms: dict[str, list[float]] = {n: [] for n in names}
@@ -114,7 +126,7 @@ def main() -> None:
             f"{r['variant']:<18}{r['params']:>11,}{r['train_step_ms']:>10}"
             f"{r[f'train_ratio_vs_{ref}']:>10}{r['predict_ms']:>12}{r[f'predict_ratio_vs_{ref}']:>10}"
         )
-    out = Path(__file__).parent / "results" / "policy_speed.json"
+    out = Path(__file__).parent / "results" / args.out
     out.parent.mkdir(exist_ok=True)
     out.write_text(
         json.dumps(

@@ -124,6 +124,12 @@ class CalibrationCache:
         return value
 
 
+# Frame size an image policy (encoder.observation image) is timed at: the systems study's. The
+# policy's config does not carry the benchmark's image_size; a study at another size is timed
+# as if at this one until a finished run measures it.
+CALIBRATION_IMAGE_SIZE = 84
+
+
 def _random_obs(cfg: PolicyConfig, batch: int) -> dict[str, Any]:
     import torch
 
@@ -132,6 +138,9 @@ def _random_obs(cfg: PolicyConfig, batch: int) -> dict[str, Any]:
         "point_cloud": torch.randn(batch, n, cfg.n_points, 3),
         "state": torch.randn(batch, n, cfg.state_dim),
     }
+    if cfg.encoder.observation == "image":  # (B, N, S, S, 3) uint8 frames
+        size = CALIBRATION_IMAGE_SIZE
+        obs["image"] = torch.randint(0, 256, (batch, n, size, size, 3), dtype=torch.uint8)
     if cfg.task_embedding.n_tasks:
         obs["task_id"] = torch.zeros(batch, dtype=torch.long)
     return obs
