@@ -14,7 +14,7 @@ import json
 from typing import Any
 
 from ablate import vocab
-from ablate.design.throughput import MeasuredRun
+from ablate.design.workload import MeasuredRun
 from ablate.workdir import Workdir
 
 TRAIN_S = f"{vocab.METRIC_PHASE_PREFIX}train_s"

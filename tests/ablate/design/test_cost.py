@@ -185,7 +185,8 @@ def test_finished_runs_measure_their_shape(write_yaml, tmp_path: Path) -> None:
     """A finished run's logged seconds over the steps its own config implies; its params (the
     flattened identity) rebuild that config."""
     from ablate.design.power import design_report
-    from ablate.design.throughput import MeasuredRun, measured_work, planned_work, study_cost
+    from ablate.design.throughput import study_cost
+    from ablate.design.workload import MeasuredRun, measured_work, planned_work
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
     from ablate.tracking.reader import flatten
