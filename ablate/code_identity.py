@@ -35,8 +35,9 @@ CODE_VERSION = "2026.12-6"
 
 # Digest of the numerics sources (``numerics_digest()``) when they were last reviewed against
 # CODE_VERSION. Last review: the image observation (variant dp) adds modules and late config
-# fields; no existing number moves (tests/core_policy/test_pins.py, every shipped run key).
-NUMERICS_DIGEST = "676582d0bb039df0"
+# fields, and test-only helpers left core_policy; no existing number moves
+# (tests/core_policy/test_pins.py, every shipped run key).
+NUMERICS_DIGEST = "5d7ff3e709bad116"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

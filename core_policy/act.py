@@ -208,9 +208,3 @@ class TemporalEnsembler:
             )
             out.append((w[:, None] * votes).sum(0) / w.sum())
         return torch.stack(out)[:, None]
-
-
-def n_condition_tokens(cfg: PolicyConfig) -> int:
-    """How many tokens ACT's encoder reads for ``cfg`` (for docs and tests)."""
-    te, trend = cfg.task_embedding, cfg.trend
-    return 1 + cfg.horizon.n_obs + (te.n_tasks > 0) + bool(trend.enabled)

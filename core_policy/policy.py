@@ -69,6 +69,8 @@ class MTGPolicy(nn.Module):
         return self.backbone.wants_episode
 
     def set_normalizer(self, normalizer: LimitsNormalizer) -> None:
+        """Load fitted limits (train() fits its own): the API ../shared/peer/side_by_side.py
+        calls to give both codes the same normalization."""
         self.normalizer.load_state_dict(normalizer.state_dict())
 
     # --- encoding -----------------------------------------------------------------------------

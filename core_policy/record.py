@@ -158,19 +158,6 @@ def encode_video(frames: list[np.ndarray], stem: Path) -> Path:
     return path
 
 
-def decode_video(path: Path) -> list[np.ndarray]:
-    """The (H, W, 3) uint8 frames of a video encode_video wrote (tests, and a quick look)."""
-    if path.suffix == ".webp":
-        from PIL import Image, ImageSequence
-
-        with Image.open(path) as image:
-            return [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(image)]
-    import av
-
-    with av.open(str(path)) as container:
-        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
-
-
 def cloud_png(clouds: list[tuple[int, np.ndarray]], path: Path, title: str) -> Path:
     """One row of 3-D scatter plots of the policy's point-cloud input at a few steps."""
     import matplotlib

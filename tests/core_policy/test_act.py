@@ -9,7 +9,7 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from core_policy.act import TemporalEnsembler, n_condition_tokens
+from core_policy.act import TemporalEnsembler
 from core_policy.config import PolicyConfig, TrainConfig
 from core_policy.policy import MTGPolicy
 from core_policy.train import load_policy, make_train_step, train
@@ -32,6 +32,13 @@ TINY_ACT: dict[str, Any] = {
     }
 }
 TC = TrainConfig(epochs=3, batch_size=16, warmup_steps=2, seed=7)
+
+
+def n_condition_tokens(cfg) -> int:  # type: ignore[no-untyped-def]
+    """The tokens ACT's encoder should read: the latent, one per observed frame, the task
+    embedding in mixed training, u_t with the trend pathway."""
+    te, trend = cfg.task_embedding, cfg.trend
+    return 1 + cfg.horizon.n_obs + (te.n_tasks > 0) + bool(trend.enabled)
 
 
 def act_config(name: str, diff: dict[str, Any] | None = None) -> PolicyConfig:

@@ -12,7 +12,8 @@ import pytest
 
 from core_policy.config import EvalConfig
 from core_policy.evaluate import Evaluator, Frame, evaluate
-from core_policy.record import FRAME_SIZE, EpisodeRecorder, decode_video
+from core_policy.record import FRAME_SIZE, EpisodeRecorder
+from tests._video import decode_video
 
 pytestmark = [pytest.mark.sim]
 

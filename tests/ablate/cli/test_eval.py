@@ -45,7 +45,7 @@ def _rows(client: MlflowClient, run_id: str, tmp: Path) -> list[dict]:
 
 def test_the_run_logged_its_rollout_video_and_it_decodes(trained, tmp_path: Path) -> None:
     from ablate.tracking.rollouts import rollout_artifacts
-    from core_policy.record import decode_video
+    from tests._video import decode_video
 
     _, _, client, run = trained
     media = rollout_artifacts(client, run.info.run_id)
