@@ -50,6 +50,7 @@ def benchmark_info(bench: BenchmarkSpec) -> BenchmarkInfo:
         int(b.state_dim),
         int(b.action_dim),
         None if n_points is None else int(n_points),
+        getattr(b, "image_size", None),
     )
 
 
@@ -314,7 +315,33 @@ def _resolve_one(
         return None
     resolved = ResolvedVariant(**out)
     issues += _rule_issues(spec, v, resolved, prov)
+    issues += _observation_issues(spec, index, diff, resolved, info, prov)
     return resolved
+
+
+def _observation_issues(
+    spec: StudySpec,
+    index: int,
+    diff: dict[str, Any],
+    r: ResolvedVariant,
+    info: BenchmarkInfo,
+    prov: Provenance,
+) -> list[SpecIssue]:
+    """An image policy on a benchmark that renders no frames would fail in its first batch,
+    after the demos were built: said here instead, where the observation was chosen."""
+    if r.policy.encoder.observation != "image" or info.image_size is not None:
+        return []
+    set_here = _get(diff["policy"], "encoder.observation") is not None
+    where = (
+        f"variants[{index}].diff.policy.encoder.observation"
+        if set_here
+        else "policy.encoder.observation"
+    )
+    hint = (
+        " (set benchmark.options.image_size, e.g. 84)" if spec.benchmark.name == "metaworld" else ""
+    )
+    msg = f"needs rendered frames, but benchmark {info.name!r} renders none{hint}"
+    return [prov.issue(where, msg, "image")]
 
 
 def _rule_issues(

@@ -220,6 +220,7 @@ class BenchmarkInfo:
     state_dim: int
     action_dim: int
     n_points: int | None
+    image_size: int | None = None  # rendered frames per side (None: the benchmark renders none)
 
 
 @dataclass(frozen=True)

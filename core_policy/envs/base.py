@@ -40,6 +40,9 @@ class Benchmark(ABC):
     """One benchmark suite: tasks, their categories, dimensions, demo datasets, evaluators."""
 
     name: str = "abstract"
+    # Side of the square colour frames its demos and evaluators carry beside the point clouds
+    # (Frame.image, data/image); None: it renders none, so no image policy can train on it.
+    image_size: int | None = None
 
     @abstractmethod
     def tasks(self) -> list[str]:

@@ -198,3 +198,28 @@ def test_shipped_specs_are_valid() -> None:
         spec = load_spec(path)
         resolved = resolve_variants(spec)
         assert spec.baseline in resolved and spec.method in resolved
+
+
+def test_an_image_policy_needs_a_benchmark_that_renders(write_yaml) -> None:
+    """Said at load time, where the observation was chosen (not in the first training batch,
+    after the demos were built); with image_size set the same spec loads."""
+    spec = {
+        "name": "images",
+        "benchmark": {"name": "metaworld", "options": {"n_points": 64}},
+        "tasks": ["reach-v3"],
+        "seeds": [0],
+        "baseline": "dp3",
+        "method": "dp",
+        "policy": {**PLANNING_POLICY, "trend": {"enabled": False}},
+        "variants": [
+            {"name": "dp3"},
+            {"name": "dp", "diff": {"policy": {"encoder": {"observation": "image"}}}},
+        ],
+    }
+    with pytest.raises(SpecError) as err:
+        load_spec(write_yaml("images.yaml", spec))
+    message = str(err.value)
+    assert "variants[1].diff.policy.encoder.observation" in message
+    assert "renders none (set benchmark.options.image_size" in message
+    spec["benchmark"]["options"]["image_size"] = 32
+    assert resolve_variants(load_spec(write_yaml("images.yaml", spec)))["dp"]
