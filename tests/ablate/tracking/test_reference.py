@@ -152,3 +152,24 @@ def test_shipped_robotwin_table_reproduces_the_paper_averages():
     cat = {r.category: r.cells for r in per_task.rows if r.kind == "category"}
     assert fmt_number(cat["Multi-Object Stacking"]["Ours*"].mean, 1) == "48.3"
     assert fmt_number(cat["Single-Arm Object Handling"]["Ours*"].mean, 1) == "87.7"
+
+
+# The paper's own averages of each shipped systems table (tab:robotwin_full's overall row,
+# tab:cross_benchmark_results' and tab:real_robot_results' Avg. column): the CSVs were parsed
+# from its tables, and these recompute from them.
+PAPER_AVERAGES = {
+    "robotwin_systems.csv": {
+        "RDT": 34.5, "pi0": 46.4, "ACT": 29.7, "DP": 28.0, "DP3*": 56.1, "Ours*": 62.8,
+    },
+    "dexart_systems.csv": {"DP": 42.5, "SimpleDP3": 47.5, "DP3": 52.0, "Ours": 59.25},
+    "real_robot_systems.csv": {"DP": 33.0, "SimpleDP3": 43.0, "DP3": 49.0, "Ours": 72.0},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_AVERAGES))
+def test_the_shipped_systems_tables_average_to_the_papers_numbers(name: str) -> None:
+    table = read_reference_csv(ROBOTWIN_CSV.parent / name)
+    for system, expected in PAPER_AVERAGES[name].items():
+        values = table.values[system]
+        assert len(values) == len(table.tasks)  # every task reported
+        assert abs(sum(values.values()) / len(values) - expected) <= 0.05 + 1e-9, system
