@@ -32,6 +32,11 @@ TAG_VARIANTS = "ablate.variants"  # JSON list of variant names in spec order (re
 # Tags on imported reference runs (ablate import-results).
 TAG_CATEGORIES = "ablate.categories"  # JSON {task: category} from the CSV's category column
 TAG_SOURCE = "ablate.source"  # file name the published numbers were imported from
+# Published numbers of another benchmark (the paper's RoboTwin2.0, DexArt, ...): their tasks
+# are not the study's, so they stand beside it (report/paper.py), never in its tables or Δs.
+TAG_REFERENCE_BENCHMARK = "ablate.reference.benchmark"
+TAG_REFERENCE_OF = "ablate.reference.of"  # the study's variant a published system stands for
+TAG_REFERENCE_SYSTEM = "ablate.reference.system"  # its column name (the variant adds @ benchmark)
 # Added by orchestration (scheduler/tracking).
 TAG_SOURCE_RUN = "ablate.source_run"  # run id a child was copied from (same key, trained once)
 TAG_SOURCE_STUDY = "ablate.source_study"  # study of that source run

@@ -155,6 +155,20 @@ def import_results(
     axis: Annotated[
         str, typer.Option("--axis", help="axis the published columns are summarised under")
     ] = DEFAULT_REFERENCE_AXIS,
+    benchmark: Annotated[
+        str | None,
+        typer.Option(
+            "--benchmark",
+            help="the numbers are another benchmark's (e.g. RoboTwin2.0): shown beside the "
+            "study's results (paper.md), never among them",
+        ),
+    ] = None,
+    stands_for: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--as", help="COLUMN=VARIANT: the study's variant a column's system is (repeatable)"
+        ),
+    ] = None,
 ) -> None:
     """Import published per-task success rates (percent) as reference runs of a study."""
     from ablate.spec.errors import check_name
@@ -165,12 +179,28 @@ def import_results(
         check_name(axis, "axis")
     except ValueError as e:
         raise fail(f"--study/--axis: {e} (got {study!r}, {axis!r})") from None
+    mapping: dict[str, str] = {}
+    for pair in stands_for or []:
+        column, sep, variant = pair.partition("=")
+        if not sep or not column or not variant:
+            raise fail(f"--as: expected COLUMN=VARIANT (got {pair!r})")
+        mapping[column] = variant
+    if mapping and not benchmark:
+        raise fail("--as maps another benchmark's systems to variants: give --benchmark too")
+    if benchmark is not None and not benchmark.strip():
+        raise fail("--benchmark: empty name")
     with user_errors():
         read_reference_csv(file)  # every check before anything is written
         wd = Workdir.resolve(workdir, tracking_uri)
         # Same artifact layout as the tracker's experiments, should the import create the study.
         location = None if wd.tracking_uri_override else (wd.artifact_root / study).as_uri()
         run_ids = import_reference(
-            wd.tracking_uri, study, file, axis=axis, artifact_location=location
+            wd.tracking_uri,
+            study,
+            file,
+            axis=axis,
+            artifact_location=location,
+            benchmark=benchmark,
+            stands_for=mapping,
         )
     typer.echo(f"imported {len(run_ids)} reference run(s) into study {study!r}")

@@ -37,6 +37,13 @@ from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.mechanism import MECHANISM_STEM, write_mechanism
 from ablate.report.mechanism_figure import mechanism_figure
 from ablate.report.model import Evidence, ReportOptions, StudyReport
+from ablate.report.paper import (
+    PAPER_STEM,
+    beside_the_study,
+    build_paper_table,
+    paper_csv,
+    paper_markdown,
+)
 from ablate.report.preflight import check_rule, check_store, parse_formats
 from ablate.report.provenance import write_provenance
 from ablate.report.seed_variance import without_blocks
@@ -133,7 +140,9 @@ def build_report(
     reader = reader_of(source)
     info = reader.study_info(study)
     scope = resolve_scope(reader, study, info, hints, options.all_configs)
-    records = scope.apply(reader.runs(study))
+    everything = scope.apply(reader.runs(study))
+    beside = beside_the_study(everything)  # other benchmarks' numbers: never in the tables
+    records = [r for r in everything if all(r is not b for b in beside)]
     # An explicit spec wins over the parent run's tags: the rule is not part of run identity,
     # so editing it in the spec and re-reporting must take effect.
     info = presented(
@@ -205,7 +214,8 @@ def build_report(
         posterior,
         missing,
         scope,
-        records,
+        everything,
+        beside,
     )
     write_captions(report, base_label, interim_notes(candidates), options.reps)
     return report
@@ -251,8 +261,22 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
             report.tidy, sections, _curve_title(report), s.baseline, s.method, note
         )
         paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)
+    if report.beside:
+        paths += _write_paper(report, out_dir, options.formats)
     spec = report.scope.spec if report.scope is not None else None
     return paths + write_changes(spec, report.summary.method, out_dir, options.formats)
+
+
+def _write_paper(report: StudyReport, out_dir: Path, formats: Sequence[str]) -> list[Path]:
+    """paper.md / paper.csv: the study's systems beside the paper's numbers (report/paper.py)."""
+    table = build_paper_table(report, report.beside)
+    writers = {"md": paper_markdown, "csv": paper_csv}
+    paths = []
+    for fmt in (f for f in formats if f in writers):
+        path = out_dir / f"{PAPER_STEM}.{fmt}"
+        path.write_text(writers[fmt](table), encoding="utf-8")
+        paths.append(path)
+    return paths
 
 
 def _curve_title(report: StudyReport) -> str:

@@ -36,6 +36,8 @@ class StudyReport:
     missing: list[str] = field(default_factory=list)
     scope: Scope | None = None  # the plan the runs were restricted to (ablate.tracking.scope)
     records: list[vocab.RunRecord] = field(default_factory=list)  # the runs the report stands on
+    # published runs of other benchmarks (report/paper.py), also in ``records``
+    beside: list[vocab.RunRecord] = field(default_factory=list)
 
 
 @dataclass

@@ -29,7 +29,7 @@ from ablate.report.tables import TEX_PREAMBLE, Cell
 from ablate.report.uncertainty import DeltaResult
 
 
-def _pct_ci(ci: stats.Interval, digits: int) -> str:
+def pct_ci(ci: stats.Interval, digits: int) -> str:
     if not np.isfinite(ci.point):
         return ""
     return f"[{fmt_number(100 * ci.low, digits)}, {fmt_number(100 * ci.high, digits)}]"
@@ -42,12 +42,12 @@ def _success_text(cell: Cell, digits: int) -> str:
     return text if cell.std is None else f"{text} ± {fmt_number(cell.std, digits)}"
 
 
-def _delta_text(delta: DeltaResult | None, digits: int) -> str:
+def delta_text(delta: DeltaResult | None, digits: int) -> str:
     if delta is None:
         return ""
     mark = "" if delta.paired else " (unpaired)"
     return (
-        f"{fmt_signed(100 * delta.interval.point, digits)} {_pct_ci(delta.interval, digits)}{mark}"
+        f"{fmt_signed(100 * delta.interval.point, digits)} {pct_ci(delta.interval, digits)}{mark}"
     )
 
 
@@ -58,16 +58,16 @@ def _fields(row: SummaryRow, s: Summary) -> dict[str, str]:
     mark = ("†" if row.success.partial else "") + ("‡" if row.interim else "")
     return {
         "success": _success_text(row.success, d) + mark,
-        "ci": "published" if published else _pct_ci(row.mean_ci, d),
+        "ci": "published" if published else pct_ci(row.mean_ci, d),
         "iqm": ""
         if not np.isfinite(row.iqm_ci.point)
         else fmt_number(100 * row.iqm_ci.point, d)
-        + ("" if published else " " + _pct_ci(row.iqm_ci, d)),
-        "delta": _delta_text(delta, d),
+        + ("" if published else " " + pct_ci(row.iqm_ci, d)),
+        "delta": delta_text(delta, d),
         "verdict": "" if delta is None else delta.verdict,
         "tasks": _task_counts(delta),
         "poi": _poi_text(poi),
-        "delta_method": _delta_text(row.delta_method, d),
+        "delta_method": delta_text(row.delta_method, d),
         "verdict_method": "" if row.delta_method is None else row.delta_method.verdict,
         "tasks_method": _task_counts(row.delta_method),
         "params": fmt_params(row.info.params),

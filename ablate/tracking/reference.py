@@ -147,15 +147,27 @@ def import_reference(
     path: str | Path,
     axis: str = DEFAULT_AXIS,
     artifact_location: str | None = None,
+    benchmark: str | None = None,
+    stands_for: dict[str, str] | None = None,
 ) -> list[str]:
     """Import every system of a reference CSV as a reference run of ``study``; returns run ids.
 
+    ``benchmark``: the numbers were measured on another benchmark (its name, as the report
+    prints it): they stand beside the study's own results, never among them. ``stands_for``:
+    CSV column -> the study's variant that system is (e.g. ``{"DP3*": "dp3"}``).
     Start times are spaced 1 ms apart so that reports keep the CSV's column order.
     """
     table = read_reference_csv(path)
+    stands_for = dict(stands_for or {})
+    unknown = sorted(set(stands_for) - set(table.systems))
+    if unknown:
+        raise ReferenceImportError(
+            f"{path}: no column {', '.join(map(repr, unknown))} to map "
+            f"(columns: {', '.join(table.systems)})"
+        )
     client = MlflowClient(tracking_uri)
     exp_id = _experiment_id(client, study, artifact_location)
-    _delete_previous(client, study, table.systems)
+    _delete_previous(client, study, table.systems, benchmark)
     start = int(time.time() * 1000)
     run_ids = []
     for i, system in enumerate(table.systems):
@@ -173,8 +185,15 @@ def import_reference(
             vocab.TAG_SOURCE: Path(path).name,
             vocab.TAG_CATEGORIES: json.dumps({t: table.categories[t] for t in values}),
         }
+        if benchmark:  # one variant per (system, benchmark): DP on DexArt is not DP elsewhere
+            tags[vocab.TAG_VARIANT] = f"{system} @ {benchmark}"
+            tags[vocab.TAG_REFERENCE_BENCHMARK] = benchmark
+            tags[vocab.TAG_REFERENCE_SYSTEM] = system
+        if system in stands_for:
+            tags[vocab.TAG_REFERENCE_OF] = stands_for[system]
+        where = f"{benchmark}, published" if benchmark else "published"
         run = client.create_run(
-            exp_id, start_time=start + i, tags=tags, run_name=f"{system} (published)"
+            exp_id, start_time=start + i, tags=tags, run_name=f"{system} ({where})"
         )
         metrics = [
             Metric(vocab.METRIC_TASK_SUCCESS.format(task=t), v / 100.0, start + i, REFERENCE_EPOCH)
@@ -187,9 +206,14 @@ def import_reference(
     return run_ids
 
 
-def _delete_previous(client: MlflowClient, study: str, systems: list[str]) -> None:
-    """Soft-delete earlier imports of the same systems, so a re-import replaces them."""
+def _delete_previous(
+    client: MlflowClient, study: str, systems: list[str], benchmark: str | None
+) -> None:
+    """Soft-delete earlier imports of the same systems on the same benchmark, so a re-import
+    replaces them (DP on DexArt and DP on the real robot are two systems' numbers)."""
     query = f"tags.`{vocab.TAG_STUDY}` = {quote(study)} and tags.`{vocab.TAG_KIND}` = 'reference'"
     for run in store.search_all_runs(client, query):
-        if run.data.tags.get(vocab.TAG_VARIANT) in systems:
+        tags = run.data.tags
+        system = tags.get(vocab.TAG_REFERENCE_SYSTEM, tags.get(vocab.TAG_VARIANT))
+        if system in systems and tags.get(vocab.TAG_REFERENCE_BENCHMARK) == benchmark:
             client.delete_run(run.info.run_id)

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from ablate.report.build import ReportOptions, build_report, make_report
+from ablate.report.build import ReportOptions, build_report, make_report, make_report_from
 from ablate.report.categories import ROBOTWIN_CATEGORIES, ROBOTWIN_GROUPS
 from ablate.report.formatting import fmt_number
 from ablate.report.tables import build_per_task_table
@@ -173,3 +173,55 @@ def test_the_shipped_systems_tables_average_to_the_papers_numbers(name: str) -> 
         values = table.values[system]
         assert len(values) == len(table.tasks)  # every task reported
         assert abs(sum(values.values()) / len(values) - expected) <= 0.05 + 1e-9, system
+
+
+def test_another_benchmarks_numbers_stand_beside_the_study(store, tmp_path):
+    """Published numbers of another benchmark (--benchmark) never enter the study's tables,
+    tasks or Δs: they fill paper.md beside it, one column per benchmark, under the variant a
+    column was mapped to (--as); DP on one benchmark and DP on another are two systems'
+    numbers (a re-import of one replaces only its own); paper.md recomputes from records."""
+    uri, root = store
+    w = StudyWriter(uri, root, "systems_here")
+    w.parent(baseline="dp3", method="ours")
+    w.run("dp3", "system", "reach", 0, {"reach": {10: 0.5}})
+    w.run("ours", "system", "reach", 0, {"reach": {10: 0.7}})
+    first = write(tmp_path, "task,DP,DP3,Ours\nfaucet,23,36,41\nlaptop,69,77,87\n", "a.csv")
+    second = write(tmp_path, "task,DP,DP3,Ours\npush,40,50,75\n", "b.csv")
+    for path, bench in ((first, "DexArt"), (second, "real robot"), (second, "real robot")):
+        import_reference(
+            uri, "systems_here", path, benchmark=bench, stands_for={"DP3": "dp3", "Ours": "ours"}
+        )
+    assert len(load_study_runs(uri, "systems_here", all_attempts=True)) == 2 + 3 + 3
+    with pytest.raises(ReferenceImportError, match="no column 'DP4' to map"):
+        import_reference(uri, "systems_here", first, benchmark="DexArt", stands_for={"DP4": "x"})
+    out = tmp_path / "out"
+    make_report("systems_here", uri, out, ReportOptions(formats=("csv", "md"), reps=100))
+    assert "faucet" not in (out / "per_task.md").read_text()  # not the study's tasks
+    assert "published" not in (out / "summary.md").read_text()
+    rows = {r[0]: r for r in csv.reader(io.StringIO((out / "paper.csv").read_text()))}
+    head = rows["system"]
+    dex, real = head.index("paper_DexArt_pct"), head.index("paper_real robot_pct")
+    assert float(rows["dp3"][dex]) == 56.5 and float(rows["dp3"][real]) == 50.0
+    assert float(rows["ours"][dex]) == 64.0 and float(rows["ours"][real]) == 75.0
+    assert float(rows["DP"][dex]) == 46.0 and float(rows["DP"][real]) == 40.0
+    assert rows["DP"][head.index("success_pct")] == ""  # a system only the paper has
+    assert float(rows["dp3"][head.index("delta_method_pp")]) == pytest.approx(-20.0)
+    md = (out / "paper.md").read_text()
+    assert "| dp3 |" in md and "DexArt (paper, %)" in md and "too few to rank" in md
+    again = tmp_path / "again"
+    make_report_from(
+        out / "records", "systems_here", again, ReportOptions(formats=("md",), reps=100)
+    )
+    assert (again / "paper.md").read_text() == md
+
+
+def test_cli_maps_columns_only_with_a_benchmark(store, tmp_path):
+    _, root = store
+    src = write(tmp_path, WIDE)
+    args = ["import-results", str(src), "--study", "cli2", "--workdir", str(root)]
+    res = CliRunner().invoke(cli_app(), [*args, "--as", "DP3*=dp3"])
+    assert res.exit_code == 2 and "give --benchmark too" in res.output
+    res = CliRunner().invoke(cli_app(), [*args, "--benchmark", "RoboTwin2.0", "--as", "DP3*"])
+    assert res.exit_code == 2 and "expected COLUMN=VARIANT" in res.output
+    res = CliRunner().invoke(cli_app(), [*args, "--benchmark", "RoboTwin2.0", "--as", "DP3*=dp3"])
+    assert res.exit_code == 0, res.output

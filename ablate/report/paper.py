@@ -1,0 +1,213 @@
+"""The paper-style comparison: every system of the study beside the paper's numbers for it.
+
+The study's own numbers (success with its 95% interval, Δ vs the method with its
+family-adjusted verdict, parameters, training minutes, ``predict_action`` latency) come from the
+report's summary and runs. The paper's come from reference runs imported with a benchmark
+(``ablate import-results FILE --benchmark NAME --as COLUMN=VARIANT``): one column per benchmark,
+each system's unweighted mean over that table's tasks. Those were measured on other tasks,
+robots and budgets, so they stand beside the study's numbers and never enter a Δ; what can be
+compared is the ordering, and the caption gives the rank correlation over the systems both
+have (with how many: over a handful of systems it says little).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from ablate import vocab
+from ablate.report.formatting import fmt_number, fmt_params, md_escape
+from ablate.report.model import StudyReport
+from ablate.report.summary import SummaryRow
+from ablate.report.summary_tables import delta_text, pct_ci
+
+PAPER_STEM = "paper"
+TRAIN_S = f"{vocab.METRIC_PHASE_PREFIX}train_s"
+LATENCY_MS = f"{vocab.METRIC_MECHANISM_PREFIX}latency_ms"
+
+
+def beside_the_study(records: Sequence[vocab.RunRecord]) -> list[vocab.RunRecord]:
+    """Published runs of another benchmark: shown beside the study, never among its runs."""
+    return [r for r in records if r.imported and r.tags.get(vocab.TAG_REFERENCE_BENCHMARK)]
+
+
+@dataclass
+class PaperRow:
+    system: str
+    row: SummaryRow | None  # the study's summary row (None: a system only the paper has)
+    train_min: float | None = None
+    latency_ms: float | None = None
+    paper: dict[str, float] = field(default_factory=dict)  # benchmark -> mean success (%)
+
+
+@dataclass
+class PaperTable:
+    benchmarks: list[str]
+    rows: list[PaperRow]
+    method: str | None
+    caption: str = ""
+    digits: int = 1
+    checkpoint: str = ""  # canonical rule string, repeated on every CSV row
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def _paper_mean(record: vocab.RunRecord) -> float:
+    """A published system's unweighted mean over its table's tasks (percent)."""
+    return round(100.0 * float(np.mean([e.success for e in record.evals])), 9)  # no float dust
+
+
+def build_paper_table(report: StudyReport, beside: Sequence[vocab.RunRecord]) -> PaperTable:
+    rows_by_label = {}
+    for _, rows in report.summary.sections():
+        for row in rows:
+            if not row.info.imported:
+                rows_by_label.setdefault(row.info.label, row)
+    runs: dict[str, list[vocab.RunRecord]] = {}
+    for rec in report.records:
+        if not rec.imported and rec.status == "FINISHED":
+            runs.setdefault(rec.variant, []).append(rec)
+    table_rows: dict[str, PaperRow] = {}
+    for label, row in rows_by_label.items():
+        mine = runs.get(row.info.variant, [])
+        train = [r.metrics[TRAIN_S] / 60.0 for r in mine if TRAIN_S in r.metrics]
+        latency = [r.metrics[LATENCY_MS] for r in mine if LATENCY_MS in r.metrics]
+        table_rows[row.info.variant] = PaperRow(label, row, _mean(train), _mean(latency))
+    benchmarks: list[str] = []
+    for rec in beside:
+        bench = rec.tags[vocab.TAG_REFERENCE_BENCHMARK]
+        if bench not in benchmarks:
+            benchmarks.append(bench)
+        of = rec.tags.get(vocab.TAG_REFERENCE_OF)
+        system = rec.tags.get(vocab.TAG_REFERENCE_SYSTEM, rec.variant)
+        key = of if of in table_rows else f"paper:{system}"
+        target = table_rows.setdefault(key, PaperRow(system, None))
+        target.paper[bench] = _paper_mean(rec)
+    table = PaperTable(benchmarks, list(table_rows.values()), report.summary.method)
+    table.digits = report.summary.digits
+    table.checkpoint = report.summary.checkpoint
+    table.caption = _caption(report, table, beside)
+    return table
+
+
+def rank_agreement(table: PaperTable, bench: str) -> tuple[float | None, int]:
+    """Spearman's rank correlation of the study's success and the paper's on ``bench`` over
+    the systems that have both, and how many that is."""
+    pairs = [
+        (r.row.success.mean, r.paper[bench])
+        for r in table.rows
+        if r.row is not None and r.row.success.mean is not None and bench in r.paper
+    ]
+    if len(pairs) < 3:
+        return None, len(pairs)
+    rho = spearmanr([p[0] for p in pairs], [p[1] for p in pairs]).statistic
+    return (None if not np.isfinite(rho) else float(rho)), len(pairs)
+
+
+def _caption(report: StudyReport, table: PaperTable, beside: Sequence[vocab.RunRecord]) -> str:
+    seeds = len({r.seed for r in report.records if not r.imported})
+    episodes = next(
+        (r.row.episodes for r in table.rows if r.row is not None and r.row.episodes), ""
+    )
+    sources = sorted({r.tags.get(vocab.TAG_SOURCE, "?") for r in beside})
+    agreement = []
+    for bench in table.benchmarks:
+        rho, n = rank_agreement(table, bench)
+        agreement.append(
+            f"{bench}: rank correlation {fmt_number(rho, 2)} over {n} systems"
+            if rho is not None
+            else f"{bench}: {n} shared system(s), too few to rank"
+        )
+    method = table.method or "the method"
+    return (
+        f"Systems of study {report.study} beside the paper's numbers (checkpoint: "
+        f"{report.summary.checkpoint}; seeds: {seeds}; episodes per task and evaluation: "
+        f"{episodes}). Here: overall success with its 95% interval and Δ vs {method} with its "
+        f"family-adjusted verdict, as in the summary; training minutes and predict_action "
+        f"latency (one observation, median of the mechanism probe's calls) averaged over the "
+        f"system's runs. Paper: each system's unweighted mean over the tasks of the paper's "
+        f"table for that benchmark ({', '.join(sources)}); measured on other tasks, robots and "
+        f"budgets, so it is never a Δ against the numbers here, only an ordering to compare "
+        f"({'; '.join(agreement)})."
+    )
+
+
+HEADERS = [
+    "System", "Params", "Success here (%)", "95% CI", "Δ vs {m} (pp) [95% CI]", "Verdict",
+    "Train (min)", "predict_action (ms)",
+]  # fmt: skip
+
+
+def _cells(r: PaperRow, t: PaperTable) -> list[str]:
+    d = t.digits
+    row = r.row
+    here = ["", "", "", "", "", ""]
+    if row is not None:
+        delta = row.delta_method
+        here = [
+            fmt_params(row.info.params),
+            "" if row.success.mean is None else fmt_number(row.success.mean, d),
+            pct_ci(row.mean_ci, d),
+            delta_text(delta, d),
+            "" if delta is None else delta.verdict,
+            "" if r.train_min is None else fmt_number(r.train_min, 1),
+        ]
+    latency = "" if r.latency_ms is None else fmt_number(r.latency_ms, 1)
+    paper = [fmt_number(r.paper[b], d) if b in r.paper else "" for b in t.benchmarks]
+    return [md_escape(r.system), *here, latency, *paper]
+
+
+def paper_markdown(t: PaperTable) -> str:
+    heads = [h.format(m=t.method or "method") for h in HEADERS]
+    heads += [f"{b} (paper, %)" for b in t.benchmarks]
+    lines = [f"**Systems.** {t.caption}", "", "| " + " | ".join(heads) + " |"]
+    lines.append("|:--|" + "--:|" * (len(heads) - 1))
+    lines += ["| " + " | ".join(_cells(r, t)) + " |" for r in t.rows]
+    return "\n".join(lines) + "\n"
+
+
+CSV_COLUMNS = [
+    "system", "params", "success_pct", "ci_low_pct", "ci_high_pct", "delta_method_pp",
+    "delta_method_low_pp", "delta_method_high_pp", "verdict_method", "train_min", "predict_ms",
+]  # fmt: skip
+
+
+def _csv_here(r: PaperRow) -> list[object]:
+    """The study's numbers of a row (blank for a system only the paper has)."""
+    row = r.row
+    latency = "" if r.latency_ms is None else r.latency_ms
+    if row is None:
+        return [""] * 9 + [latency]
+    ci, delta = row.mean_ci, row.delta_method
+    compared: list[object] = ["", "", "", ""]
+    if delta is not None:
+        d = delta.interval
+        compared = [100 * d.point, 100 * d.low, 100 * d.high, delta.verdict]
+    return [
+        row.info.params or "",
+        "" if row.success.mean is None else row.success.mean,
+        100 * ci.low if np.isfinite(ci.low) else "",
+        100 * ci.high if np.isfinite(ci.high) else "",
+        *compared,
+        "" if r.train_min is None else r.train_min,
+        latency,
+    ]
+
+
+def paper_csv(t: PaperTable) -> str:
+    """Full precision, one row per system; blank where a number does not exist."""
+    out = io.StringIO()
+    w = csv.writer(out)
+    w.writerow([*CSV_COLUMNS, *[f"paper_{b}_pct" for b in t.benchmarks], "checkpoint"])
+    for r in t.rows:
+        w.writerow(
+            [r.system, *_csv_here(r), *[r.paper.get(b, "") for b in t.benchmarks], t.checkpoint]
+        )
+    return out.getvalue()
