@@ -19,13 +19,11 @@ from typing import Any
 from ablate.execution.failures import INFRA_RETRIES, describe, is_infrastructure
 from ablate.execution.outcome import Outcome
 from ablate.execution.placement import fits, launch_order, needs, resources
-from ablate.execution.progress import StudyProgress
 from ablate.execution.ray_init import init_ray, raise_if_terminated
 from ablate.execution.remote import Sink, execute_remote, prepare_remote
-from ablate.execution.run_recorder import RunItem, RunMonitor, RunRecorder
+from ablate.execution.run_recorder import RunItem, RunRecorder
 from ablate.execution.worker import RunResult
 from ablate.plan.runs import RunSpec
-from ablate.tracking.tracker import Tracker
 from ablate.workdir import Workdir
 
 # Called as hook(run, attempt) -> extra Ray task options (e.g. {"resources": {"gpu_a100": 1}})
@@ -38,26 +36,9 @@ ATTEMPT_HOOKS: list[AttemptHook] = []
 class RayExecutor:
     """Trains a set of run keys on Ray; the caller owns the study-level MLflow state."""
 
-    def __init__(
-        self,
-        workdir: Workdir,
-        tracker: Tracker,
-        exp_id: str,
-        parent_id: str,
-        existing: dict[tuple, Any],
-        progress: StudyProgress,
-        address: str | None = None,
-        monitor: RunMonitor | None = None,
-    ) -> None:
-        self.workdir, self.progress, self.address, self.monitor = (
-            workdir,
-            progress,
-            address,
-            monitor,
-        )
-        self.recorder = RunRecorder(
-            workdir, tracker, exp_id, parent_id, existing, progress, monitor
-        )
+    def __init__(self, workdir: Workdir, recorder: RunRecorder, address: str | None = None) -> None:
+        self.workdir, self.recorder, self.address = workdir, recorder, address
+        self.progress, self.monitor = recorder.progress, recorder.monitor
 
     def execute(
         self, todo: list[list[RunSpec]], max_parallel: int | None = None, retries: int = 0

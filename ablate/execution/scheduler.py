@@ -109,6 +109,7 @@ def run_study(
             outcomes = [Outcome(run, "cached", done[slot_of(run)]) for run in runs]
             return StudyOutcome(outcomes, time.time() - t0)
         from ablate.execution.ray_exec import RayExecutor  # Ray and MLflow: only with work to do
+        from ablate.execution.run_recorder import RunRecorder
         from ablate.tracking.tracker import Tracker
 
         tracker = Tracker(workdir)
@@ -138,9 +139,10 @@ def run_study(
         try:
             if todo:
                 probe_conditional_writes(workdir.storage)  # S3: If-Match honoured?
-                pool = RayExecutor(
-                    workdir, tracker, exp_id, parent_id, existing, progress, address, monitor
+                recorder = RunRecorder(
+                    workdir, tracker, exp_id, parent_id, existing, progress, monitor
                 )
+                pool = RayExecutor(workdir, recorder, address)
                 outcome.outcomes += pool.execute(list(todo.values()), max_parallel, retries)
             if not outcome.ok:
                 status = "FAILED"

@@ -34,6 +34,7 @@ from ablate.report.checkpoints import (
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
+from ablate.report.formatting import write_formats
 from ablate.report.mechanism import MECHANISM_STEM, write_mechanism
 from ablate.report.mechanism_figure import mechanism_figure
 from ablate.report.model import Evidence, ReportOptions, StudyReport
@@ -271,12 +272,7 @@ def _write_paper(report: StudyReport, out_dir: Path, formats: Sequence[str]) -> 
     """paper.md / paper.csv: the study's systems beside the paper's numbers (report/paper.py)."""
     table = build_paper_table(report, report.beside)
     writers = {"md": paper_markdown, "csv": paper_csv}
-    paths = []
-    for fmt in (f for f in formats if f in writers):
-        path = out_dir / f"{PAPER_STEM}.{fmt}"
-        path.write_text(writers[fmt](table), encoding="utf-8")
-        paths.append(path)
-    return paths
+    return write_formats(out_dir, PAPER_STEM, writers, table, formats)
 
 
 def _curve_title(report: StudyReport) -> str:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ablate.plan.diff import VariantDiff, diffs_against, format_value
-from ablate.report.formatting import md_escape
+from ablate.report.formatting import md_escape, write_formats
 
 if TYPE_CHECKING:
     from ablate.spec.models import StudySpec
@@ -87,9 +87,4 @@ def write_changes(
     if table is None:
         return []
     writers = {"md": changes_markdown, "csv": changes_csv}
-    paths = []
-    for fmt in (f for f in formats if f in writers):
-        path = out_dir / f"changes.{fmt}"
-        path.write_text(writers[fmt](table), encoding="utf-8")
-        paths.append(path)
-    return paths
+    return write_formats(out_dir, "changes", writers, table, formats)

@@ -8,8 +8,10 @@ is half-even on the binary float and would print 48.2. Float noise from averagin
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from decimal import ROUND_HALF_EVEN, ROUND_HALF_UP, Decimal
+from pathlib import Path
+from typing import Any
 
 _NOISE = Decimal("1e-9")
 
@@ -101,3 +103,19 @@ def span(values: Sequence[int], empty: str) -> str:
     if not distinct:
         return empty
     return str(distinct[0]) if len(distinct) == 1 else f"{distinct[0]}–{distinct[-1]}"
+
+
+def write_formats(
+    out_dir: Path,
+    stem: str,
+    writers: Mapping[str, Callable[[Any], str]],
+    table: Any,
+    formats: Sequence[str],
+) -> list[Path]:
+    """``<stem>.<fmt>`` for each asked format that ``writers`` can write; the paths written."""
+    paths = []
+    for fmt in (f for f in formats if f in writers):
+        path = out_dir / f"{stem}.{fmt}"
+        path.write_text(writers[fmt](table), encoding="utf-8")
+        paths.append(path)
+    return paths

@@ -82,7 +82,7 @@ def test_fractional_gpus_reach_the_ray_request(write_yaml, workdir) -> None:
     from ablate.execution.progress import StudyProgress
     from ablate.execution.ray_exec import RayExecutor
     from ablate.execution.remote import execute_remote
-    from ablate.execution.run_recorder import RunItem
+    from ablate.execution.run_recorder import RunItem, RunRecorder
     from ablate.plan.runs import plan
     from ablate.spec.loading import load_spec
     from tests.ablate.conftest import tiny_study
@@ -100,7 +100,8 @@ def test_fractional_gpus_reach_the_ray_request(write_yaml, workdir) -> None:
         def remote(self, *args):
             return "ref"
 
-    pool = RayExecutor(workdir, None, "0", "0", {}, StudyProgress(0, enabled=False))  # type: ignore[arg-type]
+    recorder = RunRecorder(workdir, None, "0", "0", {}, StudyProgress(0, enabled=False))  # type: ignore[arg-type]
+    pool = RayExecutor(workdir, recorder)
     pool.task, pool.sink = _Task(), None
     for run in runs[:2]:
         pool._launch(RunItem([run]))
