@@ -124,3 +124,24 @@ def test_a_tiny_dp_trains_and_evaluates(image_bench, image_demos) -> None:
         image_bench.make_evaluator(TASK), result.policy, EvalConfig(episodes=2, max_steps=12)
     )
     assert len(records) == 2 and all(r.steps > 0 for r in records)
+
+
+@pytest.mark.sim
+def test_one_renderer_serves_every_env_of_a_task(image_bench) -> None:
+    """The envs of a task share one renderer per process (a GL context each was 190 MB):
+    a frame is the same whichever env's model the shared renderer was built from, since the
+    scene is posed from the data it is handed (reach-v3: the goal moves with the seed)."""
+    from core_policy.envs import metaworld
+
+    a, b = image_bench.make_env(TASK), image_bench.make_env(TASK)
+    try:
+        metaworld._IMAGE_VIEWS.clear()
+        own = b.reset(11).image.copy()  # the renderer is built from b's model
+        metaworld._IMAGE_VIEWS.clear()
+        a.reset(3)  # ... now from a's, at another goal
+        shared = b.reset(11).image
+        assert np.array_equal(own, shared)
+        assert not np.array_equal(a.reset(3).image, shared)
+        assert len([k for k in metaworld._IMAGE_VIEWS if k[0] == TASK]) == 1
+    finally:
+        a.close(), b.close()
