@@ -154,8 +154,9 @@ def test_shipped_robotwin_table_reproduces_the_paper_averages():
     assert fmt_number(cat["Single-Arm Object Handling"]["Ours*"].mean, 1) == "87.7"
 
 
-# The paper's own averages of each shipped systems table (tab:robotwin_full's overall row,
-# tab:cross_benchmark_results' and tab:real_robot_results' Avg. column): the CSVs were parsed
+# The paper's own averages of each shipped table (tab:robotwin_full's overall row, the Avg.
+# column of tab:cross_benchmark_results and tab:real_robot_results, the Average row of the
+# appendix's offset and injection slices, tab:libero_ablations' overall SR): the CSVs were parsed
 # from its tables, and these recompute from them.
 PAPER_AVERAGES = {
     "robotwin_systems.csv": {
@@ -163,11 +164,20 @@ PAPER_AVERAGES = {
     },
     "dexart_systems.csv": {"DP": 42.5, "SimpleDP3": 47.5, "DP3": 52.0, "Ours": 59.25},
     "real_robot_systems.csv": {"DP": 33.0, "SimpleDP3": 43.0, "DP3": 49.0, "Ours": 72.0},
+    "robotwin_offsets.csv": {
+        "DP3*": 56.1, "Ours*": 62.8, "7 offsets": 56.6, "short range": 55.4, "long range": 57.4,
+        "2 offsets": 55.8, "single near": 54.9, "single far": 55.2,
+    },
+    "robotwin_injection.csv": {"DP3*": 56.1, "Ours*": 62.8, "All-block": 55.8, "Cross-attn": 52.9},
+    "libero40_guidance.csv": {
+        "DP3": 37.08, "Ours": 71.93, "Parameter-Matched Latent": 44.87,
+        "Explicit Future-Point Conditioning": 65.28,
+    },
 }  # fmt: skip
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_AVERAGES))
-def test_the_shipped_systems_tables_average_to_the_papers_numbers(name: str) -> None:
+def test_the_shipped_tables_average_to_the_papers_numbers(name: str) -> None:
     table = read_reference_csv(ROBOTWIN_CSV.parent / name)
     for system, expected in PAPER_AVERAGES[name].items():
         values = table.values[system]
