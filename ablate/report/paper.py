@@ -111,6 +111,24 @@ def rank_agreement(table: PaperTable, bench: str) -> tuple[float | None, int]:
     return (None if not np.isfinite(rho) else float(rho)), len(pairs)
 
 
+def sign_agreement(table: PaperTable, bench: str) -> tuple[int, int]:
+    """Of the variants with a Δ vs the method here and a paper number on ``bench`` (the
+    method's too), how many differ from the method in the same direction: (agree, of)."""
+    method = next((r for r in table.rows if r.row is not None and r.row.role == "method"), None)
+    if method is None or bench not in method.paper:
+        return 0, 0
+    agree = total = 0
+    for r in table.rows:
+        delta = r.row.delta_method if r.row is not None else None
+        if delta is None or bench not in r.paper or r is method:
+            continue
+        here = np.sign(delta.interval.point)
+        paper = np.sign(r.paper[bench] - method.paper[bench])
+        total += 1
+        agree += int(here == paper)
+    return agree, total
+
+
 def _caption(report: StudyReport, table: PaperTable, beside: Sequence[vocab.RunRecord]) -> str:
     seeds = len({r.seed for r in report.records if not r.imported})
     episodes = next(
@@ -120,19 +138,23 @@ def _caption(report: StudyReport, table: PaperTable, beside: Sequence[vocab.RunR
     agreement = []
     for bench in table.benchmarks:
         rho, n = rank_agreement(table, bench)
-        agreement.append(
-            f"{bench}: rank correlation {fmt_number(rho, 2)} over {n} systems"
+        text = (
+            f"{bench}: rank correlation {fmt_number(rho, 2)} over {n} variants"
             if rho is not None
-            else f"{bench}: {n} shared system(s), too few to rank"
+            else f"{bench}: {n} shared variant(s), too few to rank"
         )
+        agree, of = sign_agreement(table, bench)
+        if of:
+            text += f", Δ vs {table.method} of the paper's sign for {agree} of {of}"
+        agreement.append(text)
     method = table.method or "the method"
     return (
-        f"Systems of study {report.study} beside the paper's numbers (checkpoint: "
+        f"Each variant of study {report.study} beside the paper's number for it (checkpoint: "
         f"{report.summary.checkpoint}; seeds: {seeds}; episodes per task and evaluation: "
         f"{episodes}). Here: overall success with its 95% interval and Δ vs {method} with its "
         f"family-adjusted verdict, as in the summary; training minutes and predict_action "
         f"latency (one observation, median of the mechanism probe's calls) averaged over the "
-        f"system's runs. Paper: each system's unweighted mean over the tasks of the paper's "
+        f"variant's runs. Paper: each system's unweighted mean over the tasks of the paper's "
         f"table for that benchmark ({', '.join(sources)}); measured on other tasks, robots and "
         f"budgets, so it is never a Δ against the numbers here, only an ordering to compare "
         f"({'; '.join(agreement)})."
@@ -140,7 +162,7 @@ def _caption(report: StudyReport, table: PaperTable, beside: Sequence[vocab.RunR
 
 
 HEADERS = [
-    "System", "Params", "Success here (%)", "95% CI", "Δ vs {m} (pp) [95% CI]", "Verdict",
+    "Variant", "Params", "Success here (%)", "95% CI", "Δ vs {m} (pp) [95% CI]", "Verdict",
     "Train (min)", "predict_action (ms)",
 ]  # fmt: skip
 
@@ -167,7 +189,7 @@ def _cells(r: PaperRow, t: PaperTable) -> list[str]:
 def paper_markdown(t: PaperTable) -> str:
     heads = [h.format(m=t.method or "method") for h in HEADERS]
     heads += [f"{b} (paper, %)" for b in t.benchmarks]
-    lines = [f"**Systems.** {t.caption}", "", "| " + " | ".join(heads) + " |"]
+    lines = [f"**Beside the paper.** {t.caption}", "", "| " + " | ".join(heads) + " |"]
     lines.append("|:--|" + "--:|" * (len(heads) - 1))
     lines += ["| " + " | ".join(_cells(r, t)) + " |" for r in t.rows]
     return "\n".join(lines) + "\n"

@@ -218,6 +218,7 @@ def test_another_benchmarks_numbers_stand_beside_the_study(store, tmp_path):
     assert float(rows["dp3"][head.index("delta_method_pp")]) == pytest.approx(-20.0)
     md = (out / "paper.md").read_text()
     assert "| dp3 |" in md and "DexArt (paper, %)" in md and "too few to rank" in md
+    assert "Δ vs ours of the paper's sign for 1 of 1" in md  # dp3: below ours, as there
     again = tmp_path / "again"
     make_report_from(
         out / "records", "systems_here", again, ReportOptions(formats=("md",), reps=100)
