@@ -156,7 +156,7 @@ def test_shipped_robotwin_table_reproduces_the_paper_averages():
 
 # The paper's own averages of each shipped table (tab:robotwin_full's overall row, the Avg.
 # column of tab:cross_benchmark_results and tab:real_robot_results, the Average row of the
-# appendix's offset and injection slices, tab:libero_ablations' overall SR): the CSVs were parsed
+# appendix's offset and injection slices, tab:act_trend's Mean, tab:libero_ablations' overall SR): the CSVs were parsed
 # from its tables, and these recompute from them.
 PAPER_AVERAGES = {
     "robotwin_systems.csv": {
@@ -169,6 +169,7 @@ PAPER_AVERAGES = {
         "2 offsets": 55.8, "single near": 54.9, "single far": 55.2,
     },
     "robotwin_injection.csv": {"DP3*": 56.1, "Ours*": 62.8, "All-block": 55.8, "Cross-attn": 52.9},
+    "robotwin_act_six.csv": {"ACT": 24.00, "ACT + Trend": 51.67},
     "libero40_guidance.csv": {
         "DP3": 37.08, "Ours": 71.93, "Parameter-Matched Latent": 44.87,
         "Explicit Future-Point Conditioning": 65.28,
