@@ -53,6 +53,7 @@ class PaperTable:
     caption: str = ""
     digits: int = 1
     checkpoint: str = ""  # canonical rule string, repeated on every CSV row
+    axes: list[tuple[str, list[str]]] = field(default_factory=list)  # the summary's sections
 
 
 def _mean(values: Sequence[float]) -> float | None:
@@ -93,16 +94,30 @@ def build_paper_table(report: StudyReport, beside: Sequence[vocab.RunRecord]) ->
     table = PaperTable(benchmarks, list(table_rows.values()), report.summary.method)
     table.digits = report.summary.digits
     table.checkpoint = report.summary.checkpoint
+    table.axes = [(axis, [r.info.label for r in rows]) for axis, rows in report.summary.sections()]
     table.caption = _caption(report, table, beside)
     return table
 
 
-def rank_agreement(table: PaperTable, bench: str) -> tuple[float | None, int]:
+def _among(table: PaperTable, labels: Sequence[str] | None) -> list[PaperRow]:
+    """The rows an agreement counts: of ``labels`` (all if None), never one whose numbers come
+    from unfinished runs (an interim value would move the ordering as the runs finish)."""
+    return [
+        r
+        for r in table.rows
+        if (labels is None or (r.row is not None and r.row.info.label in labels))
+        and not (r.row is not None and r.row.interim)
+    ]
+
+
+def rank_agreement(
+    table: PaperTable, bench: str, labels: Sequence[str] | None = None
+) -> tuple[float | None, int]:
     """Spearman's rank correlation of the study's success and the paper's on ``bench`` over
-    the systems that have both, and how many that is."""
+    the variants (of ``labels``: one axis) that have both, and how many that is."""
     pairs = [
         (r.row.success.mean, r.paper[bench])
-        for r in table.rows
+        for r in _among(table, labels)
         if r.row is not None and r.row.success.mean is not None and bench in r.paper
     ]
     if len(pairs) < 3:
@@ -111,14 +126,17 @@ def rank_agreement(table: PaperTable, bench: str) -> tuple[float | None, int]:
     return (None if not np.isfinite(rho) else float(rho)), len(pairs)
 
 
-def sign_agreement(table: PaperTable, bench: str) -> tuple[int, int]:
-    """Of the variants with a Δ vs the method here and a paper number on ``bench`` (the
-    method's too), how many differ from the method in the same direction: (agree, of)."""
+def sign_agreement(
+    table: PaperTable, bench: str, labels: Sequence[str] | None = None
+) -> tuple[int, int]:
+    """Of the variants (of ``labels``) with a Δ vs the method here and a paper number on
+    ``bench`` (the method's too), how many differ from the method in the paper's direction:
+    (agree, of)."""
     method = next((r for r in table.rows if r.row is not None and r.row.role == "method"), None)
     if method is None or bench not in method.paper:
         return 0, 0
     agree = total = 0
-    for r in table.rows:
+    for r in _among(table, labels):
         delta = r.row.delta_method if r.row is not None else None
         if delta is None or bench not in r.paper or r is method:
             continue
@@ -157,7 +175,7 @@ def _caption(report: StudyReport, table: PaperTable, beside: Sequence[vocab.RunR
         f"variant's runs. Paper: each system's unweighted mean over the tasks of the paper's "
         f"table for that benchmark ({', '.join(sources)}); measured on other tasks, robots and "
         f"budgets, so it is never a Δ against the numbers here, only an ordering to compare "
-        f"({'; '.join(agreement)})."
+        f"({'; '.join(agreement)}; ‡: from unfinished runs, left out of every agreement)."
     )
 
 
@@ -170,12 +188,13 @@ HEADERS = [
 def _cells(r: PaperRow, t: PaperTable) -> list[str]:
     d = t.digits
     row = r.row
+    interim = "‡" if row is not None and row.interim else ""
     here = ["", "", "", "", "", ""]
     if row is not None:
         delta = row.delta_method
         here = [
             fmt_params(row.info.params),
-            "" if row.success.mean is None else fmt_number(row.success.mean, d),
+            "" if row.success.mean is None else fmt_number(row.success.mean, d) + interim,
             pct_ci(row.mean_ci, d),
             delta_text(delta, d),
             "" if delta is None else delta.verdict,
@@ -192,7 +211,34 @@ def paper_markdown(t: PaperTable) -> str:
     lines = [f"**Beside the paper.** {t.caption}", "", "| " + " | ".join(heads) + " |"]
     lines.append("|:--|" + "--:|" * (len(heads) - 1))
     lines += ["| " + " | ".join(_cells(r, t)) + " |" for r in t.rows]
+    if len(t.axes) > 1:
+        lines += ["", *_agreement_lines(t)]
     return "\n".join(lines) + "\n"
+
+
+def _agreement_lines(t: PaperTable) -> list[str]:
+    """Per axis and benchmark: how the axis's variants order here and in the paper."""
+    method = t.method or "method"
+    lines = [
+        f"**Agreement with the paper, per axis** (the method and baseline are in every axis; "
+        f"Spearman's rank correlation of success over the axis's variants with both numbers; "
+        f"Δ vs {method} of the paper's sign: how many variants differ from {method} here in "
+        f"the direction they do in the paper, resolved or not).",
+        "",
+        f"| Axis | Benchmark | Variants | Rank correlation | Δ vs {method} of the paper's sign |",
+        "|:--|:--|--:|--:|--:|",
+    ]
+    for axis, labels in t.axes:
+        for bench in t.benchmarks:
+            rho, n = rank_agreement(t, bench, labels)
+            agree, of = sign_agreement(t, bench, labels)
+            if n == 0 and of == 0:
+                continue
+            shown = fmt_number(rho, 2) if rho is not None else "too few"
+            lines.append(
+                f"| {md_escape(axis)} | {md_escape(bench)} | {n} | {shown} | {agree} of {of} |"
+            )
+    return lines
 
 
 CSV_COLUMNS = [

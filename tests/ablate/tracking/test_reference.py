@@ -196,13 +196,17 @@ def test_another_benchmarks_numbers_stand_beside_the_study(store, tmp_path):
     w.parent(baseline="dp3", method="ours")
     w.run("dp3", "system", "reach", 0, {"reach": {10: 0.5}})
     w.run("ours", "system", "reach", 0, {"reach": {10: 0.7}})
-    first = write(tmp_path, "task,DP,DP3,Ours\nfaucet,23,36,41\nlaptop,69,77,87\n", "a.csv")
+    w.run("short", "offsets", "reach", 0, {"reach": {10: 0.6}})
+    w.run("wide", "injection", "reach", 0, {"reach": {10: 0.6}})  # no paper number
+    first = write(
+        tmp_path, "task,DP,DP3,Ours,Short\nfaucet,23,36,41,30\nlaptop,69,77,87,70\n", "a.csv"
+    )
     second = write(tmp_path, "task,DP,DP3,Ours\npush,40,50,75\n", "b.csv")
+    mapping = {"DP3": "dp3", "Ours": "ours", "Short": "short"}
     for path, bench in ((first, "DexArt"), (second, "real robot"), (second, "real robot")):
-        import_reference(
-            uri, "systems_here", path, benchmark=bench, stands_for={"DP3": "dp3", "Ours": "ours"}
-        )
-    assert len(load_study_runs(uri, "systems_here", all_attempts=True)) == 2 + 3 + 3
+        stands_for = {k: v for k, v in mapping.items() if k in path.read_text()}
+        import_reference(uri, "systems_here", path, benchmark=bench, stands_for=stands_for)
+    assert len(load_study_runs(uri, "systems_here", all_attempts=True)) == 4 + 4 + 3
     with pytest.raises(ReferenceImportError, match="no column 'DP4' to map"):
         import_reference(uri, "systems_here", first, benchmark="DexArt", stands_for={"DP4": "x"})
     out = tmp_path / "out"
@@ -219,7 +223,12 @@ def test_another_benchmarks_numbers_stand_beside_the_study(store, tmp_path):
     assert float(rows["dp3"][head.index("delta_method_pp")]) == pytest.approx(-20.0)
     md = (out / "paper.md").read_text()
     assert "| dp3 |" in md and "DexArt (paper, %)" in md and "too few to rank" in md
-    assert "Δ vs ours of the paper's sign for 1 of 1" in md  # dp3: below ours, as there
+    assert "Δ vs ours of the paper's sign for 2 of 2" in md  # dp3 and short below ours, as there
+    # per axis (the baseline and method belong to every axis): offsets has dp3, ours, short;
+    # here dp3 < short < ours, in the paper short < dp3 < ours
+    assert "**Agreement with the paper, per axis**" in md
+    assert "| offsets | DexArt | 3 | 0.50 | 2 of 2 |" in md  # here 50<60<70, paper 50<56.5<64
+    assert "| injection | DexArt | 2 | too few | 1 of 1 |" in md
     again = tmp_path / "again"
     make_report_from(
         out / "records", "systems_here", again, ReportOptions(formats=("md",), reps=100)
