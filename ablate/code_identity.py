@@ -37,7 +37,7 @@ CODE_VERSION = "2026.12-6"
 # CODE_VERSION. Last review: the image observation (variant dp) adds modules and late config
 # fields, and test-only helpers left core_policy; no existing number moves
 # (tests/core_policy/test_pins.py, every shipped run key).
-NUMERICS_DIGEST = "fd3e3db9049455de"
+NUMERICS_DIGEST = "1e147abf4788cfc7"
 
 # Every module of core_policy defines numerics: the policy, its backbones (unet.py, act.py),
 # kernels, the data path, the normalizer, training, evaluation and the benchmarks (envs/).

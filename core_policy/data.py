@@ -61,7 +61,9 @@ class ReplayBuffer:
         return list(self.attrs.get("tasks", []))
 
     @classmethod
-    def load(cls, path: str | Path, mmap_above_bytes: int | None = None) -> ReplayBuffer:
+    def load(
+        cls, path: str | Path, mmap_above_bytes: int | None = None, images: bool = True
+    ) -> ReplayBuffer:
         """Read the buffer at `path`; data arrays over `mmap_above_bytes` (default
         MMAP_ABOVE_BYTES, or $CORE_POLICY_MMAP_ABOVE_BYTES) are memory-mapped instead of read
         (replay_mmap says why), so only the windows a batch gathers are ever copied."""
@@ -76,8 +78,8 @@ class ReplayBuffer:
                 data[k] = mapped_array(path, f"data/{k}", arr, attrs)
             else:
                 data[k] = np.asarray(arr[...], dtype=np.float32)
-        if IMAGE_KEY in root["data"]:  # uint8, read as stored
-            data[IMAGE_KEY] = np.asarray(root["data"][IMAGE_KEY][...], dtype=np.uint8)
+        if images and IMAGE_KEY in root["data"]:  # uint8, read as stored (images=False: skipped)
+            data[IMAGE_KEY] = np.asarray(root["data"][IMAGE_KEY][...])  # dtype: validate()
         ends = np.asarray(root["meta"]["episode_ends"][:], dtype=np.int64)
         meta = root["meta"]
         task = (
@@ -108,7 +110,8 @@ def write_replay_buffer(
     episode_task: Sequence[int] | None = None,
     attrs: dict[str, Any] | None = None,
 ) -> Path:
-    """Write episodes (dicts of DATA_KEYS arrays, time first) atomically: temp dir + rename.
+    """Write episodes (dicts of DATA_KEYS arrays, and `image` where rendered; time first)
+    atomically: temp dir + rename.
 
     A reader never sees a half-written buffer: either the old path is absent or it is complete.
     The zarr itself is written by the benchmarks' writer (completion marker and checksums).
@@ -116,12 +119,21 @@ def write_replay_buffer(
     path = Path(path)
     tasks = episode_task if episode_task is not None else [0] * len(episodes)
     eps = [
-        Episode(**{k: np.asarray(ep[k]) for k in DATA_KEYS}, task_index=int(t))
+        Episode(
+            **{k: np.asarray(ep[k]) for k in DATA_KEYS},
+            task_index=int(t),
+            image=np.asarray(ep[IMAGE_KEY]) if IMAGE_KEY in ep else None,
+        )
         for ep, t in zip(episodes, tasks, strict=True)
     ]
     meta = dict(attrs or {})
     names = meta.pop("tasks", [f"task-{i}" for i in range(max(tasks) + 1)])
-    content = [[array_checksum(getattr(e, k)) for k in DATA_KEYS] + [e.task_index] for e in eps]
+    content = [
+        [array_checksum(getattr(e, k)) for k in DATA_KEYS]
+        + [e.task_index]
+        + ([array_checksum(e.image)] if e.image is not None else [])
+        for e in eps
+    ]
     digest = sha256_of({"episodes": content, "tasks": list(names), "attrs": meta})
     return build_cached(path, digest, lambda: (eps, names, meta))
 
@@ -182,8 +194,12 @@ class WindowSampler:
         offsets: Sequence[int],
         anchor_stride: int = 1,
         episodes: Sequence[int] | None = None,
+        images: bool = False,
     ) -> None:
+        # images: gather the rendered frames into each batch (only a policy that reads them,
+        # encoder.observation "image", asks: for the others they would be copied for nothing)
         self.buffer, self.n_obs, self.horizon = buffer, n_obs, horizon
+        self.images = images
         self.offsets = np.asarray(offsets, dtype=np.int64)
         starts, ends = buffer.episode_starts, buffer.episode_ends
         chosen = range(buffer.n_episodes) if episodes is None else episodes
@@ -212,7 +228,13 @@ class WindowSampler:
             "state": torch.from_numpy(b.state[obs_idx]),  # (B, N, D_s)
             "task_id": torch.from_numpy(self.task[rows]),  # (B,)
         }
-        if b.image is not None:
+        if self.images:
+            if b.image is None:
+                raise ValueError(
+                    "the policy reads images (encoder.observation 'image') but the dataset has "
+                    "no data/image: build it with a benchmark that renders frames (MetaWorld: "
+                    "image_size)"
+                )
             obs[IMAGE_KEY] = torch.from_numpy(b.image[obs_idx])  # (B, N, H, W, 3) uint8
         return {
             "obs": obs,

@@ -20,7 +20,12 @@ from torch import nn
 
 
 def _norm(channels: int) -> nn.GroupNorm:
-    return nn.GroupNorm(max(1, channels // 16), channels)
+    """DP's GroupNorm: channels / 16 groups; for a width that 16 does not divide, the largest
+    group count at or below that which divides the channels (GroupNorm requires it)."""
+    groups = max(1, channels // 16)
+    while channels % groups:
+        groups -= 1
+    return nn.GroupNorm(groups, channels)
 
 
 class BasicBlock(nn.Module):

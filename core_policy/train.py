@@ -67,8 +67,9 @@ def build_sampler(
 ) -> WindowSampler:
     h = policy_cfg.horizon
     return WindowSampler(
-        buffer, h.n_obs, h.horizon, h.n_action, policy_cfg.trend.offsets, train_cfg.anchor_stride
-    )
+        buffer, h.n_obs, h.horizon, h.n_action, policy_cfg.trend.offsets, train_cfg.anchor_stride,
+        images=policy_cfg.encoder.observation == "image",
+    )  # fmt: skip
 
 
 def fit_policy(policy_cfg: PolicyConfig, buffer: ReplayBuffer) -> MTGPolicy:
@@ -118,7 +119,7 @@ def train(
     if train_cfg.num_threads:
         torch.set_num_threads(train_cfg.num_threads)
     _seed_everything(train_cfg.seed)
-    buffer = ReplayBuffer.load(dataset_path)
+    buffer = ReplayBuffer.load(dataset_path, images=policy_cfg.encoder.observation == "image")
     sampler = build_sampler(policy_cfg, train_cfg, buffer)
     # Initial weights keyed by (seed, module path): a module two variants share starts equal.
     policy = init_parameters(fit_policy(policy_cfg, buffer), train_cfg.seed).to(device)

@@ -187,8 +187,12 @@ def import_results(
         mapping[column] = variant
     if mapping and not benchmark:
         raise fail("--as maps another benchmark's systems to variants: give --benchmark too")
-    if benchmark is not None and not benchmark.strip():
-        raise fail("--benchmark: empty name")
+    if benchmark is not None:
+        benchmark = " ".join(benchmark.split())  # " X" and "X" are one benchmark
+        if not benchmark or len(benchmark) > 128 or any(c in benchmark for c in "|\n"):
+            raise fail(
+                f"--benchmark: a name of 1 to 128 characters without '|' (got {benchmark!r})"
+            )
     with user_errors():
         read_reference_csv(file)  # every check before anything is written
         wd = Workdir.resolve(workdir, tracking_uri)

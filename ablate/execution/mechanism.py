@@ -62,7 +62,9 @@ class MechanismProbe:
         self, policy_cfg: Any, train_cfg: Any, dataset_path: str | Path, seed: int
     ) -> None:
         self.seed = int(seed)
-        sampler = build_sampler(policy_cfg, train_cfg, ReplayBuffer.load(dataset_path))
+        images = policy_cfg.encoder.observation == "image"
+        buffer = ReplayBuffer.load(dataset_path, images=images)
+        sampler = build_sampler(policy_cfg, train_cfg, buffer)
         rng = np.random.default_rng(stream_seed(self.seed, "mechanism/windows"))
         rows = np.sort(
             rng.choice(len(sampler), size=min(PROBE_WINDOWS, len(sampler)), replace=False)

@@ -82,12 +82,15 @@ def build_paper_table(report: StudyReport, beside: Sequence[vocab.RunRecord]) ->
         latency = [r.metrics[LATENCY_MS] for r in mine if LATENCY_MS in r.metrics]
         table_rows[row.info.variant] = PaperRow(label, row, _mean(train), _mean(latency))
     benchmarks: list[str] = []
+    unmatched: list[str] = []  # --as targets the study has no variant of
     for rec in beside:
         bench = rec.tags[vocab.TAG_REFERENCE_BENCHMARK]
         if bench not in benchmarks:
             benchmarks.append(bench)
         of = rec.tags.get(vocab.TAG_REFERENCE_OF)
         system = rec.tags.get(vocab.TAG_REFERENCE_SYSTEM, rec.variant)
+        if of and of not in table_rows:
+            unmatched.append(f"{system} ({bench}) -> {of}")
         key = of if of in table_rows else f"paper:{system}"
         target = table_rows.setdefault(key, PaperRow(system, None))
         target.paper[bench] = _paper_mean(rec)
@@ -96,6 +99,11 @@ def build_paper_table(report: StudyReport, beside: Sequence[vocab.RunRecord]) ->
     table.checkpoint = report.summary.checkpoint
     table.axes = [(axis, [r.info.label for r in rows]) for axis, rows in report.summary.sections()]
     table.caption = _caption(report, table, beside)
+    if unmatched:
+        table.caption += (
+            f" Mapped to variants this study does not have, so shown as the paper's own rows: "
+            f"{', '.join(unmatched)}."
+        )
     return table
 
 
@@ -133,8 +141,8 @@ def sign_agreement(
     ``bench`` (the method's too), how many differ from the method in the paper's direction:
     (agree, of)."""
     method = next((r for r in table.rows if r.row is not None and r.row.role == "method"), None)
-    if method is None or bench not in method.paper:
-        return 0, 0
+    if method is None or method.row is None or method.row.interim or bench not in method.paper:
+        return 0, 0  # no method, or an unfinished one, to differ from
     agree = total = 0
     for r in _among(table, labels):
         delta = r.row.delta_method if r.row is not None else None
@@ -207,7 +215,7 @@ def _cells(r: PaperRow, t: PaperTable) -> list[str]:
 
 def paper_markdown(t: PaperTable) -> str:
     heads = [h.format(m=t.method or "method") for h in HEADERS]
-    heads += [f"{b} (paper, %)" for b in t.benchmarks]
+    heads += [f"{md_escape(b)} (paper, %)" for b in t.benchmarks]
     lines = [f"**Beside the paper.** {t.caption}", "", "| " + " | ".join(heads) + " |"]
     lines.append("|:--|" + "--:|" * (len(heads) - 1))
     lines += ["| " + " | ".join(_cells(r, t)) + " |" for r in t.rows]

@@ -159,6 +159,13 @@ def import_reference(
     """
     table = read_reference_csv(path)
     stands_for = dict(stands_for or {})
+    targets = list(stands_for.values())
+    twice = sorted({v for v in targets if targets.count(v) > 1})
+    if twice:
+        raise ReferenceImportError(
+            f"{path}: more than one column mapped to {', '.join(map(repr, twice))}: "
+            f"a variant stands for one system of a benchmark"
+        )
     unknown = sorted(set(stands_for) - set(table.systems))
     if unknown:
         raise ReferenceImportError(

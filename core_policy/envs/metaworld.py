@@ -73,6 +73,8 @@ class MetaWorldEnv:
         self.task = task
         self.point_cloud = point_cloud
         self.image_size = image_size  # render (S, S, 3) frames beside the point cloud when set
+        self._image_view: OffscreenView | None = None  # the task's shared one (_acquire_view)
+        self._image_key: tuple[str, str, int] | None = None
         self._env: gymnasium.Env | None = None
         self._camera: RayCastCamera | None = None
         self._steps = 0
@@ -160,6 +162,9 @@ class MetaWorldEnv:
         if self._view is not None:
             self._view.close()
             self._view = None
+        if self._image_key is not None:
+            _release_view(self._image_key)
+            self._image_key = self._image_view = None
         if self._env is not None:
             self._env.close()
         self._env = None
@@ -189,25 +194,43 @@ class MetaWorldEnv:
     def _image(self, data: Any) -> np.ndarray:
         """The policy's colour view: the point-cloud camera's pose at image_size x image_size.
         Rendering reads the state only, so demos and evaluation see the same picture of the
-        same state. One renderer serves every env of the task in this process (_image_view)."""
-        size = int(self.image_size or 0)
-        return _image_view(self.task, self.sim.model, self.point_cloud, size).frame(data)
+        same state. One renderer serves every env of the task in this process (_acquire_view)."""
+        if self._image_view is None:
+            size = int(self.image_size or 0)
+            self._image_key, self._image_view = _acquire_view(
+                self.task, self.sim.model, self.point_cloud, size
+            )
+        return self._image_view.frame(data)
 
 
-# (task, camera, size) -> the renderer of the policy's colour frames, shared by every env of the
-# task in the process: an offscreen renderer holds its own GL context (~190 MB in Mesa's
-# software EGL), and an evaluator keeps n_envs envs per task, so one renderer per env took
-# 11.5 GB in a worker evaluating six tasks at 10 envs (Ray's memory monitor killed it). The
-# envs of one task have identical models, and a renderer only reads the data it is handed.
-_IMAGE_VIEWS: dict[tuple[str, str, int], OffscreenView] = {}
+# (task, camera, size) -> [the renderer of the policy's colour frames, envs using it]: shared by
+# every env of the task in the process, closed with the last one. An offscreen renderer holds
+# its own GL context (~190 MB in Mesa's software EGL), and an evaluator keeps n_envs envs per
+# task, so one renderer per env took 11.5 GB in a worker evaluating six tasks at 10 envs (Ray's
+# memory monitor killed it). The envs of one task have identical models, and a renderer poses
+# the scene from the data it is handed.
+_IMAGE_VIEWS: dict[tuple[str, str, int], list[Any]] = {}
 
 
-def _image_view(task: str, model: Any, camera_cfg: PointCloudConfig, size: int) -> OffscreenView:
+def _acquire_view(
+    task: str, model: Any, camera_cfg: PointCloudConfig, size: int
+) -> tuple[tuple[str, str, int], OffscreenView]:
     key = (task, camera_cfg.model_dump_json(), size)
     if key not in _IMAGE_VIEWS:
         camera = look_at_camera(camera_cfg.position, camera_cfg.look_at)
-        _IMAGE_VIEWS[key] = OffscreenView(model, camera, size, size)
-    return _IMAGE_VIEWS[key]
+        _IMAGE_VIEWS[key] = [OffscreenView(model, camera, size, size), 0]
+    _IMAGE_VIEWS[key][1] += 1
+    return key, _IMAGE_VIEWS[key][0]
+
+
+def _release_view(key: tuple[str, str, int]) -> None:
+    entry = _IMAGE_VIEWS.get(key)
+    if entry is None:
+        return
+    entry[1] -= 1
+    if entry[1] <= 0:
+        entry[0].close()
+        del _IMAGE_VIEWS[key]
 
 
 class ExpertPolicy:

@@ -167,9 +167,15 @@ def write_replay(
         f"data/{key}": np.concatenate([getattr(e, key) for e in episodes]).astype(np.float32)
         for key in DATA_KEYS
     }
-    if all(e.image is not None for e in episodes):  # colour frames stay uint8 (4x smaller)
+    rendered = [e.image is not None for e in episodes]
+    if any(rendered) and not all(rendered):
+        raise ValueError(
+            f"{sum(rendered)} of {len(episodes)} episodes have rendered images: a dataset has "
+            f"them for every frame or not at all"
+        )
+    if all(rendered):  # colour frames stay uint8 (4x smaller)
         images = [e.image for e in episodes if e.image is not None]
-        arrays[f"data/{IMAGE_KEY}"] = np.concatenate(images).astype(np.uint8)
+        arrays[f"data/{IMAGE_KEY}"] = np.concatenate(images)
     arrays["meta/episode_ends"] = np.cumsum([e.action.shape[0] for e in episodes], dtype=np.int64)
     arrays["meta/episode_task"] = np.array([e.task_index for e in episodes], dtype=np.int64)
     import zarr  # here, not at import: dataset digests need no zarr
@@ -224,6 +230,8 @@ def check_layout(arrays: dict[str, np.ndarray], n_tasks: int) -> str | None:
     image = arrays.get(f"data/{IMAGE_KEY}")
     if image is not None and (image.ndim != 4 or image.shape[3] != 3):
         return f"data/{IMAGE_KEY} must be (T, H, W, 3), got {image.shape}"
+    if image is not None and image.dtype != np.uint8:
+        return f"data/{IMAGE_KEY} must be uint8 colour values 0-255, got {image.dtype}"
     if "data/ee_pose" in arrays and arrays["data/ee_pose"].shape[1:] != (2, 4):
         return f"data/ee_pose must be (T, 2, 4), got {arrays['data/ee_pose'].shape}"
     ends = arrays["meta/episode_ends"]

@@ -20,6 +20,7 @@ TASK = "reach-v3"
 SIZE = 32  # pixels per side: small enough for a test, large enough for the ResNet's strides
 
 
+@pytest.mark.fast
 def test_the_image_trunk_is_resnet18() -> None:
     """At DP's width (64) the trunk has ResNet-18's 11,176,512 convolution and norm parameters
     (torchvision's resnet18 without its fc layer; GroupNorm has BatchNorm's affine count), plus
@@ -32,6 +33,7 @@ def test_the_image_trunk_is_resnet18() -> None:
     assert out.shape == (5, 64) and torch.isfinite(out).all()
 
 
+@pytest.mark.fast
 def test_spatial_softmax_finds_a_bright_spot() -> None:
     """The pool's output is the expected position of each keypoint map: a map peaked at one
     pixel gives that pixel's coordinates in [-1, 1]."""
@@ -46,6 +48,7 @@ def test_spatial_softmax_finds_a_bright_spot() -> None:
     assert torch.allclose(pool(features), torch.tensor([[-1.0, 1.0]]), atol=1e-4)
 
 
+@pytest.mark.fast
 def test_dp_is_a_configuration_of_the_one_policy() -> None:
     """dp swaps the frame encoder only: the UNet, its schedule and the state MLP are dp3's."""
     dp3 = MTGPolicy(tiny_config({"trend": {"enabled": False}}))
@@ -128,20 +131,52 @@ def test_a_tiny_dp_trains_and_evaluates(image_bench, image_demos) -> None:
 
 @pytest.mark.sim
 def test_one_renderer_serves_every_env_of_a_task(image_bench) -> None:
-    """The envs of a task share one renderer per process (a GL context each was 190 MB):
-    a frame is the same whichever env's model the shared renderer was built from, since the
-    scene is posed from the data it is handed (reach-v3: the goal moves with the seed)."""
+    """The envs of a task share one renderer per process (a GL context each was 190 MB),
+    closed with the last of them: a frame is the same whichever env's model the shared
+    renderer was built from, since the scene is posed from the data it is handed
+    (box-close-v3: the box, a visible body, is placed by the seed)."""
     from core_policy.envs import metaworld
 
-    a, b = image_bench.make_env(TASK), image_bench.make_env(TASK)
+    task = "box-close-v3"
+    fresh = lambda: metaworld.MetaWorldEnv(task, image_bench.point_cloud, SIZE)  # noqa: E731
+    b = fresh()
+    own = b.reset(11).image.copy()  # the renderer is built from b's model
+    b.close()
+    assert not [k for k in metaworld._IMAGE_VIEWS if k[0] == task]  # closed with its last env
+    a, b = fresh(), fresh()
     try:
-        metaworld._IMAGE_VIEWS.clear()
-        own = b.reset(11).image.copy()  # the renderer is built from b's model
-        metaworld._IMAGE_VIEWS.clear()
-        a.reset(3)  # ... now from a's, at another goal
+        a.reset(3)  # now it is built from a's model, with the box elsewhere
         shared = b.reset(11).image
         assert np.array_equal(own, shared)
         assert not np.array_equal(a.reset(3).image, shared)
-        assert len([k for k in metaworld._IMAGE_VIEWS if k[0] == TASK]) == 1
+        ((_, users),) = [v for k, v in metaworld._IMAGE_VIEWS.items() if k[0] == task]
+        assert users == 2
     finally:
         a.close(), b.close()
+    assert not [k for k in metaworld._IMAGE_VIEWS if k[0] == task]
+
+
+def test_only_an_image_policy_gathers_images(image_demos) -> None:
+    """A point-cloud policy's batches carry no frames even from a dataset that has them (they
+    would be copied for nothing); an image policy on a dataset without them is told why."""
+    from core_policy.data import ReplayBuffer
+    from core_policy.train import build_sampler
+
+    dp = tiny_config(ARCHITECTURE_VARIANTS["dp"])
+    dp3 = tiny_config({"trend": {"enabled": False}})
+    buf = ReplayBuffer.load(image_demos)
+    assert "image" in build_sampler(dp, TrainConfig(), buf).batch(np.arange(2))["obs"]
+    assert "image" not in build_sampler(dp3, TrainConfig(), buf).batch(np.arange(2))["obs"]
+    plain = ReplayBuffer.load(image_demos, images=False)
+    assert plain.image is None
+    with pytest.raises(ValueError, match="the dataset has no data/image"):
+        build_sampler(dp, TrainConfig(), plain).batch(np.arange(2))
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("width", [4, 7, 16, 23])
+def test_any_image_width_builds(width: int) -> None:
+    """GroupNorm needs groups that divide the channels: DP's channels / 16 where 16 divides
+    them, else the largest divisor below that (width 7 once raised inside the plan)."""
+    enc = ImageEncoder(width=width, keypoints=4, out_dim=8)
+    assert enc(torch.zeros(2, 32, 32, 3, dtype=torch.uint8)).shape == (2, 8)

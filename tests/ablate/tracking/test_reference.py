@@ -246,3 +246,8 @@ def test_cli_maps_columns_only_with_a_benchmark(store, tmp_path):
     assert res.exit_code == 2 and "expected COLUMN=VARIANT" in res.output
     res = CliRunner().invoke(cli_app(), [*args, "--benchmark", "RoboTwin2.0", "--as", "DP3*=dp3"])
     assert res.exit_code == 0, res.output
+    twice = [*args, "--benchmark", "X", "--as", "DP3*=dp3", "--as", "Ours*=dp3"]
+    res = CliRunner().invoke(cli_app(), twice)
+    assert res.exit_code == 2 and "more than one column mapped to 'dp3'" in res.output
+    res = CliRunner().invoke(cli_app(), [*args, "--benchmark", "a|b"])
+    assert res.exit_code == 2 and "without '|'" in res.output
