@@ -35,7 +35,12 @@ from ablate.report.evidence import best_k, build_evidence
 from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
 from ablate.report.formatting import write_formats
-from ablate.report.mechanism import MECHANISM_STEM, write_mechanism
+from ablate.report.mechanism import (
+    MECHANISM_STEM,
+    MechanismRow,
+    mechanism_rows,
+    write_mechanism,
+)
 from ablate.report.mechanism_figure import mechanism_figure
 from ablate.report.model import Evidence, ReportOptions, StudyReport
 from ablate.report.paper import (
@@ -262,15 +267,15 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
             report.tidy, sections, _curve_title(report), s.baseline, s.method, note
         )
         paths += save(fig, out_dir / "checkpoints", ("png",), description=s.caption)
-    if report.beside:
-        paths += _write_paper(report, out_dir, options.formats)
     spec = report.scope.spec if report.scope is not None else None
     return paths + write_changes(spec, report.summary.method, out_dir, options.formats)
 
 
-def _write_paper(report: StudyReport, out_dir: Path, formats: Sequence[str]) -> list[Path]:
+def _write_paper(
+    report: StudyReport, mechanism: Sequence[MechanismRow], out_dir: Path, formats: Sequence[str]
+) -> list[Path]:
     """paper.md / paper.csv: the study's systems beside the paper's numbers (report/paper.py)."""
-    table = build_paper_table(report, report.beside)
+    table = build_paper_table(report, report.beside, mechanism)
     writers = {"md": paper_markdown, "csv": paper_csv}
     return write_formats(out_dir, PAPER_STEM, writers, table, formats)
 
@@ -329,7 +334,10 @@ def make_report(
     out_dir = out or default_report_dir(study)
     paths = write_report(report, out_dir, options)
     paths += write_extras(reader, study, report, out_dir, options.include_extra_evals)
-    mechanism = write_mechanism(reader, report, out_dir, options.formats)
+    rows = mechanism_rows(reader, report)  # read once: the mechanism and paper tables share them
+    if report.beside:
+        paths += _write_paper(report, rows, out_dir, options.formats)
+    mechanism = write_mechanism(rows, report, out_dir, options.formats)
     if mechanism and options.figure:
         mechanism.append(mechanism_figure(reader, report, out_dir / f"{MECHANISM_STEM}.png"))
     paths += mechanism

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ablate import vocab
+from ablate.report.formatting import write_formats
 
 if TYPE_CHECKING:
     from ablate.report.model import StudyReport
@@ -163,19 +164,13 @@ def caption_of(report: StudyReport, rows: Sequence[MechanismRow]) -> str:
 
 
 def write_mechanism(
-    reader: StudyReader, report: StudyReport, out_dir: Path, formats: Sequence[str]
+    rows: Sequence[MechanismRow], report: StudyReport, out_dir: Path, formats: Sequence[str]
 ) -> list[Path]:
     """mechanism.md / .csv when some run has mech/ values (the panel: mechanism_figure)."""
-    rows = mechanism_rows(reader, report)
     if not any(r.probed for r in rows):
         return []
-    paths = []
-    if "md" in formats:
-        path = out_dir / f"{MECHANISM_STEM}.md"
-        path.write_text(mechanism_markdown(rows, caption_of(report, rows)), encoding="utf-8")
-        paths.append(path)
-    if "csv" in formats:
-        path = out_dir / f"{MECHANISM_STEM}.csv"
-        path.write_text(mechanism_csv(rows), encoding="utf-8")
-        paths.append(path)
-    return paths
+    writers = {
+        "md": lambda rs: mechanism_markdown(rs, caption_of(report, rs)),
+        "csv": mechanism_csv,
+    }
+    return write_formats(out_dir, MECHANISM_STEM, writers, rows, formats)

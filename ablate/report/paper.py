@@ -22,6 +22,7 @@ from scipy.stats import spearmanr
 
 from ablate import vocab
 from ablate.report.formatting import fmt_number, fmt_params, md_escape
+from ablate.report.mechanism import MechanismRow
 from ablate.report.model import StudyReport
 from ablate.report.summary import SummaryRow
 from ablate.report.summary_tables import delta_text, pct_ci
@@ -65,22 +66,24 @@ def _paper_mean(record: vocab.RunRecord) -> float:
     return round(100.0 * float(np.mean([e.success for e in record.evals])), 9)  # no float dust
 
 
-def build_paper_table(report: StudyReport, beside: Sequence[vocab.RunRecord]) -> PaperTable:
+def build_paper_table(
+    report: StudyReport, beside: Sequence[vocab.RunRecord], mechanism: Sequence[MechanismRow]
+) -> PaperTable:
+    """``mechanism``: the mechanism table's rows, whose training seconds and predict_action
+    latency (at each run's chosen checkpoint) the table repeats in minutes and milliseconds."""
     rows_by_label = {}
     for _, rows in report.summary.sections():
         for row in rows:
             if not row.info.imported:
                 rows_by_label.setdefault(row.info.label, row)
-    runs: dict[str, list[vocab.RunRecord]] = {}
-    for rec in report.records:
-        if not rec.imported and rec.status == "FINISHED":
-            runs.setdefault(rec.variant, []).append(rec)
+    measured = {m.label: m.values for m in mechanism}
     table_rows: dict[str, PaperRow] = {}
     for label, row in rows_by_label.items():
-        mine = runs.get(row.info.variant, [])
-        train = [r.metrics[TRAIN_S] / 60.0 for r in mine if TRAIN_S in r.metrics]
-        latency = [r.metrics[LATENCY_MS] for r in mine if LATENCY_MS in r.metrics]
-        table_rows[row.info.variant] = PaperRow(label, row, _mean(train), _mean(latency))
+        values = measured.get(label, {})
+        train = [v / 60.0 for v in values.get(TRAIN_S, [])]
+        table_rows[row.info.variant] = PaperRow(
+            label, row, _mean(train), _mean(values.get(LATENCY_MS, []))
+        )
     benchmarks: list[str] = []
     unmatched: list[str] = []  # --as targets the study has no variant of
     for rec in beside:
@@ -179,8 +182,8 @@ def _caption(report: StudyReport, table: PaperTable, beside: Sequence[vocab.RunR
         f"{report.summary.checkpoint}; seeds: {seeds}; episodes per task and evaluation: "
         f"{episodes}). Here: overall success with its 95% interval and Δ vs {method} with its "
         f"family-adjusted verdict, as in the summary; training minutes and predict_action "
-        f"latency (one observation, median of the mechanism probe's calls) averaged over the "
-        f"variant's runs. Paper: each system's unweighted mean over the tasks of the paper's "
+        f"latency (one observation, median of the mechanism probe's calls) at each run's chosen "
+        f"checkpoint, averaged over the variant's runs (as in mechanism.md). Paper: each system's unweighted mean over the tasks of the paper's "
         f"table for that benchmark ({', '.join(sources)}); measured on other tasks, robots and "
         f"budgets, so it is never a Δ against the numbers here, only an ordering to compare "
         f"({'; '.join(agreement)}; ‡: from unfinished runs, left out of every agreement)."
