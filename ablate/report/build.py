@@ -7,6 +7,9 @@ Writes into ``reports/<study>/`` (or ``--out``)::
                             baseline, tasks improved, parameter count and overhead
     ablation.{png,pdf}      with --figure: one panel per axis, a point and 95% CI per variant
     checkpoints.png         with --figure: success vs epoch per variant
+    mechanism.{md,csv}      what each part does inside the policy (and .png with --figure)
+    paper.{md,csv}          beside the paper's numbers, when reference runs are imported
+    conclusions.md          what the study can conclude, one paragraph, for a study with a method
 
 and logs the same files as artifacts (``report/``) of the study's parent run. Every caption
 names the checkpoint rule, the seed count and the episode count, and lists missing cells.
@@ -31,6 +34,7 @@ from ablate.report.checkpoints import (
     candidate_evaluations,
     select_checkpoints,
 )
+from ablate.report.conclusions import conclusions_text, gate_init_of, write_conclusions
 from ablate.report.evidence import best_k, build_evidence
 from ablate.report.extras import write_extras
 from ablate.report.figures import ablation_figure, checkpoint_figure, save
@@ -45,6 +49,7 @@ from ablate.report.mechanism_figure import mechanism_figure
 from ablate.report.model import Evidence, ReportOptions, StudyReport
 from ablate.report.paper import (
     PAPER_STEM,
+    PaperTable,
     beside_the_study,
     build_paper_table,
     paper_csv,
@@ -271,13 +276,26 @@ def write_report(report: StudyReport, out_dir: Path, options: ReportOptions) -> 
     return paths + write_changes(spec, report.summary.method, out_dir, options.formats)
 
 
-def _write_paper(
-    report: StudyReport, mechanism: Sequence[MechanismRow], out_dir: Path, formats: Sequence[str]
-) -> list[Path]:
+def _write_paper(table: PaperTable, out_dir: Path, formats: Sequence[str]) -> list[Path]:
     """paper.md / paper.csv: the study's systems beside the paper's numbers (report/paper.py)."""
-    table = build_paper_table(report, report.beside, mechanism)
     writers = {"md": paper_markdown, "csv": paper_csv}
     return write_formats(out_dir, PAPER_STEM, writers, table, formats)
+
+
+def _write_conclusions(
+    reader: StudyReader,
+    report: StudyReport,
+    paper: PaperTable | None,
+    mechanism: Sequence[MechanismRow],
+    out_dir: Path,
+) -> list[Path]:
+    """conclusions.md (report/conclusions.py); the gate's initial openness from the config of
+    one of the method's runs."""
+    method = report.summary.method
+    run = next((r for r in report.records if r.variant == method and not r.imported), None)
+    gate_init = gate_init_of(reader.config(run)) if run is not None else None
+    text = conclusions_text(report, paper, mechanism, gate_init)
+    return write_conclusions(text, out_dir)
 
 
 def _curve_title(report: StudyReport) -> str:
@@ -335,8 +353,11 @@ def make_report(
     paths = write_report(report, out_dir, options)
     paths += write_extras(reader, study, report, out_dir, options.include_extra_evals)
     rows = mechanism_rows(reader, report)  # read once: the mechanism and paper tables share them
-    if report.beside:
-        paths += _write_paper(report, rows, out_dir, options.formats)
+    paper = build_paper_table(report, report.beside, rows) if report.beside else None
+    if paper is not None:
+        paths += _write_paper(paper, out_dir, options.formats)
+    if "md" in options.formats:  # a paragraph of markdown, with the tables' md
+        paths += _write_conclusions(reader, report, paper, rows, out_dir)
     mechanism = write_mechanism(rows, report, out_dir, options.formats)
     if mechanism and options.figure:
         mechanism.append(mechanism_figure(reader, report, out_dir / f"{MECHANISM_STEM}.png"))

@@ -235,7 +235,11 @@ def save(
     for fmt in formats:
         path = stem.with_suffix(f".{fmt}")
         key = "Description" if fmt == "png" else "Subject"
-        meta = {"Title": stem.name, key: description} if fmt in ("png", "pdf") else None
+        meta: dict | None = (
+            {"Title": stem.name, key: description} if fmt in ("png", "pdf") else None
+        )
+        if fmt == "pdf" and meta is not None:
+            meta["CreationDate"] = None  # the same figure, the same bytes: no diff on a re-make
         fig.savefig(path, dpi=300 if fmt == "png" else None, bbox_inches="tight", metadata=meta)
         paths.append(path)
     return paths

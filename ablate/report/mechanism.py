@@ -56,15 +56,26 @@ def _t95(df: int) -> float:
     return float(t.ppf(0.975, df))
 
 
-def cell(values: list[float], digits: int) -> str:
-    """mean [lo, hi] over seeds (t interval), the value alone from one seed, '-' from none."""
+def t_interval(values: Sequence[float]) -> tuple[float, float, float] | None:
+    """(mean, low, high): the 95% t interval over seeds; low = high = mean from one seed."""
     if not values:
-        return "-"
+        return None
     mean = statistics.fmean(values)
     if len(values) == 1:
-        return f"{mean:.{digits}f}"
+        return mean, mean, mean
     half = _t95(len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
-    return f"{mean:.{digits}f} [{mean - half:.{digits}f}, {mean + half:.{digits}f}]"
+    return mean, mean - half, mean + half
+
+
+def cell(values: list[float], digits: int) -> str:
+    """mean [lo, hi] over seeds (t interval), the value alone from one seed, '-' from none."""
+    ci = t_interval(values)
+    if ci is None:
+        return "-"
+    mean, low, high = ci
+    if len(values) == 1:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def mechanism_rows(reader: StudyReader, report: StudyReport) -> list[MechanismRow]:

@@ -5,7 +5,8 @@ the spec (its digest now, and the digest the study was run with), the code (abla
 version and the git commit), every run key it aggregates, the plan it was restricted to (runs
 of another configuration it left out, planned runs it lacks; ablate.report.scope), the exact
 commands (the `ablate run` the study was launched with and this `ablate report`), wall time
-(each `ablate run` invocation and the runs' own time), and the machines (this one and the
+(each `ablate run` invocation, the runs' own time, and the time at least one run was training:
+report/busy_time.py), and the machines (this one and the
 hosts that trained the runs). It is published with the report, so every string in it passes
 through :func:`ablate.redact.redact_all`: a tracking URI's password, a presigned URL's signature
 in a command line or an environment variable never reaches a committed file.
@@ -27,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 from ablate import vocab
 from ablate.code_identity import CODE_VERSION, LIBRARIES, git_state, numerics_digest
 from ablate.redact import redact_all
+from ablate.report.busy_time import active_spans, union_seconds
 
 if TYPE_CHECKING:
     from ablate.report.model import Evidence, ReportOptions, StudyReport
@@ -95,6 +97,23 @@ def attempts(reader: StudyReader, runs: list[vocab.RunRecord]) -> dict[str, Any]
     return {"count": dict(sorted(counts.items(), key=lambda kv: int(kv[0]))), "retried": retried}
 
 
+def busy_seconds(reader: StudyReader, runs: list[vocab.RunRecord]) -> float:
+    """Seconds during which at least one of ``runs`` was training (report/busy_time.py)."""
+    spans = []
+    for run in runs:
+        history = reader.metric_history(run)
+        attempt_s = [
+            v
+            for _, v in sorted(
+                (p.step, p.value) for p in history if p.key == vocab.METRIC_ATTEMPT_SECONDS
+            )
+        ]
+        run_s = run.metrics.get(vocab.METRIC_RUN_SECONDS)
+        attempt_s = attempt_s or ([run_s] if run_s is not None else [])
+        spans += active_spans([p.timestamp for p in history], attempt_s, run_s)
+    return union_seconds(spans)
+
+
 def _round(value: float | None) -> float | None:
     return None if value is None else round(float(value), 1)
 
@@ -147,6 +166,8 @@ def provenance(
     parent_tags = report.info.tags
     invocations = reader.study_wall(report.info)
     run_seconds = [r.metrics.get(vocab.METRIC_RUN_SECONDS) for r in runs]
+    busy_s = busy_seconds(reader, runs)
+    runs_total_s = sum(s for s in run_seconds if s is not None)
     digest_at_run = parent_tags.get(vocab.TAG_SPEC_DIGEST)
     scope = report.scope
     digest_now = (hints.digest if hints else None) or (scope.digest if scope else None)
@@ -223,7 +244,9 @@ def provenance(
         "wall_time": {
             "study_s": round(sum(invocations), 1) if invocations else None,
             "invocations_s": [round(v, 1) for v in invocations],
-            "runs_total_s": round(sum(s for s in run_seconds if s is not None), 1),
+            "runs_total_s": round(runs_total_s, 1),
+            "busy_s": round(busy_s, 1),
+            "runs_at_a_time": round(runs_total_s / busy_s, 2) if busy_s > 0 else None,
         },
         "machine": machine_info(),
     }

@@ -17,7 +17,9 @@ its name. So:
 - **takeover**: a holder whose heartbeat is older than *its own* ttl (the one in its record),
   that released the lease, or that ran on this machine and is gone (its pid is dead, or it
   used this work directory, whose file lock the caller now holds) is stale; the next driver
-  claims the next generation.
+  claims the next generation. A stopped holder never logged its wall time; its record still
+  says how long it drove (``since`` to its last ``heartbeat``), kept as :attr:`StudyLease.took_over`
+  for the tracker to log.
 - **fencing**: a holder whose last successful renewal is ``ttl - margin`` old (paused,
   partitioned, starved) treats the lease as lost before anyone may take it over, and writes
   nothing more (:meth:`StudyLease.check`, called by the tracker before every write).
@@ -190,6 +192,7 @@ class StudyLease:
         self.client, self.study, self.exp_id, self.workdir = client, study, exp_id, workdir
         self.ttl_s = ttl_s or lease_ttl()
         self.holder: Holder | None = None
+        self.took_over: Holder | None = None  # the stopped driver this one took over from
         self._last_ok = 0.0  # time.monotonic() before the last renewal that landed
         self._lost: str | None = None
         self._stop = threading.Event()
@@ -235,6 +238,7 @@ class StudyLease:
                 if key.startswith(TAG_PREFIX) and key != TAG_PREFIX + str(generation):
                     self.client.delete_experiment_tag(self.exp_id, key)
             if current is not None and not current.released:
+                self.took_over = current
                 log.warning(
                     "took over study %r from a driver that stopped: %s",
                     self.study,

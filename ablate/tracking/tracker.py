@@ -139,6 +139,10 @@ class Tracker:
             parent_id = self.client.create_run(exp_id, run_name=spec.name).info.run_id
         self._tags(parent_id, tags)
         self.client.log_text(parent_id, dump_spec(spec), vocab.ARTIFACT_SPEC)
+        stopped = self._lease.took_over if self._lease is not None else None
+        if stopped is not None:  # it never reached end_study: its wall, to its last heartbeat
+            wall = max(0.0, stopped.heartbeat - stopped.since)
+            self.client.log_metric(parent_id, vocab.METRIC_STUDY_WALL, wall, step=0)
         return exp_id, parent_id
 
     def end_study(self, parent_id: str, status: str, wall_s: float | None = None) -> None:

@@ -117,6 +117,8 @@ def test_study_lifecycle_train_cache_and_copy(write_yaml, workdir) -> None:
         sum(prov["wall_time"]["invocations_s"]), abs=0.2
     )
     assert prov["wall_time"]["runs_total_s"] > 0 and prov["commands"]["run"]
+    wall = prov["wall_time"]  # two at a time: busy for less than the runs' sum, more than half
+    assert wall["runs_total_s"] / 2 - 1 <= wall["busy_s"] <= wall["runs_total_s"] + 1
     assert prov["design"] == {"checkpoint_rule": spec.eval.checkpoint, "tasks": ["drawer-open-v3"],
                               "seeds": [0, 1], "episodes_per_evaluation": 1}  # fmt: skip
     assert prov["machine"]["cpus"] and prov["runs"]["status"] == {"FINISHED": 4}

@@ -69,6 +69,28 @@ def test_a_status_sentence_in_the_readme_is_its_reports_provenance() -> None:
                 assert status in " ".join(paragraph.split()), (doc.name, folder.name, status)
 
 
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+@pytest.mark.fast
+def test_what_a_study_concludes_is_quoted_from_its_report() -> None:
+    """docs/results.md quotes every published report's conclusions.md verbatim, the README
+    the ablation study's; a quote elsewhere (an older paragraph of another study) is refused."""
+    quoted = {doc: _flat(doc.read_text(encoding="utf-8")) for doc in (ROOT / "README.md",
+              ROOT / "docs" / "results.md")}  # fmt: skip
+    concluded = {d.name: _flat((d / "conclusions.md").read_text()) for d in PUBLISHED
+                 if (d / "conclusions.md").is_file()}  # fmt: skip
+    assert "ablations" in concluded
+    for name, text in concluded.items():
+        assert text in quoted[ROOT / "docs" / "results.md"], name
+    assert concluded["ablations"] in quoted[ROOT / "README.md"]
+    for doc, text in quoted.items():
+        for quote in re.findall(r"\*\*What this study concludes\.\*\* Study (\S+) \(", text):
+            start = text.index(f"**What this study concludes.** Study {quote} (")
+            assert text[start:].startswith(concluded[quote]), (doc.name, quote)
+
+
 @pytest.mark.fast
 def test_stamping_is_idempotent_and_refuses_a_report_with_records(tmp_path) -> None:
     legacy = next(d for d in PUBLISHED if d not in WITH_RECORDS)

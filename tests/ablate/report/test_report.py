@@ -201,7 +201,7 @@ def test_report_end_to_end(study, tmp_path):
     names = sorted(p.name for p in result.paths)
     assert names == sorted(
         [f"{s}.{f}" for s in ("per_task", "summary") for f in ("md", "csv", "tex")]
-        + ["ablation.png", "ablation.pdf", "checkpoints.png", "provenance.json"]
+        + ["ablation.png", "ablation.pdf", "checkpoints.png", "provenance.json", "conclusions.md"]
     )
     md = (tmp_path / "out" / "per_task.md").read_text()
     assert "checkpoint: mean of best 2 evaluations" in md

@@ -203,10 +203,13 @@ def test_a_paused_holder_is_taken_over_and_writes_nothing_after(
 
 
 def test_a_killed_holder_on_this_machine_is_taken_over_at_once(
-    sqlite_uri: str, tmp_path: Path
+    sqlite_uri: str, fake_benchmark, write_yaml, tmp_path: Path
 ) -> None:
+    """...and the time it drove, which it never logged itself, joins the study's wall time:
+    from its start to its last heartbeat."""
     name = f"killed-{uuid.uuid4().hex[:8]}"
     proc, _ = _holder(tmp_path, sqlite_uri, name)
+    time.sleep(1.5)  # a few heartbeats (every ttl/3)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     other = Tracker(Workdir.resolve(tmp_path / "other", sqlite_uri))
@@ -214,6 +217,11 @@ def test_a_killed_holder_on_this_machine_is_taken_over_at_once(
     assert holder is not None and holder.live()  # by its heartbeat; but its pid is gone
     with other.hold(name) as lease:
         assert lease.holder is not None and lease.holder.generation == holder.generation + 1
+        assert lease.took_over == holder
+        _, parent_id = other.begin_study(load_spec(_spec(write_yaml, name)))
+    walls = other.client.get_metric_history(parent_id, vocab.METRIC_STUDY_WALL)
+    assert [w.value for w in walls] == [pytest.approx(holder.heartbeat - holder.since)]
+    assert walls[0].value > 0.5
 
 
 def _fingerprint(store: str, pg_uri: str | None) -> object:
