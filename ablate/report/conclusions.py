@@ -23,7 +23,7 @@ from ablate import vocab
 from ablate.report.formatting import fmt_number, fmt_signed
 from ablate.report.mechanism import MechanismRow, cell, t_interval
 from ablate.report.model import StudyReport
-from ablate.report.paper import PaperTable, rank_agreement, sign_agreement
+from ablate.report.paper import PaperTable, axis_agreements
 from ablate.report.provenance import status_sentence
 from ablate.report.stats import Interval
 from ablate.report.summary import SummaryRow
@@ -130,18 +130,14 @@ def _agreement(table: PaperTable | None, method: str, resolved: int, compared: i
     if table is None or not table.benchmarks:
         return ""
     parts = []
-    for axis, labels in table.axes:
-        for bench in table.benchmarks:
-            rho, n = rank_agreement(table, bench, labels)
-            agree, of = sign_agreement(table, bench, labels)
-            if n == 0 and of == 0:
-                continue
-            ranked = (
-                f"rank correlation {fmt_number(rho, 2)} over {n} variants"
-                if rho is not None
-                else f"{n} variant(s), too few to rank"
-            )
-            parts.append(f"{axis} on {bench}: {ranked}" + (f", sign {agree} of {of}" if of else ""))
+    for a in axis_agreements(table):
+        ranked = (
+            f"rank correlation {fmt_number(a.rho, 2)} over {a.ranked} variants"
+            if a.rho is not None
+            else f"{a.ranked} variant(s), too few to rank"
+        )
+        signs = f", sign {a.agree} of {a.signed}" if a.signed else ""
+        parts.append(f"{a.axis} on {a.benchmark}: {ranked}{signs}")
     if not parts:
         return ""
     caveat = (

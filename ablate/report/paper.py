@@ -239,17 +239,35 @@ def _agreement_lines(t: PaperTable) -> list[str]:
         f"| Axis | Benchmark | Variants | Rank correlation | Δ vs {method} of the paper's sign |",
         "|:--|:--|--:|--:|--:|",
     ]
+    for a in axis_agreements(t):
+        shown = fmt_number(a.rho, 2) if a.rho is not None else "too few"
+        lines.append(
+            f"| {md_escape(a.axis)} | {md_escape(a.benchmark)} | {a.ranked} | {shown} | "
+            f"{a.agree} of {a.signed} |"
+        )
+    return lines
+
+
+@dataclass(frozen=True)
+class AxisAgreement:
+    axis: str
+    benchmark: str
+    rho: float | None  # Spearman over ``ranked`` variants; None below 3
+    ranked: int
+    agree: int  # of ``signed`` Δ vs the method, how many have the paper's sign
+    signed: int
+
+
+def axis_agreements(t: PaperTable) -> list[AxisAgreement]:
+    """Per axis and benchmark with anything to compare: rank and sign agreement."""
+    out = []
     for axis, labels in t.axes:
         for bench in t.benchmarks:
             rho, n = rank_agreement(t, bench, labels)
             agree, of = sign_agreement(t, bench, labels)
-            if n == 0 and of == 0:
-                continue
-            shown = fmt_number(rho, 2) if rho is not None else "too few"
-            lines.append(
-                f"| {md_escape(axis)} | {md_escape(bench)} | {n} | {shown} | {agree} of {of} |"
-            )
-    return lines
+            if n or of:
+                out.append(AxisAgreement(axis, bench, rho, n, agree, of))
+    return out
 
 
 CSV_COLUMNS = [
