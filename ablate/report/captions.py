@@ -11,13 +11,13 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-import numpy as np
 import pandas as pd
 
 from ablate import vocab
 from ablate.report.best import RULE as BOLD_RULE
 from ablate.report.checkpoints import CheckpointRule
 from ablate.report.formatting import span
+from ablate.report.stats import median_half_width
 from ablate.tracking.results import label_of
 
 if TYPE_CHECKING:
@@ -170,7 +170,7 @@ def conclusion_note(summary) -> str:
     if open_:
         harm = -100 * min(ci.low for ci in open_)
         gain = 100 * max(ci.high for ci in open_)
-        half = 100 * float(np.median([(ci.high - ci.low) / 2 for ci in open_]))
+        half = 100 * median_half_width(open_)
         n = len(open_)
         one = n == 1
         parts.append(

@@ -17,15 +17,13 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from ablate import vocab
 from ablate.report.formatting import fmt_number, fmt_signed
 from ablate.report.mechanism import MechanismRow, cell, t_interval
 from ablate.report.model import StudyReport
 from ablate.report.paper import PaperTable, axis_agreements
 from ablate.report.provenance import status_sentence
-from ablate.report.stats import Interval
+from ablate.report.stats import Interval, median_half_width
 from ablate.report.summary import SummaryRow
 
 CONCLUSIONS_FILE = "conclusions.md"
@@ -79,7 +77,7 @@ def _comparisons(rows: Sequence[SummaryRow], method: str, digits: int) -> list[s
         out.append(f"No variant is resolved from {method}.")
     if not open_:
         return out
-    half = 100 * float(np.median([(_ci(r).high - _ci(r).low) / 2 for r in open_]))
+    half = 100 * median_half_width([_ci(r) for r in open_])
     groups: dict[str, list[str]] = {}
     for r in open_:
         axis = "the baseline" if r.role == "baseline" else r.axis

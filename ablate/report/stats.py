@@ -28,6 +28,11 @@ class Interval:
     method: str
 
 
+def median_half_width(intervals: Sequence[Interval]) -> float:
+    """The median of the intervals' half-widths: what a design resolves (a fraction)."""
+    return float(np.median([(ci.high - ci.low) / 2 for ci in intervals]))
+
+
 def _raw(columns: Sequence[np.ndarray]) -> list[np.ndarray]:
     """Per-task float arrays without NaNs (empty arrays kept, so indices still align)."""
     arrays = [np.asarray(c, dtype=float) for c in columns]

@@ -36,6 +36,9 @@ class MlflowReader:
     def __init__(self, tracking_uri: str) -> None:
         self.tracking_uri = tracking_uri
         self.client = MlflowClient(tracking_uri)
+        # run id -> its metric points: a report reads each run's history for the mechanism
+        # table, its figure, the busy time and the records; one request per key, once
+        self._histories: dict[str, list[MetricPoint]] = {}
 
     def source(self) -> Source:
         return Source("mlflow", self.tracking_uri)
@@ -70,11 +73,13 @@ class MlflowReader:
         run_id = record.mlflow_run_id
         if run_id is None:
             return []
-        return [
-            MetricPoint(m.key, int(m.step), float(m.value), int(m.timestamp))
-            for key in sorted(record.metrics)
-            for m in self.client.get_metric_history(run_id, key)
-        ]
+        if run_id not in self._histories:
+            self._histories[run_id] = [
+                MetricPoint(m.key, int(m.step), float(m.value), int(m.timestamp))
+                for key in sorted(record.metrics)
+                for m in self.client.get_metric_history(run_id, key)
+            ]
+        return list(self._histories[run_id])
 
     def study_wall(self, info: StudyInfo) -> list[float]:
         if info.parent_run_id is None:
