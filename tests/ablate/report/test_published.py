@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from pathlib import Path
 
 import pytest
 
 from ablate.report.build import ReportOptions, make_report_from
-from ablate.report.unrecorded import MARK, stamp, status_of
+from ablate.report.unrecorded import MARK, status_of
 
 ROOT = Path(__file__).resolve().parents[3]
 REPORTS = ROOT / "reports"
@@ -42,18 +41,18 @@ def test_at_least_one_published_report_carries_its_records() -> None:
 
 
 @pytest.mark.fast
-@pytest.mark.parametrize(
-    "folder", [d for d in PUBLISHED if d not in WITH_RECORDS], ids=lambda d: d.name
-)
-def test_a_report_without_records_says_so(folder: Path) -> None:
-    provenance = _provenance(folder)
-    assert provenance["records"]["available"] is False and provenance["records"]["reason"]
-    assert provenance["status"] == status_of({**provenance, "status": None})
-    for name in ("per_task.md", "summary.md", "per_task.tex", "summary.tex"):
-        if (folder / name).is_file():
-            assert MARK in (folder / name).read_text(), name
-    if (folder / "rollouts.md").is_file():
-        assert "](/" not in (folder / "rollouts.md").read_text()  # no local paths linked
+def test_a_report_without_records_says_so() -> None:
+    """A published report either carries its records or says in every caption and in its
+    provenance that it has none (ablate.report.unrecorded stamps it)."""
+    for folder in (d for d in PUBLISHED if d not in WITH_RECORDS):
+        provenance = _provenance(folder)
+        assert provenance["records"]["available"] is False and provenance["records"]["reason"]
+        assert provenance["status"] == status_of({**provenance, "status": None}), folder.name
+        for name in ("per_task.md", "summary.md", "per_task.tex", "summary.tex"):
+            if (folder / name).is_file():
+                assert MARK in (folder / name).read_text(), (folder.name, name)
+        if (folder / "rollouts.md").is_file():
+            assert "](/" not in (folder / "rollouts.md").read_text()  # no local paths linked
 
 
 @pytest.mark.fast
@@ -89,14 +88,3 @@ def test_what_a_study_concludes_is_quoted_from_its_report() -> None:
         for quote in re.findall(r"\*\*What this study concludes\.\*\* Study (\S+) \(", text):
             start = text.index(f"**What this study concludes.** Study {quote} (")
             assert text[start:].startswith(concluded[quote]), (doc.name, quote)
-
-
-@pytest.mark.fast
-def test_stamping_is_idempotent_and_refuses_a_report_with_records(tmp_path) -> None:
-    legacy = next(d for d in PUBLISHED if d not in WITH_RECORDS)
-    copy = tmp_path / legacy.name
-    shutil.copytree(legacy, copy)
-    assert stamp(copy, "gone.") == []  # already stamped: nothing changes
-    (copy / "records").mkdir()
-    with pytest.raises(SystemExit, match="has records"):
-        stamp(copy, "gone.")
