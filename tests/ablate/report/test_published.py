@@ -1,5 +1,5 @@
-"""The reports committed under reports/: each is recomputed from its own run records, or says
-plainly that it has none; and the README's sentence about a report's state is its provenance's.
+"""The reports committed under reports/: each carries its run records and is recomputed from
+them; and the README's sentence about a report's state is its provenance's.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ from pathlib import Path
 import pytest
 
 from ablate.report.build import ReportOptions, make_report_from
-from ablate.report.unrecorded import MARK, status_of
 
 ROOT = Path(__file__).resolve().parents[3]
 REPORTS = ROOT / "reports"
@@ -36,23 +35,13 @@ def test_a_published_report_is_recomputed_from_its_records(folder: Path, tmp_pat
             assert (tmp_path / name).read_text() == (folder / name).read_text(), name
 
 
-def test_at_least_one_published_report_carries_its_records() -> None:
-    assert WITH_RECORDS, "no report under reports/ has records/: the recompute test checks none"
-
-
 @pytest.mark.fast
-def test_a_report_without_records_says_so() -> None:
-    """A published report either carries its records or says in every caption and in its
-    provenance that it has none (ablate.report.unrecorded stamps it)."""
-    for folder in (d for d in PUBLISHED if d not in WITH_RECORDS):
-        provenance = _provenance(folder)
-        assert provenance["records"]["available"] is False and provenance["records"]["reason"]
-        assert provenance["status"] == status_of({**provenance, "status": None}), folder.name
-        for name in ("per_task.md", "summary.md", "per_task.tex", "summary.tex"):
-            if (folder / name).is_file():
-                assert MARK in (folder / name).read_text(), (folder.name, name)
-        if (folder / "rollouts.md").is_file():
-            assert "](/" not in (folder / "rollouts.md").read_text()  # no local paths linked
+def test_every_published_report_carries_its_records() -> None:
+    """No report in reports/ rests on runs that no longer exist (a report whose records are
+    lost is stamped by ablate.report.unrecorded and re-run, never published as it is)."""
+    assert PUBLISHED and WITH_RECORDS == PUBLISHED, [
+        d.name for d in PUBLISHED if d not in WITH_RECORDS
+    ]
 
 
 @pytest.mark.fast
