@@ -29,6 +29,7 @@ from ablate import vocab
 from ablate.code_identity import CODE_VERSION, LIBRARIES, git_state, numerics_digest
 from ablate.redact import redact_all
 from ablate.report.busy_time import active_spans, union_seconds
+from ablate.tracking.reader import attempt_seconds
 
 if TYPE_CHECKING:
     from ablate.report.model import Evidence, ReportOptions, StudyReport
@@ -80,17 +81,12 @@ def attempts(reader: StudyReader, runs: list[vocab.RunRecord]) -> dict[str, Any]
         n = int(run.tags.get(vocab.TAG_ATTEMPTS) or 1)
         counts[str(n)] = counts.get(str(n), 0) + 1
         if n > 1:
-            per = sorted(
-                (p.step, p.value)
-                for p in reader.metric_history(run)
-                if p.key == vocab.METRIC_ATTEMPT_SECONDS
-            )
             retried.append(
                 {
                     "run": run.name or run.run_key,
                     "run_key": run.run_key,
                     "attempts": n,
-                    "attempt_s": [round(v, 1) for _, v in per],
+                    "attempt_s": [round(v, 1) for v in attempt_seconds(reader.metric_history(run))],
                     "run_s": _round(run.metrics.get(vocab.METRIC_RUN_SECONDS)),
                 }
             )
@@ -102,14 +98,8 @@ def busy_seconds(reader: StudyReader, runs: list[vocab.RunRecord]) -> float:
     spans = []
     for run in runs:
         history = reader.metric_history(run)
-        attempt_s = [
-            v
-            for _, v in sorted(
-                (p.step, p.value) for p in history if p.key == vocab.METRIC_ATTEMPT_SECONDS
-            )
-        ]
         run_s = run.metrics.get(vocab.METRIC_RUN_SECONDS)
-        attempt_s = attempt_s or ([run_s] if run_s is not None else [])
+        attempt_s = attempt_seconds(history, run_s)
         spans += active_spans([p.timestamp for p in history], attempt_s, run_s)
     return union_seconds(spans)
 

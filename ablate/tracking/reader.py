@@ -37,6 +37,13 @@ class MetricPoint:
     timestamp: int
 
 
+def attempt_seconds(history: list[MetricPoint], run_s: float | None = None) -> list[float]:
+    """A run's seconds per attempt, in attempt order (one METRIC_ATTEMPT_SECONDS point each).
+    Runs older than those points logged none: given ``run_s``, that was their one attempt's."""
+    points = sorted((p.step, p.value) for p in history if p.key == vocab.METRIC_ATTEMPT_SECONDS)
+    return [v for _, v in points] or ([float(run_s)] if run_s is not None else [])
+
+
 @dataclass(frozen=True)
 class RecordedPlan:
     """The plan a bundle was exported under: the runs it planned, at that code version."""

@@ -25,7 +25,7 @@ from ablate import vocab
 from ablate.code_identity import CODE_VERSION
 from ablate.redact import redact, redact_all
 from ablate.tracking.bundle import schema as S
-from ablate.tracking.reader import RecordedPlan, StudyReader
+from ablate.tracking.reader import RecordedPlan, StudyReader, attempt_seconds
 from ablate.tracking.results import StudyInfo
 
 TAG_PREFIXES = ("ablate.", "mlflow.note.content")  # the tags a bundle keeps (no local paths)
@@ -56,9 +56,6 @@ def _run_row(
 
     tags = rec.tags
     config = None if rec.imported else reader.config(rec)
-    attempts = sorted(
-        (p.step, p.value) for p in history if p.key == vocab.METRIC_ATTEMPT_SECONDS
-    )  # one point per attempt (older runs: none, their run_s was one attempt's)
     run_s = rec.metrics.get(vocab.METRIC_RUN_SECONDS)
     phase = lambda name: _float(rec.metrics.get(f"{vocab.METRIC_PHASE_PREFIX}{name}_s"))  # noqa: E731
     return {
@@ -80,7 +77,7 @@ def _run_row(
         "git_commit": tags.get(vocab.TAG_GIT_COMMIT),
         "attempts": int(tags[vocab.TAG_ATTEMPTS]) if tags.get(vocab.TAG_ATTEMPTS) else None,
         "run_s": _float(run_s),
-        "attempt_s": [v for _, v in attempts] or ([float(run_s)] if run_s is not None else []),
+        "attempt_s": attempt_seconds(history, run_s),
         "train_s": phase("train"),
         "eval_s": phase("eval"),
         "demos_s": phase("demos"),
